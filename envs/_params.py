@@ -1,0 +1,222 @@
+"""Validated, frozen parameter dataclasses that are JAX pytrees.
+
+A transition model is a pytree of physical parameters (``../DESIGN.md``). This module
+gives the decorator the environments use to declare one:
+
+* every non-static field is a pytree leaf, so params can be passed to ``jit`` and
+  ``vmap``-ped like any array (a robust backup is ``vmap`` over a batch of params);
+* values given on the host are converted to arrays of one fixed dtype, so changing a
+  value never retraces a jitted function;
+* construction on the host (``Params(...)``, ``params.replace(...)``) validates every
+  field and raises a ``ValueError`` that names the field and the bad value.
+
+Why not ``flax.struct.dataclass``: it unflattens pytrees by calling ``__init__``, so any
+check in ``__post_init__`` would also run on ``jax.tree.map(lambda _: 0, params)`` (an
+``in_axes`` spec) and on tracers. Here unflattening bypasses ``__init__``: only values a
+person builds are checked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+T = TypeVar("T")
+
+_CHECKS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "positive": lambda v: v > 0,
+    "nonnegative": lambda v: v >= 0,
+    "finite": lambda v: np.ones_like(v, dtype=bool),
+}
+_CHECK_WORDS = {"positive": "> 0", "nonnegative": ">= 0", "finite": "finite"}
+
+
+def param(
+    default: Any,
+    *,
+    check: str = "finite",
+    dtype: str = "float",
+    vector: bool = False,
+    doc: str = "",
+) -> Any:
+    """Declares a traced parameter field.
+
+    Args:
+      default: the nominal value.
+      check: ``"positive"``, ``"nonnegative"`` or ``"finite"`` (all values are also
+        required to be finite).
+      dtype: ``"float"`` (JAX's default float) or ``"int"`` (int32).
+      vector: the field is a 1-D array per model (e.g. Acrobot's torque per action).
+      doc: what the field means, with its unit.
+    """
+    if check not in _CHECKS:
+        raise ValueError(f"unknown check {check!r}; expected one of {sorted(_CHECKS)}")
+    metadata = {"check": check, "dtype": dtype, "vector": vector, "doc": doc}
+    if vector:
+        return dataclasses.field(default_factory=lambda: tuple(default), metadata=metadata)
+    return dataclasses.field(default=default, metadata=metadata)
+
+
+def static(default: Any, *, choices: tuple[str, ...], doc: str = "") -> Any:
+    """Declares a static (non-traced) field: part of the treedef; changing it retraces."""
+    return dataclasses.field(
+        default=default, metadata={"static": True, "choices": choices, "doc": doc}
+    )
+
+
+def _is_static(f: dataclasses.Field) -> bool:
+    return bool(f.metadata.get("static", False))
+
+
+def traced_fields(cls_or_obj: Any) -> tuple[str, ...]:
+    """Names of the fields that are pytree leaves (can be traced and vmapped)."""
+    return tuple(f.name for f in dataclasses.fields(cls_or_obj) if not _is_static(f))
+
+
+def static_fields(cls_or_obj: Any) -> tuple[str, ...]:
+    """Names of the static fields (part of the treedef)."""
+    return tuple(f.name for f in dataclasses.fields(cls_or_obj) if _is_static(f))
+
+
+def _is_concrete(value: Any) -> bool:
+    return not isinstance(value, jax.core.Tracer)
+
+
+def _convert_and_check(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
+    """Returns ``value`` as an array of the field's dtype; raises on a bad value."""
+    meta = f.metadata
+    if meta.get("static"):
+        if value not in meta["choices"]:
+            raise ValueError(
+                f"{cls_name}.{f.name} must be one of {meta['choices']}, got {value!r}"
+            )
+        return value
+    if not _is_concrete(value):
+        return value  # traced inside jit/vmap: checked where it was built
+    dtype = jnp.int32 if meta["dtype"] == "int" else jnp.result_type(float)
+    try:
+        host = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{cls_name}.{f.name} must be numeric, got {value!r}") from err
+    if meta["vector"] and (host.ndim == 0 or host.shape[-1] == 0):
+        raise ValueError(f"{cls_name}.{f.name} must be a non-empty list, got {value!r}")
+    bad = ~np.isfinite(host) | ~_CHECKS[meta["check"]](np.nan_to_num(host))
+    if meta["dtype"] == "int":
+        bad |= np.isfinite(host) & (host != np.round(host))
+    if bad.any():
+        offending = host[bad] if host.ndim else host
+        shown = np.unique(offending)[:5].tolist() if host.ndim else float(host)
+        kind = "an integer " if meta["dtype"] == "int" else ""
+        raise ValueError(
+            f"{cls_name}.{f.name} must be {kind}{_CHECK_WORDS[meta['check']]} and finite, "
+            f"got {shown}"
+        )
+    return jnp.asarray(value, dtype=dtype)
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, str) or not _is_concrete(value):
+        return repr(value)
+    return repr(np.round(np.asarray(value), 6).tolist())
+
+
+def params_dataclass(cls: type[T]) -> type[T]:
+    """Makes ``cls`` a frozen, validated dataclass registered as a JAX pytree.
+
+    Fields declared with :func:`param` are leaves; fields declared with :func:`static`
+    are auxiliary data. ``replace(**changes)`` returns a validated copy.
+    """
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = _convert_and_check(cls.__name__, f, getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+
+    cls.__post_init__ = __post_init__  # before the dataclass transform, which wires it in
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    leaves = traced_fields(cls)
+    statics = static_fields(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+
+    def flatten_with_keys(obj):
+        children = [(jax.tree_util.GetAttrKey(n), getattr(obj, n)) for n in leaves]
+        return children, tuple(getattr(obj, n) for n in statics)
+
+    def flatten(obj):
+        return [getattr(obj, n) for n in leaves], tuple(getattr(obj, n) for n in statics)
+
+    def unflatten(aux, children):
+        obj = object.__new__(cls)
+        for name, value in zip(leaves, children, strict=True):
+            object.__setattr__(obj, name, value)
+        for name, value in zip(statics, aux, strict=True):
+            object.__setattr__(obj, name, value)
+        return obj
+
+    def replace(self, **changes):
+        """Returns a validated copy with ``changes`` applied."""
+        unknown = sorted(set(changes) - set(fields))
+        if unknown:
+            raise ValueError(
+                f"{cls.__name__} has no field(s) {unknown}; fields are {sorted(fields)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{n}={_show(getattr(self, n))}" for n in fields)
+        return f"{cls.__name__}({shown})"
+
+    cls.replace = replace
+    cls.__repr__ = __repr__
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+    return cls
+
+
+def batch_size(params: Any) -> int | None:
+    """The leading model axis of batched params, or ``None`` for one model."""
+    for f in dataclasses.fields(params):
+        if not _is_static(f) and not f.metadata.get("vector"):
+            shape = np.shape(getattr(params, f.name))
+            return shape[0] if shape else None
+    raise TypeError(f"{type(params).__name__} has no scalar field to read a batch size from")
+
+
+def to_dict(params: Any) -> dict[str, Any]:
+    """JSON-ready dict of every field (arrays as nested lists)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        out[f.name] = value if _is_static(f) else np.asarray(value).tolist()
+    return out
+
+
+def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Inverse of :func:`to_dict`; validates like the constructor."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no field(s) {unknown}; fields are {sorted(names)}")
+    return cls(**data)
+
+
+def field_docs(cls: Any) -> dict[str, str]:
+    """Each field's documentation string, for help texts and tables."""
+    return {f.name: f.metadata.get("doc", "") for f in dataclasses.fields(cls)}
+
+
+__all__ = [
+    "batch_size",
+    "field_docs",
+    "from_dict",
+    "param",
+    "params_dataclass",
+    "static",
+    "static_fields",
+    "to_dict",
+    "traced_fields",
+]

@@ -1,0 +1,225 @@
+"""Uncertainty sets: finite sets of transition models as one batched params pytree.
+
+A robust backup takes the worst case over an uncertainty set ``P`` (the paper, section
+"Uncertainty Sets"). Here a set is a nominal model plus the values that some fields take
+in each of its ``num_models`` models; :attr:`UncertaintySet.params` is the batched params
+pytree (leading axis = models) that ``jax.vmap`` maps a backup over.
+
+Three ways to build one:
+
+* :func:`sample` from a distribution over one or more fields (the paper: a normal over
+  the pole half-length truncated to [0.5, 5] m, 5 samples; over ``link_mass_1`` in
+  [1, 5] kg), seeded and reproducible on any machine (JAX's threefry);
+* :func:`from_values`, an explicit list of models;
+* :func:`grid`, a 1-D grid or the product of grids over several fields.
+
+Every set serialises to JSON (:meth:`UncertaintySet.save`) with its exact values, so a
+run records the models it was trained against, and :func:`load` restores it exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options.envs import _params
+from robust_options.envs.acrobot import AcrobotParams
+from robust_options.envs.cartpole import CartPoleParams
+
+PARAMS_TYPES: dict[str, type] = {"CartPoleParams": CartPoleParams, "AcrobotParams": AcrobotParams}
+
+
+@dataclasses.dataclass(frozen=True)
+class TruncatedNormal:
+    """A normal distribution truncated to ``[low, high]``."""
+
+    mean: float
+    std: float
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite([self.mean, self.std, self.low, self.high]).all() and self.std > 0):
+            raise ValueError(f"TruncatedNormal needs finite values and std > 0, got {self}")
+        if not self.low < self.high:
+            raise ValueError(f"TruncatedNormal needs low < high, got low={self.low}, high={self.high}")
+
+    def sample(self, key: jax.Array, n: int) -> np.ndarray:
+        lower, upper = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
+        z = jax.random.truncated_normal(key, lower, upper, (n,), jnp.float32)
+        return np.clip(self.mean + self.std * np.asarray(z, np.float64), self.low, self.high)
+
+
+@dataclasses.dataclass(frozen=True)
+class Uniform:
+    """A uniform distribution on ``[low, high]``."""
+
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite([self.low, self.high]).all() and self.low < self.high):
+            raise ValueError(f"Uniform needs finite low < high, got low={self.low}, high={self.high}")
+
+    def sample(self, key: jax.Array, n: int) -> np.ndarray:
+        u = jax.random.uniform(key, (n,), jnp.float32, self.low, self.high)
+        return np.asarray(u, np.float64)
+
+
+DISTRIBUTIONS: dict[str, type] = {"TruncatedNormal": TruncatedNormal, "Uniform": Uniform}
+
+
+@dataclasses.dataclass(frozen=True)
+class UncertaintySet:
+    """A finite set of models: ``nominal`` with ``values[field][i]`` in model ``i``.
+
+    Attributes:
+      nominal: the (unbatched) model the varied fields are substituted into.
+      values: field name -> array with one entry per model (leading axis).
+      provenance: how the set was made (a distribution and seed, a list or a grid).
+    """
+
+    nominal: Any
+    values: Mapping[str, np.ndarray]
+    provenance: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.values:
+            raise ValueError("an uncertainty set needs at least one varied field")
+        traced = _params.traced_fields(self.nominal)
+        for name in self.values:
+            if name not in traced:
+                raise ValueError(
+                    f"{type(self.nominal).__name__} has no traced field {name!r}; "
+                    f"fields that can vary are {list(traced)}"
+                )
+        arrays = {k: np.asarray(v, np.float64) for k, v in self.values.items()}
+        sizes = {k: (v.shape[0] if v.ndim else None) for k, v in arrays.items()}
+        if len(set(sizes.values())) != 1 or None in sizes.values():
+            raise ValueError(f"each field needs one value per model; got sizes {sizes}")
+        if next(iter(sizes.values())) == 0:
+            raise ValueError(f"an uncertainty set needs at least one model; got {sizes}")
+        object.__setattr__(self, "values", arrays)
+        self.params  # noqa: B018 -- builds the batch once so bad values raise here
+
+    @property
+    def num_models(self) -> int:
+        return next(iter(self.values.values())).shape[0]
+
+    def __len__(self) -> int:
+        return self.num_models
+
+    @property
+    def params(self) -> Any:
+        """Batched params pytree with a leading model axis of size :attr:`num_models`."""
+        n = self.num_models
+        batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), self.nominal)
+        return batched.replace(**self.values)
+
+    def model(self, i: int) -> Any:
+        """Model ``i`` as unbatched params."""
+        return self.nominal.replace(**{k: v[i] for k, v in self.values.items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "params_type": type(self.nominal).__name__,
+            "nominal": _params.to_dict(self.nominal),
+            "values": {k: v.tolist() for k, v in self.values.items()},
+            "provenance": dict(self.provenance),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the set as JSON; refuses to overwrite an existing file."""
+        with open(path, "x") as f:
+            json.dump(self.to_dict(), f, indent=2)
+
+    def __repr__(self) -> str:
+        shown = {k: np.round(v, 4).tolist() for k, v in self.values.items()}
+        return f"UncertaintySet({type(self.nominal).__name__}, {self.num_models} models, {shown})"
+
+
+def from_dict(data: Mapping[str, Any]) -> UncertaintySet:
+    """Inverse of :meth:`UncertaintySet.to_dict`."""
+    try:
+        params_type = PARAMS_TYPES[data["params_type"]]
+    except KeyError:
+        raise ValueError(
+            f"unknown params_type {data.get('params_type')!r}; expected one of {sorted(PARAMS_TYPES)}"
+        ) from None
+    nominal = _params.from_dict(params_type, data["nominal"])
+    return UncertaintySet(nominal, data["values"], data.get("provenance", {}))
+
+
+def load(path: str | os.PathLike) -> UncertaintySet:
+    """Reads a set written by :meth:`UncertaintySet.save`."""
+    with open(path) as f:
+        return from_dict(json.load(f))
+
+
+def sample(
+    nominal: Any, distributions: Mapping[str, Any], num_models: int, seed: int
+) -> UncertaintySet:
+    """``num_models`` models with each field drawn independently from its distribution."""
+    if num_models < 1:
+        raise ValueError(f"num_models must be >= 1, got {num_models}")
+    if not distributions:
+        raise ValueError("sample needs a distribution for at least one field")
+    key = jax.random.key(seed)
+    values = {
+        name: dist.sample(jax.random.fold_in(key, i), num_models)
+        for i, (name, dist) in enumerate(sorted(distributions.items()))
+    }
+    provenance = {
+        "kind": "sample",
+        "seed": seed,
+        "distributions": {
+            name: {"type": type(d).__name__, **dataclasses.asdict(d)}
+            for name, d in distributions.items()
+        },
+    }
+    return UncertaintySet(nominal, values, provenance)
+
+
+def from_values(nominal: Any, **fields: Sequence[float]) -> UncertaintySet:
+    """An explicit list of models: the i-th model takes the i-th value of every field."""
+    return UncertaintySet(nominal, fields, {"kind": "list"})
+
+
+def grid(nominal: Any, **fields: Sequence[float]) -> UncertaintySet:
+    """Every combination of the given values (a 1-D grid for one field)."""
+    empty = [name for name, vals in fields.items() if len(vals) == 0]
+    if empty:
+        raise ValueError(f"grid values for {empty} are empty")
+    names = list(fields)
+    combos = list(itertools.product(*(fields[n] for n in names)))
+    values = {n: [c[i] for c in combos] for i, n in enumerate(names)}
+    provenance = {"kind": "grid", "axes": {n: list(map(float, fields[n])) for n in names}}
+    return UncertaintySet(nominal, values, provenance)
+
+
+# The paper samples 5 models from "a normal distribution" over each range but gives no
+# mean or spread; we centre it on the range with a standard deviation of a quarter range.
+PAPER_DISTRIBUTIONS: dict[str, tuple[type, str, TruncatedNormal]] = {
+    "CartPole": (CartPoleParams, "length", TruncatedNormal(2.75, 1.125, 0.5, 5.0)),
+    "Acrobot": (AcrobotParams, "link_mass_1", TruncatedNormal(3.0, 1.0, 1.0, 5.0)),
+}
+
+
+def paper_set(env_name: str, seed: int = 0, num_models: int = 5, nominal: Any = None) -> UncertaintySet:
+    """The paper's uncertainty set for ``env_name``: 5 sampled pole lengths or link masses."""
+    try:
+        params_type, field, dist = PAPER_DISTRIBUTIONS[env_name]
+    except KeyError:
+        raise ValueError(
+            f"no paper uncertainty set for {env_name!r}; choose one of {sorted(PAPER_DISTRIBUTIONS)}"
+        ) from None
+    nominal = params_type() if nominal is None else nominal
+    return sample(nominal, {field: dist}, num_models, seed)

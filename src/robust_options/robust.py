@@ -1,0 +1,79 @@
+"""The worst-case operator sigma: a ``vmap`` over an uncertainty set, then a ``min``.
+
+Robust MDPs (Iyengar 2005; Nilim and El Ghaoui 2005) let nature choose the transition
+model ``p`` from an uncertainty set ``P``. For the finite sets of deterministic models
+used here, the robust backup of a transition ``(s, a)`` is
+
+    sigma(s, a) = min_{p in P} [ r_p + gamma * (1 - terminated_p) * V(s'_p) ],
+    s'_p = transition(s, a, p),
+
+the robust TD target of the paper (eq. 1, after Tamar, Mannor and Xu 2014). The linear
+critic uses ``V(s') = phi(s')^T w``; RO-DQN uses ``V(s') = max_a' Q_target(obs(s'), a')``.
+Both call :func:`robust_target`; only ``next_value`` differs.
+
+``reduce="mean"`` gives the soft-robust target (the average over the set, Derman et al.
+2018), a baseline reviewers of robust RL ask for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+
+Reduce = Literal["min", "mean"]
+REDUCTIONS: dict[str, Callable[..., jax.Array]] = {"min": jnp.min, "mean": jnp.mean}
+
+
+def per_model_backups(
+    env: Any,
+    s: jax.Array,
+    a: jax.Array,
+    models: Any,
+    next_value: Callable[[jax.Array, Any], jax.Array],
+    gamma: float | jax.Array,
+    observed: tuple[jax.Array, jax.Array] | None = None,
+) -> jax.Array:
+    """``r_p + gamma (1 - terminated_p) V(s'_p)`` for every model ``p`` (leading axis).
+
+    Args:
+      env: an environment (its ``transition``, ``is_terminal`` and ``reward``).
+      s: one physical state; ``a``: one action.
+      models: batched params, leading axis = models (``UncertaintySet.params``).
+      next_value: ``V(s_next, params)``, the bootstrap value of a next state.
+      gamma: discount.
+      observed: ``(reward, terminated)`` of the nominal transition, to use the nominal
+        reward and termination in every model's backup instead of each model's own.
+    """
+
+    def backup(params: Any) -> jax.Array:
+        s_next = env.transition(s, a, params)
+        if observed is None:
+            terminated = env.is_terminal(s_next, params)
+            reward = env.reward(s_next, terminated, params)
+        else:
+            reward, terminated = observed
+        return reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value(s_next, params)
+
+    return jax.vmap(backup)(models)
+
+
+def robust_target(
+    env: Any,
+    s: jax.Array,
+    a: jax.Array,
+    models: Any,
+    next_value: Callable[[jax.Array, Any], jax.Array],
+    gamma: float | jax.Array,
+    reduce: Reduce = "min",
+    observed: tuple[jax.Array, jax.Array] | None = None,
+) -> jax.Array:
+    """sigma(s, a): the worst case (``"min"``) or the average (``"mean"``) over models.
+
+    See :func:`per_model_backups` for the arguments; vmap this over a batch of
+    transitions.
+    """
+    backups = per_model_backups(env, s, a, models, next_value, gamma, observed)
+    return REDUCTIONS[reduce](backups, axis=0)
