@@ -1,0 +1,594 @@
+"""DQN, Option-DQN and Robust-Option-DQN (RO-DQN): one code path, a few switches.
+
+The paper's deep experiment (section "Non-linear ROPI: RO-DQN") trains one network on
+two tasks, CartPole and Acrobot, acting in each task's nominal model. ``algo`` picks
+the switches (:data:`ALGORITHMS`):
+
+============  ============  ================  ===========================
+algo          option heads  target            acting models
+============  ============  ================  ===========================
+dqn           no (1 head)   nominal           nominal (the misspecified agent)
+odqn          yes           nominal           nominal
+rodqn         yes           robust (min)      nominal (the paper's RO-DQN)
+soft-robust   yes           mean over models  nominal
+dr            yes           nominal           sampled from the uncertainty set
+============  ============  ================  ===========================
+
+Robust TD error (the paper's RO-DQN equation, after Shashua and Mannor 2017; eq. 1 for
+the linear critic): for a replayed transition ``(s, a)`` of task ``k`` with uncertainty
+set ``P_k``,
+
+    y = min_{p in P_k} [ r_p + gamma (1 - terminated_p) max_a' Q_target(obs(s'_p), a') ],
+    s'_p = transition(s, a, p),
+
+computed by :func:`robust_options.robust.robust_target` (a ``vmap`` over the models, then
+a ``min``, or a ``mean`` for soft-robust) inside the jitted update. The replay buffer
+therefore stores the physical state ``s``. The nominal target is the usual
+``r + gamma (1 - terminated) max_a' Q_target(obs(s'), a')`` of the stored transition.
+Both bootstrap through truncation (a time limit) and never through termination.
+
+Training acts in both tasks *at once*, one environment per task stepped in lockstep,
+rather than in alternating episodes as the paper does. Why: under ``jit``/``vmap`` an
+alternation is a ``lax.cond`` whose branches both run, so it would pay for both tasks'
+steps and keep only one; in lockstep each update trains every head on a batch of its own
+task's transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale
+while the other task plays. The single-head DQN receives the same mixed updates. The
+episode budget (the paper: 3000 episodes in total) is split equally: a task stops acting
+after ``total_episodes / num_tasks`` episodes, and training stops when every task has.
+
+The run is PureJaxRL-shaped: :meth:`DQN.init` builds a pytree of arrays,
+:meth:`DQN.run_chunk` is a ``lax.scan`` of ``chunk_steps`` steps, and :meth:`DQN.train`
+is ``init`` plus every chunk; all three jit and vmap over seeds, and a run stopped between
+chunks resumes exactly from its runner state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from robust_options import envs, replay
+from robust_options.config import require
+from robust_options.envs.uncertainty import UncertaintySet, paper_set
+from robust_options.networks import QNetwork, pad_observation
+from robust_options.robust import robust_target
+
+
+@dataclasses.dataclass(frozen=True)
+class Switches:
+    """What distinguishes the algorithms.
+
+    Attributes:
+      option_heads: one head per task (Option-DQN) instead of one shared head (DQN).
+      target: ``"nominal"``, ``"min"`` (robust) or ``"mean"`` (soft-robust).
+      randomise: act in a model drawn uniformly from the uncertainty set each episode
+        (domain randomisation) instead of the nominal model.
+    """
+
+    option_heads: bool
+    target: str
+    randomise: bool
+
+
+ALGORITHMS: dict[str, Switches] = {
+    "dqn": Switches(option_heads=False, target="nominal", randomise=False),
+    "odqn": Switches(option_heads=True, target="nominal", randomise=False),
+    "rodqn": Switches(option_heads=True, target="min", randomise=False),
+    "soft-robust": Switches(option_heads=True, target="mean", randomise=False),
+    "dr": Switches(option_heads=True, target="nominal", randomise=True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of a run; validated on construction (errors name the field).
+
+    Step counts are per task (the tasks step in lockstep); ``batch_size`` is the total
+    over tasks per update.
+    """
+
+    algo: str = "rodqn"
+    tasks: tuple[str, ...] = ("CartPole", "Acrobot")
+    total_episodes: int | None = 3000  # the paper's budget, split equally; None: max_steps only
+    max_steps: int = 500_000  # cap on env steps per task: the length of train()
+    chunk_steps: int = 10_000  # env steps per task in one run_chunk
+    num_models: int = 5  # models in each task's uncertainty set (the paper: 5)
+    uncertainty_seed: int = 0  # seed of the sampled uncertainty sets
+    nominal_reward_termination: bool = False  # robust target with the observed r, done
+    hidden_size: int = 128
+    learning_rate: float = 5e-4
+    adam_eps: float = 1e-8
+    max_grad_norm: float = 10.0  # global-norm gradient clipping
+    gamma: float = 0.99
+    huber_delta: float = 1.0
+    buffer_size: int = 50_000  # transitions stored per task
+    batch_size: int = 64  # transitions per update, split equally between tasks
+    learning_starts: int = 1_000  # env steps before the first update
+    train_every: int = 1  # env steps between updates
+    target_update_every: int = 500  # env steps between target-network updates
+    target_tau: float = 1.0  # 1: copy the online network; < 1: Polyak averaging
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    exploration_steps: int = 20_000  # env steps of the linear epsilon decay
+    return_window: int = 20  # episodes in the "recent return" metric
+
+    def __post_init__(self) -> None:
+        require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
+        tasks = self.tasks
+        require(isinstance(tasks, tuple) and len(tasks) > 0, "tasks", tasks, "a non-empty tuple")
+        for task in tasks:
+            require(task in envs.REGISTRY, "tasks", task, f"one of {sorted(envs.REGISTRY)}")
+        require(len(set(tasks)) == len(tasks), "tasks", tasks, "free of duplicates")
+        n = len(tasks)
+        if self.total_episodes is not None:
+            require(
+                _is_int(self.total_episodes) and self.total_episodes >= n,
+                "total_episodes",
+                self.total_episodes,
+                f"None or an integer >= the number of tasks ({n})",
+            )
+            require(
+                self.total_episodes % n == 0,
+                "total_episodes",
+                self.total_episodes,
+                f"divisible by the number of tasks ({n})",
+            )
+        for name in ("max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"):
+            _require_positive_int(self, name)
+        for name in ("learning_starts", "train_every", "target_update_every"):
+            _require_positive_int(self, name)
+        _require_positive_int(self, "exploration_steps")
+        _require_positive_int(self, "return_window")
+        require(
+            self.max_steps % self.chunk_steps == 0,
+            "max_steps",
+            self.max_steps,
+            f"a multiple of chunk_steps ({self.chunk_steps})",
+        )
+        for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta"):
+            value = getattr(self, name)
+            require(_is_real(value) and value > 0, name, value, "a finite number > 0")
+        require(_is_real(self.gamma) and 0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")
+        tau = self.target_tau
+        require(_is_real(tau) and 0 < tau <= 1, "target_tau", tau, "in (0, 1]")
+        for name in ("epsilon_start", "epsilon_end"):
+            value = getattr(self, name)
+            require(_is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
+        _require_positive_int(self, "batch_size")
+        require(self.batch_size % n == 0, "batch_size", self.batch_size, f"divisible by {n}")
+        require(
+            self.batch_size // n <= self.buffer_size,
+            "batch_size",
+            self.batch_size,
+            f"at most num_tasks * buffer_size ({n * self.buffer_size}): a task's share of "
+            "the batch must fit in its buffer",
+        )
+
+    @property
+    def switches(self) -> Switches:
+        return ALGORITHMS[self.algo]
+
+    @property
+    def num_chunks(self) -> int:
+        return self.max_steps // self.chunk_steps
+
+    def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
+        """The paper's uncertainty set of each task (5 sampled pole lengths / link masses)."""
+        return tuple(paper_set(t, self.uncertainty_seed, self.num_models) for t in self.tasks)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _require_positive_int(config: DQNConfig, name: str) -> None:
+    value = getattr(config, name)
+    require(_is_int(value) and value > 0, name, value, "an integer > 0")
+
+
+@struct.dataclass
+class Transition:
+    """One step of one task as the replay buffer stores it.
+
+    ``state`` is the *physical* state (``EnvState.physics``) so that the robust target
+    can step it through every model; ``next_state`` is the observed outcome before any
+    auto-reset; ``terminated`` excludes truncation (time limits bootstrap).
+    """
+
+    state: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    next_state: jax.Array
+
+
+@struct.dataclass
+class RunnerState:
+    """Everything a run carries between steps and chunks: a pytree of arrays only.
+
+    Per-task leaves have a leading task axis. ``key`` is raw key data (uint32), so the
+    state checkpoints like any array pytree.
+    """
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: replay.ReplayBuffer
+    env_state: envs.EnvState  # leaves (num_tasks, ...)
+    model: jax.Array  # (num_tasks,) index of the model acted in (domain randomisation)
+    episode_return: jax.Array  # (num_tasks,) return of the episode in progress
+    recent_returns: jax.Array  # (num_tasks, return_window) returns of the last episodes
+    episodes: jax.Array  # (num_tasks,) finished episodes
+    env_steps: jax.Array  # (num_tasks,) env steps taken
+    step: jax.Array  # scan steps taken (= env steps per task while every task is active)
+    updates: jax.Array  # gradient updates taken
+    key: jax.Array
+
+
+Policy = Callable[[jax.Array, jax.Array], jax.Array]
+
+
+@dataclasses.dataclass(frozen=True)
+class DQN:
+    """The training functions of one config; build with :func:`make_train`.
+
+    Attributes:
+      config: the hyperparameters.
+      envs: one environment per task.
+      uncertainty: each task's uncertainty set; its ``nominal`` is the model trained in.
+      network: the Q-network (one head, or one per task).
+      optimizer: global-norm clipping, then Adam.
+    """
+
+    config: DQNConfig
+    envs: tuple[envs.Environment, ...]
+    uncertainty: tuple[UncertaintySet, ...]
+    network: QNetwork
+    optimizer: optax.GradientTransformation
+
+    # ---- static layout ----------------------------------------------------------------
+    @property
+    def num_tasks(self) -> int:
+        return len(self.envs)
+
+    @property
+    def input_size(self) -> int:
+        """Width of the shared input layout (the longest observation)."""
+        return max(env.observation_size for env in self.envs)
+
+    def head(self, task: int) -> int:
+        """The head that acts and learns for ``task``: its own option, or the single head."""
+        return task if self.config.switches.option_heads else 0
+
+    def nominal(self, task: int) -> Any:
+        return self.uncertainty[task].nominal
+
+    def observe(self, task: int, s: jax.Array, params: Any) -> jax.Array:
+        """Padded network input of physical state ``s`` (batched or not) of ``task``."""
+        observation = self.envs[task].observation
+        for _ in range(s.ndim - 1):
+            observation = jax.vmap(observation, in_axes=(0, None))
+        return pad_observation(observation(s, params), self.input_size)
+
+    def q_values(self, params: Any, task: int, obs: jax.Array) -> jax.Array:
+        """Q-values of padded observations ``obs`` from ``task``'s head."""
+        return self.network.apply(params, obs, self.head(task))
+
+    # ---- targets and loss -------------------------------------------------------------
+    def td_target(self, target_params: Any, task: int, batch: Transition) -> jax.Array:
+        """The TD target of each transition of ``batch`` (one task, leading batch axis).
+
+        Nominal: ``r + gamma (1 - terminated) max_a' Q_target(obs(s'), a')``. Robust /
+        soft-robust: the paper's robust TD target, the ``min`` / ``mean`` over the task's
+        uncertainty set of the same backup with ``s'_p = transition(s, a, p)`` and each
+        model's own reward and termination (or the observed ones, with
+        ``nominal_reward_termination``).
+        """
+        gamma = self.config.gamma
+
+        def next_value(s_next: jax.Array, params: Any) -> jax.Array:
+            q = self.q_values(target_params, task, self.observe(task, s_next, params))
+            return jnp.max(q, axis=-1)
+
+        target = self.config.switches.target
+        if target == "nominal":
+            bootstrap = next_value(batch.next_state, self.nominal(task))
+            alive = 1.0 - batch.terminated.astype(jnp.float32)
+            return batch.reward + gamma * alive * bootstrap
+        observed = (
+            (batch.reward, batch.terminated) if self.config.nominal_reward_termination else None
+        )
+
+        def one(s: jax.Array, a: jax.Array, obs: Any) -> jax.Array:
+            models = self.uncertainty[task].params
+            return robust_target(self.envs[task], s, a, models, next_value, gamma, target, obs)
+
+        return jax.vmap(one)(batch.state, batch.action, observed)
+
+    def task_loss(self, params: Any, target_params: Any, task: int, batch: Transition) -> jax.Array:
+        """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions."""
+        obs = self.observe(task, batch.state, self.nominal(task))
+        q = self.q_values(params, task, obs)
+        q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
+        target = jax.lax.stop_gradient(self.td_target(target_params, task, batch))
+        return optax.huber_loss(q_taken, target, delta=self.config.huber_delta).mean()
+
+    def loss(self, params: Any, target_params: Any, batch: Transition) -> jax.Array:
+        """Sum over tasks of each task's loss; ``batch`` leaves are ``(num_tasks, B, ...)``."""
+        return sum(
+            self.task_loss(params, target_params, k, jax.tree.map(lambda x, k=k: x[k], batch))
+            for k in range(self.num_tasks)
+        )
+
+    def update(
+        self, params: Any, target_params: Any, opt_state: Any, batch: Transition
+    ) -> tuple[Any, Any, jax.Array]:
+        """One gradient step: ``(params, opt_state, loss)``."""
+        loss, grads = jax.value_and_grad(self.loss)(params, target_params, batch)
+        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    # ---- acting -----------------------------------------------------------------------
+    def epsilon(self, step: jax.Array) -> jax.Array:
+        """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``exploration_steps``."""
+        c = self.config
+        frac = jnp.clip(step / c.exploration_steps, 0.0, 1.0)
+        return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+
+    def acting_params(self, task: int, model: jax.Array) -> Any:
+        """The model ``task`` acts in: nominal, or model ``model`` of its set (``dr``)."""
+        if not self.config.switches.randomise:
+            return self.nominal(task)
+        return jax.tree.map(lambda x: x[model], self.uncertainty[task].params)
+
+    def draw_models(self, key: jax.Array) -> jax.Array:
+        """A uniformly drawn model index per task (only ``dr`` uses it)."""
+        return jnp.stack(
+            [
+                jax.random.randint(jax.random.fold_in(key, k), (), 0, len(u))
+                for k, u in enumerate(self.uncertainty)
+            ]
+        )
+
+    def act(self, params: Any, task: int, s: jax.Array, key: jax.Array, eps: jax.Array) -> Any:
+        """Epsilon-greedy action of ``task``'s head in physical state ``s``."""
+        explore_key, action_key = jax.random.split(key)
+        greedy = jnp.argmax(self.q_values(params, task, self.observe(task, s, self.nominal(task))))
+        random = jax.random.randint(action_key, (), 0, self.network.num_actions)
+        return jnp.where(jax.random.uniform(explore_key) < eps, random, greedy)
+
+    def greedy_policy(self, runner_state: RunnerState, task: int) -> Policy:
+        """``policy(key, obs) -> action``: greedy in ``task``'s head, for evaluation.
+
+        ``obs`` is the task's own observation (unpadded), as ``evaluate_grid`` gives it.
+        """
+        params = runner_state.params
+
+        def policy(key: jax.Array, obs: jax.Array) -> jax.Array:
+            del key
+            q = self.q_values(params, task, pad_observation(obs, self.input_size))
+            return jnp.argmax(q, axis=-1)
+
+        return policy
+
+    # ---- the run ----------------------------------------------------------------------
+    @property
+    def episodes_per_task(self) -> int | None:
+        total = self.config.total_episodes
+        return None if total is None else total // self.num_tasks
+
+    def active(self, runner: RunnerState) -> jax.Array:
+        """Per task: still within its episode budget."""
+        quota = self.episodes_per_task
+        return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
+
+    def init(self, key: jax.Array) -> RunnerState:
+        """A fresh run: network, optimiser, empty buffers, and one reset per task."""
+        net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
+        dummy = jnp.zeros((self.input_size,), jnp.float32)
+        params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
+        model = self.draw_models(model_key)
+        states = [
+            env.reset(jax.random.fold_in(reset_key, k), self.acting_params(k, model[k]))[1]
+            for k, env in enumerate(self.envs)
+        ]
+        env_state = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        s = states[0].physics
+        example = Transition(
+            state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
+        )
+        zeros = jnp.zeros((self.num_tasks,), jnp.int32)
+        return RunnerState(
+            params=params,
+            target_params=params,
+            opt_state=self.optimizer.init(params),
+            buffer=replay.init(example, self.num_tasks, self.config.buffer_size),
+            env_state=env_state,
+            model=model,
+            episode_return=jnp.zeros((self.num_tasks,), jnp.float32),
+            recent_returns=jnp.zeros((self.num_tasks, self.config.return_window), jnp.float32),
+            episodes=zeros,
+            env_steps=zeros,
+            step=jnp.int32(0),
+            updates=jnp.int32(0),
+            key=jax.random.key_data(run_key),
+        )
+
+    def collect(self, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
+        """One epsilon-greedy env step in every active task; stores the transitions."""
+        act_key, env_key, model_key = jax.random.split(key, 3)
+        eps = self.epsilon(runner.step)
+        items, new_states, rewards, dones = [], [], [], []
+        for k, env in enumerate(self.envs):
+            state = jax.tree.map(lambda x, k=k: x[k], runner.env_state)
+            action = self.act(runner.params, k, state.physics, jax.random.fold_in(act_key, k), eps)
+            params = self.acting_params(k, runner.model[k])
+            _, new_state, reward, done, info = env.step(
+                jax.random.fold_in(env_key, k), state, action, params
+            )
+            items.append(
+                Transition(
+                    state=state.physics,
+                    action=action.astype(jnp.int32),
+                    reward=reward,
+                    terminated=info["terminated"],
+                    next_state=info["final_state"].physics,
+                )
+            )
+            new_states.append(new_state)
+            rewards.append(reward)
+            dones.append(done)
+        stack = lambda xs: jax.tree.map(lambda *x: jnp.stack(x), *xs)
+        new_state, reward, done = stack(new_states), jnp.stack(rewards), jnp.stack(dones)
+        finished = done & active
+        ret = runner.episode_return + reward
+        slot = runner.episodes % self.config.return_window
+        tasks = jnp.arange(self.num_tasks)
+        recent = runner.recent_returns.at[tasks, slot].set(
+            jnp.where(finished, ret, runner.recent_returns[tasks, slot])
+        )
+        keep = lambda new, old: jax.tree.map(
+            lambda n, o: jnp.where(active.reshape(active.shape + (1,) * (n.ndim - 1)), n, o),
+            new,
+            old,
+        )
+        return runner.replace(
+            buffer=replay.insert(runner.buffer, stack(items), active),
+            env_state=keep(new_state, runner.env_state),
+            model=jnp.where(finished, self.draw_models(model_key), runner.model),
+            episode_return=jnp.where(finished, 0.0, jnp.where(active, ret, runner.episode_return)),
+            recent_returns=recent,
+            episodes=runner.episodes + finished,
+            env_steps=runner.env_steps + active,
+        )
+
+    def learn(self, runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
+        """An update on a fresh batch (each task's share from its own buffer)."""
+        batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
+        params, opt_state, loss = self.update(
+            runner.params, runner.target_params, runner.opt_state, batch
+        )
+        return runner.replace(params=params, opt_state=opt_state, updates=runner.updates + 1), loss
+
+    def step(self, runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
+        """One scan step: collect, then maybe update and refresh the target network.
+
+        Returns the new state and ``(loss, updated)``; once every task has spent its
+        episode budget the state is returned unchanged.
+        """
+        c = self.config
+        active = self.active(runner)
+        key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
+        t = runner.step + 1
+
+        def live(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
+            runner = self.collect(runner, collect_key, active)
+            learning = t >= c.learning_starts
+            updated = learning & (t % c.train_every == 0)
+            runner, loss = jax.lax.cond(
+                updated,
+                lambda r: self.learn(r, sample_key),
+                lambda r: (r, jnp.float32(0.0)),
+                runner,
+            )
+            refresh = learning & (t % c.target_update_every == 0)
+            target = optax.incremental_update(runner.params, runner.target_params, c.target_tau)
+            target = jax.tree.map(
+                lambda n, o: jnp.where(refresh, n, o), target, runner.target_params
+            )
+            runner = runner.replace(target_params=target, step=t, key=jax.random.key_data(key))
+            return runner, (loss, updated)
+
+        def frozen(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
+            return runner, (jnp.float32(0.0), jnp.bool_(False))
+
+        return jax.lax.cond(jnp.any(active), live, frozen, runner)
+
+    def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
+        """``chunk_steps`` steps; metrics of the chunk (per-task entries have a task axis).
+
+        Metrics: ``env_steps`` and ``episodes`` (cumulative, per task), ``recent_return``
+        (mean of the last ``return_window`` episodes per task; NaN before the first),
+        ``loss`` (mean over the chunk's updates; NaN if none), ``updates``, ``epsilon``,
+        ``nonfinite_loss`` (an update's loss was NaN or inf), ``first_nonfinite_step``
+        (its scan step, -1 if none) and ``done`` (every task has spent its budget).
+        """
+        start = runner.step
+        runner, (losses, updated) = jax.lax.scan(
+            lambda r, _: self.step(r), runner, None, self.config.chunk_steps
+        )
+        bad = updated & ~jnp.isfinite(losses)
+        steps = start + 1 + jnp.arange(self.config.chunk_steps)
+        filled = jnp.minimum(runner.episodes, self.config.return_window)
+        window = jnp.arange(self.config.return_window)[None, :] < filled[:, None]
+        recent = jnp.sum(jnp.where(window, runner.recent_returns, 0.0), axis=1) / filled
+        num_updates = jnp.sum(updated)
+        t_max = jnp.iinfo(jnp.int32).max
+        metrics = {
+            "env_steps": runner.env_steps,
+            "episodes": runner.episodes,
+            "recent_return": jnp.where(filled > 0, recent, jnp.nan),
+            "loss": jnp.where(
+                num_updates > 0, jnp.sum(jnp.where(updated, losses, 0.0)) / num_updates, jnp.nan
+            ),
+            "updates": runner.updates,
+            "epsilon": self.epsilon(runner.step),
+            "nonfinite_loss": jnp.any(bad),
+            "first_nonfinite_step": jnp.where(
+                jnp.any(bad), jnp.min(jnp.where(bad, steps, t_max)), -1
+            ),
+            "done": ~jnp.any(self.active(runner)),
+        }
+        return runner, metrics
+
+    def train(self, key: jax.Array) -> tuple[RunnerState, dict[str, jax.Array]]:
+        """The whole run: ``init`` and ``num_chunks`` chunks; metrics have a chunk axis."""
+        return jax.lax.scan(
+            lambda r, _: self.run_chunk(r), self.init(key), None, self.config.num_chunks
+        )
+
+
+def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | None = None) -> DQN:
+    """The training functions of ``config``.
+
+    Args:
+      config: the hyperparameters.
+      uncertainty_sets: one per task, in ``config.tasks`` order; default
+        ``config.uncertainty_sets()``. Each set's ``nominal`` is the model the agent
+        trains in, so a set built on a custom nominal (say, a shorter time limit) changes
+        the training environment too.
+    """
+    sets = config.uncertainty_sets() if uncertainty_sets is None else tuple(uncertainty_sets)
+    task_envs = tuple(envs.make(t) for t in config.tasks)
+    require(len(sets) == len(task_envs), "uncertainty_sets", sets, "one set per task")
+    for env, u in zip(task_envs, sets, strict=True):
+        require(
+            isinstance(u.nominal, env.params_type),
+            "uncertainty_sets",
+            u,
+            f"a set of {env.params_type.__name__} for task {env.name}",
+        )
+    actions = {env.num_actions(u.nominal) for env, u in zip(task_envs, sets, strict=True)}
+    require(len(actions) == 1, "tasks", config.tasks, "tasks with equal numbers of actions")
+    switches = config.switches
+    network = QNetwork(
+        num_actions=actions.pop(),
+        num_heads=len(task_envs) if switches.option_heads else 1,
+        hidden_size=config.hidden_size,
+    )
+    optimizer = optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm),
+        optax.adam(config.learning_rate, eps=config.adam_eps),
+    )
+    return DQN(config, task_envs, sets, network, optimizer)

@@ -1,0 +1,83 @@
+"""A uniform replay buffer per task: a pytree ring buffer with a leading task axis.
+
+Every leaf of :attr:`ReplayBuffer.data` has shape ``(num_tasks, capacity, ...)``; each
+task has its own write position and fill level, so a task that has spent its episode
+budget stops writing while the others go on. Inserting writes one row per task in place
+(``.at[].set``: O(1)); sampling draws ``batch`` indices per task uniformly from the
+filled rows with an explicit key.
+
+Why not brax's ``UniformSamplingQueue``: it flattens a transition into one float row
+(the action and the termination flag become floats), and once full it ``jnp.roll``\\ s the
+whole buffer on every insert, an O(capacity) copy per step. ``benchmarks/replay_buffer.py``
+measures both on the training loop's pattern (insert one transition per task, sample a
+batch): this buffer is the faster, and the gap grows with the capacity.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class ReplayBuffer:
+    """Ring buffers for ``num_tasks`` tasks.
+
+    Attributes:
+      data: a pytree whose leaves have shape ``(num_tasks, capacity, ...)``.
+      position: ``(num_tasks,)`` int32, the row each task writes next.
+      size: ``(num_tasks,)`` int32, the number of filled rows of each task.
+    """
+
+    data: Any
+    position: jax.Array
+    size: jax.Array
+
+    @property
+    def capacity(self) -> int:
+        return jax.tree.leaves(self.data)[0].shape[1]
+
+
+def init(example: Any, num_tasks: int, capacity: int) -> ReplayBuffer:
+    """An empty buffer holding ``capacity`` items like ``example`` for each task."""
+    data = jax.tree.map(
+        lambda x: jnp.zeros((num_tasks, capacity, *jnp.shape(x)), jnp.result_type(x)), example
+    )
+    zeros = jnp.zeros((num_tasks,), jnp.int32)
+    return ReplayBuffer(data=data, position=zeros, size=zeros)
+
+
+def insert(buffer: ReplayBuffer, items: Any, mask: jax.Array) -> ReplayBuffer:
+    """Writes ``items`` (leaves ``(num_tasks, ...)``) for the tasks where ``mask`` holds.
+
+    A masked-out task's row is rewritten with its old content and its position and size
+    do not move, so the buffer of a task that stopped acting is left exactly as it was.
+    """
+    tasks = jnp.arange(buffer.position.shape[0])
+
+    def write(stored: jax.Array, item: jax.Array) -> jax.Array:
+        old = stored[tasks, buffer.position]
+        keep = mask.reshape(mask.shape + (1,) * (item.ndim - 1))
+        return stored.at[tasks, buffer.position].set(jnp.where(keep, item, old))
+
+    step = mask.astype(jnp.int32)
+    return ReplayBuffer(
+        data=jax.tree.map(write, buffer.data, items),
+        position=(buffer.position + step) % buffer.capacity,
+        size=jnp.minimum(buffer.size + step, buffer.capacity),
+    )
+
+
+def sample(buffer: ReplayBuffer, key: jax.Array, batch: int) -> Any:
+    """``batch`` items per task, uniformly with replacement (leaves ``(num_tasks, batch, ...)``).
+
+    The buffer must hold at least one item per task (training samples only after
+    ``learning_starts`` steps).
+    """
+    num_tasks = buffer.position.shape[0]
+    rows = jax.random.randint(key, (num_tasks, batch), 0, jnp.maximum(buffer.size, 1)[:, None])
+    tasks = jnp.arange(num_tasks)[:, None]
+    return jax.tree.map(lambda stored: stored[tasks, rows], buffer.data)
