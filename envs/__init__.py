@@ -9,7 +9,7 @@
 
 from __future__ import annotations
 
-from robust_options.envs import acrobot, cartpole, uncertainty
+from robust_options.envs import acrobot, cartpole, gymnasium_adapter, uncertainty
 from robust_options.envs._params import field_docs, from_dict, to_dict
 from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
@@ -23,7 +23,9 @@ def make(name: str) -> Environment:
     try:
         return REGISTRY[name]()
     except KeyError:
-        raise ValueError(f"unknown environment {name!r}; choose one of {sorted(REGISTRY)}") from None
+        raise ValueError(
+            f"unknown environment {name!r}; choose one of {sorted(REGISTRY)}"
+        ) from None
 
 
 __all__ = [
@@ -38,6 +40,7 @@ __all__ = [
     "cartpole",
     "field_docs",
     "from_dict",
+    "gymnasium_adapter",
     "make",
     "to_dict",
     "uncertainty",

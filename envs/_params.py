@@ -138,7 +138,7 @@ def params_dataclass(cls: type[T]) -> type[T]:
             object.__setattr__(self, f.name, value)
 
     cls.__post_init__ = __post_init__  # before the dataclass transform, which wires it in
-    cls = dataclasses.dataclass(frozen=True)(cls)
+    cls = dataclasses.dataclass(frozen=True, eq=False)(cls)
     leaves = traced_fields(cls)
     statics = static_fields(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
@@ -171,8 +171,20 @@ def params_dataclass(cls: type[T]) -> type[T]:
         shown = ", ".join(f"{n}={_show(getattr(self, n))}" for n in fields)
         return f"{cls.__name__}({shown})"
 
+    def __eq__(self, other: object) -> bool:
+        """Same type, same static fields and equal values in every leaf (host-side)."""
+        if type(other) is not type(self):
+            return NotImplemented
+        same_static = all(getattr(self, n) == getattr(other, n) for n in statics)
+        return same_static and all(
+            np.array_equal(np.asarray(getattr(self, n)), np.asarray(getattr(other, n)))
+            for n in leaves
+        )
+
     cls.replace = replace
     cls.__repr__ = __repr__
+    cls.__eq__ = __eq__
+    cls.__hash__ = None  # array-valued: equal params need not hash alike
     jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
     return cls
 

@@ -1,0 +1,79 @@
+"""Coarse binary features ``phi(x)`` for the linear critic, and partition features ``psi(x)``.
+
+The paper's linear CartPole critic (section "Linear ROPI: ASAP") uses *coarse* binary
+features with ``[1, 1, 8, 5]`` bins over ``(x, x_dot, theta, theta_dot)``: each dimension
+is cut into equal-width bins over a stated range (values outside fall into the edge bin),
+and ``phi(x)`` is the one-hot vector of the cell of the product grid, of length
+``prod(bins)`` (40 for CartPole). Being one-hot, these features are a *state
+aggregation*: the projected (robust) Bellman operator on them is a sup-norm contraction,
+so RPVI on them always converges (see ``ropi.py``).
+
+The ASAP partition hyperplanes act on ``psi(x) = [x / scale, 1]``: the state rescaled to
+order one per dimension, plus a bias so a hyperplane need not pass through the origin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from robust_options.config import require
+
+# CartPole's termination thresholds bound x and theta; the velocity ranges cover what a
+# 200-step episode visits. With one bin, a dimension's range is irrelevant.
+CARTPOLE_LOWS = (-2.4, -3.0, -12 * 2 * math.pi / 360, -2.0)
+CARTPOLE_HIGHS = (2.4, 3.0, 12 * 2 * math.pi / 360, 2.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class CoarseFeatures:
+    """Equal-width bins per state dimension, one-hot over the product grid.
+
+    Attributes:
+      bins: number of bins per dimension (the paper: ``(1, 1, 8, 5)``).
+      lows, highs: the range binned in each dimension; values outside it are clipped
+        into the first or last bin.
+    """
+
+    bins: tuple[int, ...] = (1, 1, 8, 5)
+    lows: tuple[float, ...] = CARTPOLE_LOWS
+    highs: tuple[float, ...] = CARTPOLE_HIGHS
+
+    def __post_init__(self) -> None:
+        n = len(self.bins)
+        require(n > 0, "bins", self.bins, "a non-empty tuple")
+        require(all(int(b) == b and b >= 1 for b in self.bins), "bins", self.bins, "integers >= 1")
+        require(len(self.lows) == n, "lows", self.lows, f"of length len(bins) = {n}")
+        require(len(self.highs) == n, "highs", self.highs, f"of length len(bins) = {n}")
+        ordered = all(math.isfinite(lo) and lo < hi for lo, hi in zip(self.lows, self.highs))
+        require(ordered and all(map(math.isfinite, self.highs)), "highs", self.highs,
+                f"finite and > lows = {self.lows} in every dimension")
+
+    @property
+    def size(self) -> int:
+        """Number of features, ``prod(bins)``."""
+        return math.prod(self.bins)
+
+    def index(self, x: jax.Array) -> jax.Array:
+        """Index of the grid cell containing ``x`` (row-major over dimensions)."""
+        lows, highs = jnp.asarray(self.lows), jnp.asarray(self.highs)
+        bins = jnp.asarray(self.bins)
+        unit = (x - lows) / (highs - lows)
+        per_dim = jnp.clip(jnp.floor(unit * bins), 0, bins - 1).astype(jnp.int32)
+        return jnp.ravel_multi_index(tuple(per_dim), self.bins, mode="clip")
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """``phi(x)``: the one-hot vector of the cell of ``x`` (float32, length ``size``)."""
+        return jax.nn.one_hot(self.index(x), self.size, dtype=jnp.float32)
+
+
+# psi rescales each of (x, x_dot, theta, theta_dot) by the half-range the critic bins.
+CARTPOLE_SCALE = CARTPOLE_HIGHS
+
+
+def partition_features(x: jax.Array, scale: tuple[float, ...] = CARTPOLE_SCALE) -> jax.Array:
+    """``psi(x) = [x / scale, 1]``, the input of ASAP's option hyperplanes."""
+    return jnp.concatenate([x / jnp.asarray(scale, x.dtype), jnp.ones((1,), x.dtype)])

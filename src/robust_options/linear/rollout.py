@@ -1,0 +1,135 @@
+"""What the linear algorithms share: acting in the nominal model, and the trainer's shape.
+
+Both the online actor-critic and batch ROPI act with the ASAP policy in the *nominal*
+model (the paper's section "Nominal Model": CartPole with pole half-length 0.5 m) and
+learn from the resulting transitions; only how they learn differs. A
+:class:`Transition` keeps the physical state ``s`` (so a robust backup can step every
+model of the uncertainty set from it) and the step's real outcome (``next_obs`` is the
+observation before auto-reset, so a truncated step is bootstrapped from the state it
+reached, and ``terminated`` alone stops the bootstrap).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from robust_options.envs import EnvState
+from robust_options.evaluate import Policy
+from robust_options.linear import policies
+from robust_options.linear.features import partition_features
+
+
+@struct.dataclass
+class Transition:
+    """One step in the nominal model (a batch of them under ``vmap`` / ``scan``)."""
+
+    physics: jax.Array  # s, the physical state the step started from
+    obs: jax.Array  # observation of s
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array  # a true termination: no bootstrap
+    next_obs: jax.Array  # observation of s' (before auto-reset)
+    done: jax.Array  # terminated or truncated: an episode ended here
+    episode_return: jax.Array  # return of the episode that ended here (valid when done)
+
+
+@struct.dataclass
+class Actor:
+    """The acting part of a runner state: environments, their observations, returns so far."""
+
+    env_state: EnvState
+    obs: jax.Array
+    running_return: jax.Array
+
+
+def reset_actor(env: Any, params: Any, key: jax.Array, num_envs: int) -> Actor:
+    """``num_envs`` freshly reset copies of ``env`` in model ``params``."""
+    obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num_envs), params)
+    return Actor(env_state=env_state, obs=obs, running_return=jnp.zeros(num_envs, jnp.float32))
+
+
+def act(
+    env: Any,
+    params: Any,
+    policy: policies.AsapParams,
+    scale: tuple[float, ...],
+    actor: Actor,
+    key: jax.Array,
+) -> tuple[Actor, Transition]:
+    """One step of every environment with actions drawn from the ASAP policy."""
+    num_envs = actor.obs.shape[0]
+    action_keys, step_keys = jnp.split(jax.random.split(key, 2 * num_envs), 2)
+    psi = jax.vmap(partition_features, in_axes=(0, None))(actor.obs, scale)
+    action = jax.vmap(policies.sample_action, in_axes=(0, None, 0))(action_keys, policy, psi)
+    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    obs, env_state, reward, done, info = step(step_keys, actor.env_state, action, params)
+    episode_return = actor.running_return + reward
+    transition = Transition(
+        physics=actor.env_state.physics,
+        obs=actor.obs,
+        action=action,
+        reward=reward,
+        terminated=info["terminated"],
+        next_obs=info["final_observation"],
+        done=done,
+        episode_return=episode_return,
+    )
+    running_return = jnp.where(done, 0.0, episode_return)
+    return Actor(env_state=env_state, obs=obs, running_return=running_return), transition
+
+
+def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
+    """Mean return and number of the episodes that ended within a batch of transitions."""
+    done = transitions.done.astype(jnp.float32)
+    episodes = done.sum()
+    mean_return = (done * transitions.episode_return).sum() / jnp.maximum(episodes, 1.0)
+    return {"episode_return": jnp.where(episodes > 0, mean_return, jnp.nan), "episodes": episodes}
+
+
+def asap_policy(policy: policies.AsapParams, scale: tuple[float, ...], greedy: bool) -> Policy:
+    """``policy(key, obs) -> action`` for :func:`robust_options.evaluate.evaluate_grid`."""
+
+    def sample(key: jax.Array, obs: jax.Array) -> jax.Array:
+        return policies.sample_action(key, policy, partition_features(obs, scale))
+
+    def argmax(key: jax.Array, obs: jax.Array) -> jax.Array:
+        del key
+        return policies.greedy_action(policy, partition_features(obs, scale))
+
+    return argmax if greedy else sample
+
+
+class Trainer(NamedTuple):
+    """The functions ``train.py`` drives (PureJaxRL's ``make_train``, split into chunks).
+
+    ``init(key) -> runner_state`` and ``run_chunk(runner_state) -> (runner_state,
+    metrics)`` are pure and jittable, and ``vmap`` over seeds (``vmap(init)(keys)``);
+    ``runner_state`` is a pytree, so a run can be checkpointed between chunks and resumed
+    exactly. ``train(key)`` is ``init`` then every chunk, returning the final state and
+    the per-chunk metrics stacked. ``policy_from_state(runner_state, greedy=False)`` is
+    the learned policy as ``policy(key, obs) -> action``: a draw from the ASAP policy (as
+    trained), or its most probable action with ``greedy=True``.
+    """
+
+    init: Callable[[jax.Array], Any]
+    run_chunk: Callable[[Any], tuple[Any, dict[str, jax.Array]]]
+    train: Callable[[jax.Array], tuple[Any, dict[str, jax.Array]]]
+    policy_from_state: Callable[..., Policy]
+
+
+def chunked_train(
+    init: Callable[[jax.Array], Any],
+    run_chunk: Callable[[Any], tuple[Any, dict[str, jax.Array]]],
+    num_chunks: int,
+) -> Callable[[jax.Array], tuple[Any, dict[str, jax.Array]]]:
+    """``train(key)``: ``init`` and ``num_chunks`` calls of ``run_chunk`` under one ``scan``."""
+
+    def train(key: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
+        return jax.lax.scan(lambda state, _: run_chunk(state), init(key), length=num_chunks)
+
+    return train

@@ -1,0 +1,75 @@
+"""The worst-case operator sigma against brute-force stepping of each model."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from robust_options import envs
+from robust_options.envs import uncertainty
+from robust_options.robust import per_model_backups, robust_target
+
+GAMMA = 0.9
+
+
+def value(s_next, params):
+    """An arbitrary nonlinear bootstrap value, so that the min is not trivially the same."""
+    del params
+    return jnp.sin(3 * s_next).sum() + s_next[0] ** 2
+
+
+def brute_force(env, s, a, model_set, reduce):
+    backups = []
+    for i in range(len(model_set)):
+        p = model_set.model(i)
+        s_next = env.transition(s, a, p)
+        terminated = bool(env.is_terminal(s_next, p))
+        r = float(env.reward(s_next, terminated, p))
+        backups.append(r + GAMMA * (0.0 if terminated else float(value(s_next, p))))
+    return min(backups) if reduce == "min" else float(np.mean(backups))
+
+
+@pytest.mark.parametrize("name", ["CartPole", "Acrobot"])
+@pytest.mark.parametrize("reduce", ["min", "mean"])
+def test_robust_target_equals_brute_force_over_models(name, reduce):
+    env = envs.make(name)
+    model_set = uncertainty.paper_set(name, seed=0)
+    target = jax.jit(
+        lambda s, a: robust_target(env, s, a, model_set.params, value, GAMMA, reduce=reduce)
+    )
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        s = jnp.asarray(rng.uniform(-0.3, 0.3, 4), jnp.float32)
+        a = int(rng.integers(env.num_actions(env.default_params)))
+        expected = brute_force(env, s, a, model_set, reduce)
+        assert float(target(s, a)) == pytest.approx(expected, rel=1e-5, abs=1e-5)
+
+
+def test_terminated_models_do_not_bootstrap():
+    env = envs.make("CartPole")
+    # With semi-implicit Euler the next angle depends on the pole length: pushing left
+    # here drops the short pole past 12 degrees while the long one stays up.
+    nominal = env.default_params.replace(kinematics_integrator="semi-implicit")
+    s = jnp.array([0.0, 0.0, 0.2, 0.2])
+    models = uncertainty.from_values(nominal, length=[0.5, 5.0]).params
+    backups = per_model_backups(env, s, 0, models, lambda s, p: jnp.float32(100.0), GAMMA)
+    np.testing.assert_allclose(backups, [1.0, 1.0 + GAMMA * 100.0])
+
+
+def test_observed_reward_and_termination_override_each_models_own():
+    env = envs.make("CartPole")
+    s = jnp.array([0.0, 0.0, 0.2, 2.0])
+    models = uncertainty.from_values(env.default_params, length=[0.5, 5.0]).params
+    observed = (jnp.float32(1.0), jnp.bool_(False))
+    backups = per_model_backups(env, s, 1, models, lambda s, p: jnp.float32(100.0), GAMMA, observed)
+    np.testing.assert_allclose(backups, [1.0 + GAMMA * 100.0] * 2)
+
+
+def test_one_model_set_reduces_to_the_nominal_backup():
+    env = envs.make("Acrobot")
+    nominal = uncertainty.from_values(env.default_params, link_mass_1=[1.0])
+    s = jnp.array([0.3, -0.2, 1.0, -2.0])
+    s_next = env.transition(s, 0, env.default_params)
+    expected = -1.0 + GAMMA * value(s_next, None)
+    got = robust_target(env, s, 0, nominal.params, value, GAMMA)
+    assert float(got) == pytest.approx(float(expected), rel=1e-6)

@@ -1,0 +1,95 @@
+"""Uncertainty sets: sampling, lists, grids, JSON round trips, errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from robust_options import envs
+from robust_options.envs import uncertainty
+
+
+def test_paper_sets_have_five_models_in_range_and_are_reproducible():
+    cart = uncertainty.paper_set("CartPole", seed=0)
+    assert len(cart) == 5
+    lengths = cart.values["length"]
+    assert np.all((lengths >= 0.5) & (lengths <= 5.0))
+    np.testing.assert_array_equal(lengths, uncertainty.paper_set("CartPole", seed=0).values["length"])
+    assert not np.array_equal(lengths, uncertainty.paper_set("CartPole", seed=1).values["length"])
+    acro = uncertainty.paper_set("Acrobot", seed=0)
+    masses = acro.values["link_mass_1"]
+    assert np.all((masses >= 1.0) & (masses <= 5.0)) and len(np.unique(masses)) == 5
+    assert acro.params.link_mass_1.shape == (5,)
+    assert acro.params.link_mass_2.shape == (5,)  # other fields broadcast along the model axis
+    assert acro.params.torques.shape == (5, 2)
+
+
+def test_truncated_normal_samples_follow_the_distribution():
+    dist = uncertainty.TruncatedNormal(mean=1.0, std=0.5, low=0.0, high=10.0)
+    s = uncertainty.sample(envs.CartPoleParams(), {"length": dist}, 20_000, seed=3).values["length"]
+    assert s.min() > 0.0 and s.max() <= 10.0
+    # Truncation at 2 std below the mean shifts the mean up by std * phi(2) / (1 - Phi(2)).
+    expected_mean = 1.0 + 0.5 * 0.05399 / 0.97725
+    assert abs(s.mean() - expected_mean) < 0.02
+
+
+def test_sample_over_several_fields_draws_each_independently():
+    dists = {
+        "length": uncertainty.Uniform(0.5, 5.0),
+        "masspole": uncertainty.Uniform(0.05, 0.5),
+    }
+    u = uncertainty.sample(envs.CartPoleParams(), dists, 1000, seed=0)
+    assert abs(np.corrcoef(u.values["length"], u.values["masspole"])[0, 1]) < 0.1
+    assert u.params.length.shape == u.params.masspole.shape == (1000,)
+
+
+def test_from_values_and_grid():
+    u = uncertainty.from_values(envs.CartPoleParams(), length=[0.5, 1.0], masspole=[0.1, 0.3])
+    assert len(u) == 2 and float(u.model(1).masspole) == pytest.approx(0.3)
+    g = uncertainty.grid(envs.AcrobotParams(), link_mass_1=[1.0, 2.0, 3.0], link_mass_2=[1.0, 2.0])
+    assert len(g) == 6
+    pairs = set(zip(g.values["link_mass_1"], g.values["link_mass_2"], strict=True))
+    assert pairs == {(a, b) for a in (1.0, 2.0, 3.0) for b in (1.0, 2.0)}
+
+
+def test_json_round_trip_is_exact_and_never_overwrites(tmp_path):
+    u = uncertainty.paper_set("Acrobot", seed=7)
+    path = tmp_path / "set.json"
+    u.save(path)
+    loaded = uncertainty.load(path)
+    np.testing.assert_array_equal(loaded.values["link_mass_1"], u.values["link_mass_1"])
+    np.testing.assert_array_equal(loaded.params.link_mass_1, u.params.link_mass_1)
+    assert loaded.nominal == u.nominal
+    assert json.loads(path.read_text())["provenance"]["seed"] == 7
+    with pytest.raises(FileExistsError):
+        u.save(path)
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (lambda: uncertainty.from_values(envs.CartPoleParams(), length=[]), "at least one model"),
+        (lambda: uncertainty.grid(envs.CartPoleParams(), length=[]), "empty"),
+        (lambda: uncertainty.from_values(envs.CartPoleParams()), "at least one varied field"),
+        (lambda: uncertainty.from_values(envs.CartPoleParams(), lenght=[1.0]), "'lenght'"),
+        (
+            lambda: uncertainty.from_values(envs.CartPoleParams(), kinematics_integrator=["euler"]),
+            "'kinematics_integrator'",
+        ),
+        (
+            lambda: uncertainty.from_values(envs.CartPoleParams(), length=[1.0, -2.0]),
+            r"length must be > 0 and finite, got \[-2.0\]",
+        ),
+        (
+            lambda: uncertainty.from_values(envs.CartPoleParams(), length=[1.0], masspole=[1, 2]),
+            "one value per model",
+        ),
+        (lambda: uncertainty.paper_set("Pendulum"), "'Pendulum'"),
+        (lambda: uncertainty.TruncatedNormal(1.0, 0.0, 0.0, 2.0), "std > 0"),
+        (lambda: uncertainty.Uniform(2.0, 1.0), "low < high"),
+        (lambda: uncertainty.sample(envs.CartPoleParams(), {}, 5, seed=0), "at least one field"),
+    ],
+)
+def test_bad_sets_fail_with_clear_messages(build, message):
+    with pytest.raises(ValueError, match=message):
+        build()
