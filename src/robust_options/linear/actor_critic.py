@@ -36,7 +36,13 @@ from robust_options.config import require
 from robust_options.envs import uncertainty
 from robust_options.evaluate import Policy
 from robust_options.linear import policies
-from robust_options.linear.features import CARTPOLE_SCALE, CoarseFeatures, partition_features
+from robust_options.linear.features import (
+    CARTPOLE_HIGHS,
+    CARTPOLE_LOWS,
+    CARTPOLE_SCALE,
+    CoarseFeatures,
+    partition_features,
+)
 from robust_options.linear.rollout import (
     Actor,
     Trainer,
@@ -45,7 +51,9 @@ from robust_options.linear.rollout import (
     asap_policy,
     chunked_train,
     episode_metrics,
+    is_int,
     reset_actor,
+    validate_common,
 )
 from robust_options.robust import robust_target
 
@@ -65,42 +73,40 @@ class ActorCriticConfig:
         paper's single online stream).
       steps_per_chunk: environment steps per ``run_chunk``; ``num_chunks`` per ``train``.
       init_scale: standard deviation of the initial policy parameters.
-      features: the critic's coarse binary features ``phi``.
+      bins, bin_lows, bin_highs: the critic's coarse binary features ``phi``
+        (:class:`~robust_options.linear.features.CoarseFeatures`).
       partition_scale: per-dimension scale of ``psi(x) = [x / scale, 1]``.
     """
 
     num_hyperplanes: int = 1
     robust: bool = False
     gamma: float = 0.99
-    actor_lr: float = 0.5
-    critic_lr: float = 0.1
+    actor_lr: float = 0.05
+    critic_lr: float = 0.2
     num_envs: int = 1
-    steps_per_chunk: int = 10_000
+    steps_per_chunk: int = 20_000
     num_chunks: int = 10
     init_scale: float = 0.1
-    features: CoarseFeatures = CoarseFeatures()
+    bins: tuple[int, ...] = (1, 1, 8, 5)
+    bin_lows: tuple[float, ...] = CARTPOLE_LOWS
+    bin_highs: tuple[float, ...] = CARTPOLE_HIGHS
     partition_scale: tuple[float, ...] = CARTPOLE_SCALE
 
     def __post_init__(self) -> None:
-        require(_is_int(self.num_hyperplanes) and 0 <= self.num_hyperplanes <= 8,
-                "num_hyperplanes", self.num_hyperplanes, "an integer in [0, 8]")
-        require(isinstance(self.robust, bool), "robust", self.robust, "a bool")
-        require(0.0 <= self.gamma < 1.0, "gamma", self.gamma, "in [0, 1)")
-        require(self.actor_lr > 0, "actor_lr", self.actor_lr, "> 0")
+        validate_common(self)
         require(self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
-        for name in ("num_envs", "steps_per_chunk", "num_chunks"):
-            value = getattr(self, name)
-            require(_is_int(value) and value >= 1, name, value, "an integer >= 1")
-        require(self.init_scale >= 0, "init_scale", self.init_scale, ">= 0")
-        require(isinstance(self.features, CoarseFeatures), "features", self.features,
-                "a CoarseFeatures")
-        require(len(self.partition_scale) == len(self.features.bins)
-                and all(s > 0 for s in self.partition_scale), "partition_scale",
-                self.partition_scale, f"{len(self.features.bins)} positive numbers")
+        for name in ("num_envs", "steps_per_chunk"):
+            require(
+                is_int(getattr(self, name)) and getattr(self, name) >= 1,
+                name,
+                getattr(self, name),
+                "an integer >= 1",
+            )
 
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+    @property
+    def features(self) -> CoarseFeatures:
+        """The critic's features ``phi``."""
+        return CoarseFeatures(self.bins, self.bin_lows, self.bin_highs)
 
 
 AGENTS: dict[str, dict[str, Any]] = {
@@ -154,7 +160,7 @@ def td_error(
       models: batched params of the uncertainty set, or ``None`` for the TD error of
         the observed transition.
     """
-    value = lambda s_next, params: features(env.observation(s_next, params)) @ critic  # noqa: E731
+    value = lambda s_next, params: features(env.observation(s_next, params)) @ critic
     if models is None:
         bootstrap = (1.0 - transition.terminated.astype(jnp.float32)) * (
             features(transition.next_obs) @ critic
@@ -188,7 +194,9 @@ def make_train(
     env = envs.make("CartPole") if env is None else env
     nominal = env.default_params if nominal is None else nominal
     if config.robust:
-        uncertainty_set = uncertainty.paper_set(env.name, 0) if uncertainty_set is None else uncertainty_set
+        uncertainty_set = (
+            uncertainty.paper_set(env.name, 0) if uncertainty_set is None else uncertainty_set
+        )
         models = uncertainty_set.params
     else:
         models = None

@@ -34,23 +34,23 @@ class CoarseFeatures:
 
     Attributes:
       bins: number of bins per dimension (the paper: ``(1, 1, 8, 5)``).
-      lows, highs: the range binned in each dimension; values outside it are clipped
-        into the first or last bin.
+      bin_lows, bin_highs: the range binned in each dimension; values outside it are
+        clipped into the first or last bin.
     """
 
     bins: tuple[int, ...] = (1, 1, 8, 5)
-    lows: tuple[float, ...] = CARTPOLE_LOWS
-    highs: tuple[float, ...] = CARTPOLE_HIGHS
+    bin_lows: tuple[float, ...] = CARTPOLE_LOWS
+    bin_highs: tuple[float, ...] = CARTPOLE_HIGHS
 
     def __post_init__(self) -> None:
         n = len(self.bins)
         require(n > 0, "bins", self.bins, "a non-empty tuple")
         require(all(int(b) == b and b >= 1 for b in self.bins), "bins", self.bins, "integers >= 1")
-        require(len(self.lows) == n, "lows", self.lows, f"of length len(bins) = {n}")
-        require(len(self.highs) == n, "highs", self.highs, f"of length len(bins) = {n}")
-        ordered = all(math.isfinite(lo) and lo < hi for lo, hi in zip(self.lows, self.highs))
-        require(ordered and all(map(math.isfinite, self.highs)), "highs", self.highs,
-                f"finite and > lows = {self.lows} in every dimension")
+        require(len(self.bin_lows) == n, "bin_lows", self.bin_lows, f"of length len(bins) = {n}")
+        require(len(self.bin_highs) == n, "bin_highs", self.bin_highs, f"of length len(bins) = {n}")
+        pairs = zip(self.bin_lows, self.bin_highs, strict=True)
+        ordered = all(math.isfinite(lo) and math.isfinite(hi) and lo < hi for lo, hi in pairs)
+        require(ordered, "bin_highs", self.bin_highs, f"finite and > bin_lows = {self.bin_lows}")
 
     @property
     def size(self) -> int:
@@ -59,7 +59,7 @@ class CoarseFeatures:
 
     def index(self, x: jax.Array) -> jax.Array:
         """Index of the grid cell containing ``x`` (row-major over dimensions)."""
-        lows, highs = jnp.asarray(self.lows), jnp.asarray(self.highs)
+        lows, highs = jnp.asarray(self.bin_lows), jnp.asarray(self.bin_highs)
         bins = jnp.asarray(self.bins)
         unit = (x - lows) / (highs - lows)
         per_dim = jnp.clip(jnp.floor(unit * bins), 0, bins - 1).astype(jnp.int32)

@@ -3,7 +3,8 @@
 With ``K`` option hyperplanes ``beta_k`` over partition features ``psi(x)``, option ``i``
 (of ``2^K``, with bits ``b_k(i)``) is executed with the partition probability
 
-    p_beta(i | x) = prod_k sigma(psi(x)^T beta_k)^{b_k(i)} (1 - sigma(psi(x)^T beta_k))^{1 - b_k(i)},
+    p_beta(i | x) = prod_k sigma(z_k)^{b_k(i)} (1 - sigma(z_k))^{1 - b_k(i)},
+    z_k = psi(x)^T beta_k,
 
 and each option's intra-option policy ``xi_i = softmax(chi_i)`` is the paper's *limited*
 policy, a distribution over actions that ignores the state. The ASAP policy is the
