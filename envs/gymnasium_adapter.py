@@ -34,7 +34,7 @@ observation of Acrobot is not its state, and the robust backup needs the state.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import jax
@@ -97,7 +97,7 @@ class GymnasiumEnv(gymnasium.Env[np.ndarray, np.int64]):
         ``default_params``; an unknown name or a non-physical value raises ``ValueError``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 (gymnasium's API)
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, env_name: str, render_mode: str | None = None, **params: Any) -> None:
         if render_mode is not None:

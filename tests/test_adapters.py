@@ -29,9 +29,10 @@ def functional_rollout(env_id: str, kwargs: dict, physics: np.ndarray, actions: 
     env = envs.make(NAMES[env_id])
     params = env.default_params.replace(**kwargs)
     state = EnvState(physics=jnp.asarray(physics), time=jnp.zeros((), jnp.int32))
+    step_env = jax.jit(env.step_env)
     observations = []
     for a in actions:
-        obs, state, *_ = env.step_env(state, jnp.int32(a), params)
+        obs, state, *_ = step_env(state, jnp.int32(a), params)
         observations.append(np.asarray(obs))
     return np.stack(observations)
 
@@ -190,18 +191,14 @@ def test_brax_step_is_step_env_without_truncation(name):
     # one step before the time limit: step_env truncates, the adapter must not
     time = jnp.full((64,), params.max_steps_in_episode - 1, jnp.int32)
     actions = jax.random.randint(key_a, (64,), 0, env.num_actions(params))
-    states = jax.vmap(
-        lambda s, t: adapter.reset(jax.random.PRNGKey(0)).replace(
-            pipeline_state=EnvState(physics=s, time=t)
-        )
-    )(physics, time)
+    states = jax.vmap(adapter.reset)(jax.random.split(key_s, 64))
+    states = states.replace(pipeline_state=EnvState(physics=physics, time=time))
     out = jax.jit(jax.vmap(adapter.step))(states, actions)
-    obs, next_state, reward, terminated, truncated = jax.vmap(
-        lambda s, t, a: env.step_env(EnvState(physics=s, time=t), a, params)
-    )(physics, time, actions)
+    step_env = jax.jit(jax.vmap(lambda state, a: env.step_env(state, a, params)))
+    obs, next_state, reward, terminated, truncated = step_env(states.pipeline_state, actions)
     assert truncated.all()
-    np.testing.assert_allclose(out.obs, obs, rtol=1e-5, atol=1e-6)  # jit vs eager rounding
-    np.testing.assert_allclose(out.pipeline_state.physics, next_state.physics, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out.obs, obs, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(out.pipeline_state.physics, next_state.physics, rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(out.reward, reward)
     np.testing.assert_array_equal(out.done, terminated.astype(np.float32))
 
