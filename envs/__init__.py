@@ -1,10 +1,11 @@
 """Pure-JAX, parameterised environments (``robust_options.envs``).
 
+>>> import jax
 >>> from robust_options import envs
 >>> env = envs.make("CartPole")
 >>> params = env.default_params.replace(length=2.0)  # half-pole length, metres
 >>> obs, state = env.reset(jax.random.key(0), params)
->>> obs, state, reward, done, info = env.step(key, state, action, params)
+>>> obs, state, reward, done, info = env.step(jax.random.key(1), state, 1, params)
 """
 
 from __future__ import annotations

@@ -92,9 +92,7 @@ def _convert_and_check(cls_name: str, f: dataclasses.Field, value: Any) -> Any:
     meta = f.metadata
     if meta.get("static"):
         if value not in meta["choices"]:
-            raise ValueError(
-                f"{cls_name}.{f.name} must be one of {meta['choices']}, got {value!r}"
-            )
+            raise ValueError(f"{cls_name}.{f.name} must be one of {meta['choices']}, got {value!r}")
         return value
     if not _is_concrete(value):
         return value  # traced inside jit/vmap: checked where it was built
@@ -189,15 +187,6 @@ def params_dataclass(cls: type[T]) -> type[T]:
     return cls
 
 
-def batch_size(params: Any) -> int | None:
-    """The leading model axis of batched params, or ``None`` for one model."""
-    for f in dataclasses.fields(params):
-        if not _is_static(f) and not f.metadata.get("vector"):
-            shape = np.shape(getattr(params, f.name))
-            return shape[0] if shape else None
-    raise TypeError(f"{type(params).__name__} has no scalar field to read a batch size from")
-
-
 def to_dict(params: Any) -> dict[str, Any]:
     """JSON-ready dict of every field (arrays as nested lists)."""
     out: dict[str, Any] = {}
@@ -222,7 +211,6 @@ def field_docs(cls: Any) -> dict[str, str]:
 
 
 __all__ = [
-    "batch_size",
     "field_docs",
     "from_dict",
     "param",

@@ -50,7 +50,9 @@ class TruncatedNormal:
         if not (np.isfinite([self.mean, self.std, self.low, self.high]).all() and self.std > 0):
             raise ValueError(f"TruncatedNormal needs finite values and std > 0, got {self}")
         if not self.low < self.high:
-            raise ValueError(f"TruncatedNormal needs low < high, got low={self.low}, high={self.high}")
+            raise ValueError(
+                f"TruncatedNormal needs low < high, got low={self.low}, high={self.high}"
+            )
 
     def sample(self, key: jax.Array, n: int) -> np.ndarray:
         lower, upper = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
@@ -67,7 +69,9 @@ class Uniform:
 
     def __post_init__(self) -> None:
         if not (np.isfinite([self.low, self.high]).all() and self.low < self.high):
-            raise ValueError(f"Uniform needs finite low < high, got low={self.low}, high={self.high}")
+            raise ValueError(
+                f"Uniform needs finite low < high, got low={self.low}, high={self.high}"
+            )
 
     def sample(self, key: jax.Array, n: int) -> np.ndarray:
         u = jax.random.uniform(key, (n,), jnp.float32, self.low, self.high)
@@ -152,7 +156,8 @@ def from_dict(data: Mapping[str, Any]) -> UncertaintySet:
         params_type = PARAMS_TYPES[data["params_type"]]
     except KeyError:
         raise ValueError(
-            f"unknown params_type {data.get('params_type')!r}; expected one of {sorted(PARAMS_TYPES)}"
+            f"unknown params_type {data.get('params_type')!r}; "
+            f"expected one of {sorted(PARAMS_TYPES)}"
         ) from None
     nominal = _params.from_dict(params_type, data["nominal"])
     return UncertaintySet(nominal, data["values"], data.get("provenance", {}))
@@ -213,13 +218,16 @@ PAPER_DISTRIBUTIONS: dict[str, tuple[type, str, TruncatedNormal]] = {
 }
 
 
-def paper_set(env_name: str, seed: int = 0, num_models: int = 5, nominal: Any = None) -> UncertaintySet:
+def paper_set(
+    env_name: str, seed: int = 0, num_models: int = 5, nominal: Any = None
+) -> UncertaintySet:
     """The paper's uncertainty set for ``env_name``: 5 sampled pole lengths or link masses."""
     try:
         params_type, field, dist = PAPER_DISTRIBUTIONS[env_name]
     except KeyError:
         raise ValueError(
-            f"no paper uncertainty set for {env_name!r}; choose one of {sorted(PAPER_DISTRIBUTIONS)}"
+            f"no paper uncertainty set for {env_name!r}; "
+            f"choose one of {sorted(PAPER_DISTRIBUTIONS)}"
         ) from None
     nominal = params_type() if nominal is None else nominal
     return sample(nominal, {field: dist}, num_models, seed)

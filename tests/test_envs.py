@@ -55,7 +55,7 @@ def test_step_vmaps_over_keys_states_actions_and_params_at_once(name):
 def test_changing_param_values_never_retraces(name):
     env = envs.make(name)
     step = jax.jit(env.step)
-    obs, state = env.reset(jax.random.key(0))
+    _obs, state = env.reset(jax.random.key(0))
     field = "length" if name == "CartPole" else "link_mass_1"
     for value in (1.0, 2.0, 3.5, 5.0):
         step(jax.random.key(0), state, 1, env.default_params.replace(**{field: value}))
@@ -68,7 +68,7 @@ def run_episode(env, params, policy, key):
     step = jax.jit(env.step)
     for t in range(10_000):
         key, sub = jax.random.split(key)
-        obs, state, reward, done, info = step(sub, state, policy(obs), params)
+        obs, state, _reward, done, info = step(sub, state, policy(obs), params)
         if done:
             return t + 1, obs, state, info
     raise AssertionError("episode never ended")
@@ -88,7 +88,7 @@ def test_truncation_at_the_time_limit_is_not_termination():
 
 def test_falling_pole_terminates_without_truncation():
     env = envs.make("CartPole")
-    length, _, state, info = run_episode(env, env.default_params, lambda obs: 1, jax.random.key(4))
+    length, _, _state, info = run_episode(env, env.default_params, lambda obs: 1, jax.random.key(4))
     assert length < 200
     assert bool(info["terminated"]) and not bool(info["truncated"])
     final = np.asarray(info["final_state"].physics)
@@ -110,7 +110,7 @@ def test_acrobot_reaching_the_goal_terminates_with_reward_zero():
 def test_auto_reset_resamples_the_initial_state(name):
     env = envs.make(name)
     params = env.default_params.replace(max_steps_in_episode=1)  # every step ends an episode
-    obs, state = env.reset(jax.random.key(0), params)
+    _obs, state = env.reset(jax.random.key(0), params)
     keys = jax.random.split(jax.random.key(5), 64)
     step = jax.jit(env.step)
     starts = np.stack([np.asarray(step(k, state, 0, params)[1].physics) for k in keys])

@@ -152,7 +152,6 @@ def test_acrobot_one_step_parity_at_random_states_actions_and_params(dynamics):
 
 def test_cartpole_trajectory_parity_with_resync_over_whole_episodes():
     """Reset, then follow gymnasium's own state for many steps (one-step errors do not add)."""
-    env = envs.make("CartPole")
     params = envs.cartpole.GYMNASIUM_V1.replace(length=2.0, masspole=0.5)
     gym_env = gym_cartpole(params)
     rng = np.random.default_rng(2)
@@ -162,7 +161,7 @@ def test_cartpole_trajectory_parity_with_resync_over_whole_episodes():
         while not done:
             a = int(rng.integers(2))
             s = jnp.asarray(gym_env.state, jnp.float32)
-            gym_obs, gym_reward, done, _, _ = gym_env.step(a)
+            gym_obs, _gym_reward, done, _, _ = gym_env.step(a)
             np.testing.assert_allclose(
                 transition_jit["CartPole"](s, a, params), gym_obs, rtol=RTOL, atol=ATOL
             )
@@ -171,7 +170,7 @@ def test_cartpole_trajectory_parity_with_resync_over_whole_episodes():
 def test_default_params_are_the_papers_and_gymnasium_v1_is_one_field_away():
     assert int(envs.make("CartPole").default_params.max_steps_in_episode) == 200
     assert int(envs.cartpole.GYMNASIUM_V1.max_steps_in_episode) == 500
-    assert envs.cartpole.GYMNASIUM_V1 == envs.CartPoleParams().replace(max_steps_in_episode=500)
+    assert envs.CartPoleParams().replace(max_steps_in_episode=500) == envs.cartpole.GYMNASIUM_V1
     acro = envs.make("Acrobot")
     assert acro.num_actions(acro.default_params) == 2
     np.testing.assert_array_equal(acro.default_params.torques, [-1.0, 1.0])

@@ -14,7 +14,9 @@ def test_paper_sets_have_five_models_in_range_and_are_reproducible():
     assert len(cart) == 5
     lengths = cart.values["length"]
     assert np.all((lengths >= 0.5) & (lengths <= 5.0))
-    np.testing.assert_array_equal(lengths, uncertainty.paper_set("CartPole", seed=0).values["length"])
+    np.testing.assert_array_equal(
+        lengths, uncertainty.paper_set("CartPole", seed=0).values["length"]
+    )
     assert not np.array_equal(lengths, uncertainty.paper_set("CartPole", seed=1).values["length"])
     acro = uncertainty.paper_set("Acrobot", seed=0)
     masses = acro.values["link_mass_1"]

@@ -21,7 +21,9 @@ import jax.numpy as jnp
 Policy = Callable[[jax.Array, jax.Array], jax.Array]  # (key, obs) -> action
 
 
-def episode_return(env: Any, policy: Policy, params: Any, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+def episode_return(
+    env: Any, policy: Policy, params: Any, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Undiscounted return and length of one episode of ``policy`` in model ``params``."""
     reset_key, policy_key = jax.random.split(key)
     obs, state = env.reset(reset_key, params)

@@ -1,0 +1,39 @@
+"""Figures: learning curves of a run (mean and range over seeds)."""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections import defaultdict
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def learning_curves(metrics_csv: str | os.PathLike, out_png: str | os.PathLike) -> None:
+    """One panel per metric against env steps (or chunks): mean line, min-max band over seeds."""
+    with open(metrics_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{metrics_csv} has no rows to plot")
+    x_name = "env_steps" if "env_steps" in rows[0] else "chunk"
+    names = [k for k in rows[0] if k not in ("chunk", "seed", x_name)]
+    by_chunk: dict[int, list[dict[str, str]]] = defaultdict(list)
+    for row in rows:
+        by_chunk[int(row["chunk"])].append(row)
+    chunks = sorted(by_chunk)
+    x = [np.mean([float(r[x_name]) for r in by_chunk[c]]) for c in chunks]
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        values = np.array([[float(r[name]) for r in by_chunk[c]] for c in chunks])
+        ax.plot(x, values.mean(1), lw=1.5)
+        ax.fill_between(x, values.min(1), values.max(1), alpha=0.25)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel(x_name.replace("_", " "))
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)

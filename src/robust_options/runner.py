@@ -1,0 +1,218 @@
+"""The training driver shared by every algorithm: run directory, chunks, checkpoints, resume.
+
+An algorithm supplies a :class:`Trainer`: ``init(key) -> state`` and
+``run_chunk(state) -> (state, metrics)``, pure and jittable. :func:`run` vmaps both over
+seeds, jits them once, and runs ``num_chunks`` chunks; after each chunk it appends the
+metrics to ``metrics.csv``, checks the loss is finite, saves an orbax checkpoint and
+prints progress. ``resume=True`` restores the latest checkpoint and runs the remaining
+chunks, so a killed run ends with the same state as an uninterrupted one.
+
+Run directory::
+
+    DIR/config.json        everything needed to rerun (algorithm, config, seeds, versions)
+    DIR/uncertainty/*.json the exact uncertainty sets (``UncertaintySet.save``)
+    DIR/metrics.csv        one row per (chunk, seed)
+    DIR/curves.png         learning curves, mean and range over seeds
+    DIR/checkpoints/       orbax checkpoints, the latest two chunks
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable, Mapping
+from typing import Any, TextIO
+
+import jax
+import numpy as np
+
+from robust_options.checkpoint import Checkpoints
+from robust_options.plots import learning_curves
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+CURVES_FILE = "curves.png"
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """What an algorithm gives the driver.
+
+    Attributes:
+      init: ``init(key) -> state`` for one seed.
+      run_chunk: ``run_chunk(state) -> (state, metrics)`` for one seed; ``metrics`` maps
+        names to scalars (a name containing ``loss`` is checked to be finite; one named
+        ``env_steps`` is used for the steps/s shown).
+      num_chunks: how many chunks make the whole run.
+    """
+
+    init: Callable[[jax.Array], Any]
+    run_chunk: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]]
+    num_chunks: int
+
+
+class NonFiniteLossError(RuntimeError):
+    """A seed's loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def _jsonable(record: Mapping[str, Any]) -> Any:
+    return json.loads(json.dumps(record, default=str))
+
+
+def prepare_directory(
+    out: str | os.PathLike,
+    record: Mapping[str, Any],
+    *,
+    resume: bool,
+    overwrite: bool,
+    write_files: Callable[[str], None] | None = None,
+) -> None:
+    """Creates a fresh run directory, or checks that ``out`` is the same run to resume.
+
+    Never replaces an existing run unless ``overwrite`` is set; a resume whose
+    ``record`` (config) differs from the saved one is refused, naming the differences.
+    """
+    out = os.fspath(out)
+    config_path = os.path.join(out, CONFIG_FILE)
+    if resume:
+        if not os.path.exists(config_path):
+            raise FileNotFoundError(f"cannot resume: {config_path} does not exist")
+        with open(config_path) as f:
+            saved = json.load(f)
+        wanted = _jsonable(record)
+        diffs = _differences(saved, wanted)
+        if diffs:
+            raise ValueError(
+                f"cannot resume {out}: its config differs from the one given: {'; '.join(diffs)}"
+            )
+        return
+    if os.path.exists(out) and os.listdir(out):
+        if not overwrite:
+            raise FileExistsError(
+                f"{out} already holds a run; pass --resume to continue it, "
+                "--overwrite to replace it, or choose another --out"
+            )
+        shutil.rmtree(out)
+    os.makedirs(out, exist_ok=True)
+    with open(config_path, "x") as f:
+        json.dump(_jsonable(record), f, indent=2)
+    if write_files is not None:
+        write_files(out)
+
+
+def _differences(saved: Any, wanted: Any, path: str = "") -> list[str]:
+    if isinstance(saved, dict) and isinstance(wanted, dict):
+        out = []
+        for key in sorted(set(saved) | set(wanted)):
+            if key == "versions":
+                continue  # a resume on upgraded packages is allowed (and recorded anew)
+            out += _differences(saved.get(key), wanted.get(key), f"{path}{key}.")
+        return out
+    return [] if saved == wanted else [f"{path.rstrip('.')}: saved {saved!r}, given {wanted!r}"]
+
+
+def _read_rows(path: str, max_chunk: int) -> list[dict[str, str]]:
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        return [row for row in csv.DictReader(f) if int(row["chunk"]) <= max_chunk]
+
+
+def _write_rows(path: str, rows: list[dict[str, Any]]) -> None:
+    """Rewrites ``path`` atomically (a kill mid-write leaves the old file)."""
+    if not rows:
+        return
+    tmp = path + ".tmp"
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def _rows_of(chunk: int, metrics: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    num_seeds = len(next(iter(metrics.values())))
+    return [
+        {"chunk": chunk, "seed": seed, **{k: float(v[seed]) for k, v in metrics.items()}}
+        for seed in range(num_seeds)
+    ]
+
+
+def _check_finite(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndarray) -> None:
+    for name, values in metrics.items():
+        if "loss" in name and not np.all(np.isfinite(values)):
+            bad = np.flatnonzero(~np.isfinite(values))
+            steps = metrics.get("env_steps")
+            where = f" (env step {int(steps[bad[0]])})" if steps is not None else ""
+            raise NonFiniteLossError(
+                f"{name} is not finite for seed(s) {seeds[bad].tolist()} in chunk {chunk}{where}; "
+                f"stopped, keeping the checkpoint of chunk {chunk - 1}"
+            )
+
+
+def _progress(chunk: int, total: int, metrics: Mapping[str, np.ndarray], rate: float | None) -> str:
+    parts = [f"[chunk {chunk}/{total}]"]
+    for name, values in metrics.items():
+        if name == "env_steps":
+            parts.append(f"env steps {int(values.mean()):,}")
+        else:
+            parts.append(f"{name} {values.mean():.4g}±{values.std():.2g}")
+    if rate is not None:
+        parts.append(f"{rate:,.0f} env steps/s")
+    return " | ".join(parts)
+
+
+def run(
+    trainer: Trainer,
+    out: str | os.PathLike,
+    *,
+    seed: int,
+    num_seeds: int,
+    record: Mapping[str, Any],
+    resume: bool = False,
+    overwrite: bool = False,
+    write_files: Callable[[str], None] | None = None,
+    log: TextIO | None = None,
+) -> Any:
+    """Trains ``num_seeds`` seeds (vmapped) in chunks; returns the final batched state.
+
+    Seed ``i`` (the ``seed`` column of ``metrics.csv``) starts from key ``i`` of
+    ``jax.random.split(jax.random.key(seed), num_seeds)``.
+    """
+    out, log = os.fspath(out), log or sys.stdout
+    prepare_directory(out, record, resume=resume, overwrite=overwrite, write_files=write_files)
+    init = jax.jit(jax.vmap(trainer.init))
+    run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    seeds = np.arange(num_seeds)
+    state = init(jax.random.split(jax.random.key(seed), num_seeds))
+    checkpoints = Checkpoints(os.path.join(out, "checkpoints"))
+    start = (checkpoints.latest() or 0) if resume else 0
+    if start:
+        state = checkpoints.restore(start, state)
+        print(f"resumed {out} after chunk {start}/{trainer.num_chunks}", file=log, flush=True)
+    metrics_path = os.path.join(out, METRICS_FILE)
+    rows = _read_rows(metrics_path, start)
+    try:
+        for chunk in range(start + 1, trainer.num_chunks + 1):
+            tic = time.perf_counter()
+            previous_steps = rows[-1].get("env_steps") if rows else None
+            state, metrics = run_chunk(state)
+            metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
+            _check_finite(chunk, metrics, seeds)
+            rows += _rows_of(chunk, metrics)
+            _write_rows(metrics_path, rows)
+            checkpoints.save(chunk, state)
+            rate = None
+            if "env_steps" in metrics:
+                done = metrics["env_steps"].mean() - float(previous_steps or 0.0)
+                rate = done * num_seeds / (time.perf_counter() - tic)
+            print(_progress(chunk, trainer.num_chunks, metrics, rate), file=log, flush=True)
+    finally:
+        checkpoints.close()
+    learning_curves(metrics_path, os.path.join(out, CURVES_FILE))
+    return state

@@ -1,0 +1,124 @@
+"""The training driver: run directories, resume equals uninterrupted, non-finite losses."""
+
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from robust_options import runner
+
+
+def toy_trainer(num_chunks=6, nan_at=None):
+    """A random walk per seed; ``loss`` turns NaN in chunk ``nan_at`` for odd-keyed seeds."""
+
+    def init(key):
+        return {"key": key, "x": jax.random.normal(key), "chunk": jnp.int32(0)}
+
+    def run_chunk(state):
+        key, sub = jax.random.split(state["key"])
+        x = state["x"] + jax.random.normal(sub)
+        chunk = state["chunk"] + 1
+        loss = x**2
+        if nan_at is not None:
+            loss = jnp.where((chunk == nan_at) & odd_key(state["key"]), jnp.nan, loss)
+        metrics = {"env_steps": chunk * 100, "return": x, "loss": loss}
+        return {"key": key, "x": x, "chunk": chunk}, metrics
+
+    return runner.Trainer(init=init, run_chunk=run_chunk, num_chunks=num_chunks)
+
+
+def odd_key(key):
+    return jax.random.key_data(key)[0] % 2 == 1
+
+
+class KillAfter:
+    """A log stream that raises after ``n`` progress lines, like a kill mid-run."""
+
+    def __init__(self, n):
+        self.lines, self.n = 0, n
+
+    def write(self, text):
+        if text.startswith("[chunk"):
+            self.lines += 1
+            if self.lines > self.n:
+                raise KeyboardInterrupt
+        return len(text)
+
+    def flush(self):
+        pass
+
+
+RECORD = {"algo": "toy", "config": {"lr": 0.1}}
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_fresh_run_writes_config_metrics_curves_and_checkpoints(tmp_path, capsys):
+    out = tmp_path / "run"
+    state = runner.run(toy_trainer(), out, seed=0, num_seeds=3, record=RECORD)
+    assert json.loads((out / "config.json").read_text()) == RECORD
+    rows = read_csv(out / "metrics.csv")
+    assert len(rows) == 6 * 3 and {r["seed"] for r in rows} == {"0", "1", "2"}
+    assert (out / "curves.png").stat().st_size > 0
+    assert state["x"].shape == (3,) and len(set(np.asarray(state["x"]).tolist())) == 3
+    assert "[chunk 6/6]" in capsys.readouterr().out
+
+
+def test_refuses_to_overwrite_an_existing_run(tmp_path):
+    out = tmp_path / "run"
+    runner.run(toy_trainer(2), out, seed=0, num_seeds=1, record=RECORD)
+    before = (out / "metrics.csv").read_text()
+    with pytest.raises(FileExistsError, match="--resume.*--overwrite"):
+        runner.run(toy_trainer(2), out, seed=1, num_seeds=1, record=RECORD)
+    assert (out / "metrics.csv").read_text() == before
+    runner.run(toy_trainer(2), out, seed=1, num_seeds=1, record=RECORD, overwrite=True)
+    assert (out / "metrics.csv").read_text() != before
+
+
+def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
+    whole = runner.run(toy_trainer(), tmp_path / "a", seed=4, num_seeds=2, record=RECORD)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(
+            toy_trainer(), tmp_path / "b", seed=4, num_seeds=2, record=RECORD, log=KillAfter(3)
+        )
+    assert len(read_csv(tmp_path / "b" / "metrics.csv")) == 4 * 2  # killed while reporting chunk 4
+    resumed = runner.run(
+        toy_trainer(), tmp_path / "b", seed=4, num_seeds=2, record=RECORD, resume=True
+    )
+    np.testing.assert_array_equal(resumed["x"], whole["x"])
+    assert read_csv(tmp_path / "a" / "metrics.csv") == read_csv(tmp_path / "b" / "metrics.csv")
+
+
+def test_resume_with_a_different_config_is_refused(tmp_path):
+    runner.run(toy_trainer(2), tmp_path / "r", seed=0, num_seeds=1, record=RECORD)
+    other = {"algo": "toy", "config": {"lr": 0.2}}
+    with pytest.raises(ValueError, match=r"config.lr: saved 0.1, given 0.2"):
+        runner.run(toy_trainer(2), tmp_path / "r", seed=0, num_seeds=1, record=other, resume=True)
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        runner.run(
+            toy_trainer(2), tmp_path / "none", seed=0, num_seeds=1, record=RECORD, resume=True
+        )
+
+
+def test_non_finite_loss_stops_naming_seed_and_chunk_and_keeps_last_good_checkpoint(tmp_path):
+    out = tmp_path / "nan"
+    keys = jax.random.split(jax.random.key(0), 4)
+    state = jax.vmap(toy_trainer().init)(keys)
+    for _ in range(2):  # the keys the seeds hold when chunk 3 runs
+        state, _ = jax.vmap(toy_trainer().run_chunk)(state)
+    bad = np.flatnonzero(np.asarray(jax.vmap(odd_key)(state["key"]))).tolist()
+    assert 0 < len(bad) < 4
+    with pytest.raises(
+        runner.NonFiniteLossError, match=rf"seed\(s\) \{bad}.* in chunk 3 \(env step 300\)"
+    ):
+        runner.run(toy_trainer(nan_at=3), out, seed=0, num_seeds=4, record=RECORD)
+    from robust_options.checkpoint import Checkpoints
+
+    assert Checkpoints(out / "checkpoints").latest() == 2
+    assert {r["chunk"] for r in read_csv(out / "metrics.csv")} == {"1", "2"}
