@@ -115,10 +115,44 @@ def test_non_finite_loss_stops_naming_seed_and_chunk_and_keeps_last_good_checkpo
     bad = np.flatnonzero(np.asarray(jax.vmap(odd_key)(state["key"]))).tolist()
     assert 0 < len(bad) < 4
     with pytest.raises(
-        runner.NonFiniteLossError, match=rf"seed\(s\) \{bad}.* in chunk 3 \(env step 300\)"
+        runner.NonFiniteLossError, match=rf"seed\(s\) \{bad}.* in chunk 3 \(env steps 300\)"
     ):
         runner.run(toy_trainer(nan_at=3), out, seed=0, num_seeds=4, record=RECORD)
     from robust_options.checkpoint import Checkpoints
 
     assert Checkpoints(out / "checkpoints").latest() == 2
     assert {r["chunk"] for r in read_csv(out / "metrics.csv")} == {"1", "2"}
+
+
+def test_vector_metrics_get_one_column_per_label_and_done_stops_early(tmp_path):
+    def init(key):
+        return {"t": jnp.int32(0), "flag": jnp.bool_(False)}
+
+    def run_chunk(state):
+        t = state["t"] + 1
+        metrics = {
+            "env_steps": jnp.array([t * 10, t * 20]),
+            "recent_return": jnp.array([t * 1.0, -t * 1.0]),
+            "nonfinite_loss": jnp.bool_(False),
+            "loss": jnp.float32(jnp.nan),  # no update yet: NaN is not an error here
+            "done": t >= 2,
+        }
+        return {"t": t, "flag": state["flag"]}, metrics
+
+    trainer = runner.Trainer(init, run_chunk, num_chunks=5, labels=("CartPole", "Acrobot"))
+    state = runner.run(trainer, tmp_path / "v", seed=0, num_seeds=2, record=RECORD)
+    rows = read_csv(tmp_path / "v" / "metrics.csv")
+    assert [r["chunk"] for r in rows] == ["1", "1", "2", "2"]  # stopped once done
+    assert {"recent_return/CartPole", "recent_return/Acrobot", "env_steps/Acrobot"} <= set(rows[0])
+    assert float(rows[2]["recent_return/Acrobot"]) == -2.0
+    assert np.all(np.asarray(state["t"]) == 2)
+
+
+def test_nonfinite_loss_flag_is_what_stops_a_run(tmp_path):
+    def run_chunk(state):
+        metrics = {"loss": jnp.float32(1.0), "nonfinite_loss": state["t"] >= 1}
+        return {"t": state["t"] + 1}, metrics
+
+    trainer = runner.Trainer(lambda key: {"t": jnp.int32(0)}, run_chunk, num_chunks=4)
+    with pytest.raises(runner.NonFiniteLossError, match=r"seed\(s\) \[0, 1\] in chunk 2"):
+        runner.run(trainer, tmp_path / "f", seed=0, num_seeds=2, record=RECORD)

@@ -45,15 +45,22 @@ class Trainer:
 
     Attributes:
       init: ``init(key) -> state`` for one seed.
-      run_chunk: ``run_chunk(state) -> (state, metrics)`` for one seed; ``metrics`` maps
-        names to scalars (a name containing ``loss`` is checked to be finite; one named
-        ``env_steps`` is used for the steps/s shown).
+      run_chunk: ``run_chunk(state) -> (state, metrics)`` for one seed. ``metrics`` maps
+        names to scalars or to vectors over ``labels`` (e.g. one entry per task).
+        Recognised names: ``env_steps`` (cumulative; for the steps/s shown),
+        ``nonfinite_loss`` (bool: a loss in the chunk was NaN or inf; without it, a
+        metric named ``loss`` must be finite), ``done`` (bool: the budget is spent, so
+        training stops early once every seed is done).
       num_chunks: how many chunks make the whole run.
+      labels: names of the entries of vector metrics (``recent_return/CartPole``).
+      progress: the metrics shown in the progress line (default: all).
     """
 
     init: Callable[[jax.Array], Any]
     run_chunk: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]]
     num_chunks: int
+    labels: tuple[str, ...] = ()
+    progress: tuple[str, ...] | None = None
 
 
 class NonFiniteLossError(RuntimeError):
@@ -135,36 +142,69 @@ def _write_rows(path: str, rows: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
-def _rows_of(chunk: int, metrics: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
-    num_seeds = len(next(iter(metrics.values())))
+def _columns(metrics: Mapping[str, np.ndarray], labels: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Per-seed columns: scalars as they are, vectors as one column per label."""
+    out = {}
+    for name, values in metrics.items():
+        if values.ndim == 1:
+            out[name] = values
+            continue
+        flat = values.reshape(len(values), -1)
+        names = labels if flat.shape[1] == len(labels) else range(flat.shape[1])
+        for i, label in enumerate(names):
+            out[f"{name}/{label}"] = flat[:, i]
+    return out
+
+
+def _rows_of(chunk: int, columns: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    num_seeds = len(next(iter(columns.values())))
     return [
-        {"chunk": chunk, "seed": seed, **{k: float(v[seed]) for k, v in metrics.items()}}
+        {"chunk": chunk, "seed": seed, **{k: float(v[seed]) for k, v in columns.items()}}
         for seed in range(num_seeds)
     ]
 
 
 def _check_finite(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndarray) -> None:
-    for name, values in metrics.items():
-        if "loss" in name and not np.all(np.isfinite(values)):
-            bad = np.flatnonzero(~np.isfinite(values))
-            steps = metrics.get("env_steps")
-            where = f" (env step {int(steps[bad[0]])})" if steps is not None else ""
-            raise NonFiniteLossError(
-                f"{name} is not finite for seed(s) {seeds[bad].tolist()} in chunk {chunk}{where}; "
-                f"stopped, keeping the checkpoint of chunk {chunk - 1}"
-            )
+    if "nonfinite_loss" in metrics:
+        bad = np.flatnonzero(metrics["nonfinite_loss"])
+    elif "loss" in metrics:
+        bad = np.flatnonzero(~np.isfinite(metrics["loss"]))
+    else:
+        return
+    if bad.size:
+        steps = metrics.get("env_steps")
+        where = "" if steps is None else f" (env steps {np.asarray(steps[bad[0]]).tolist()})"
+        raise NonFiniteLossError(
+            f"the loss is not finite for seed(s) {seeds[bad].tolist()} in chunk {chunk}{where}; "
+            f"stopped, keeping the checkpoint of chunk {chunk - 1}"
+        )
 
 
-def _progress(chunk: int, total: int, metrics: Mapping[str, np.ndarray], rate: float | None) -> str:
+def _progress(chunk: int, total: int, columns: Mapping[str, np.ndarray], rate: float | None) -> str:
     parts = [f"[chunk {chunk}/{total}]"]
-    for name, values in metrics.items():
-        if name == "env_steps":
-            parts.append(f"env steps {int(values.mean()):,}")
+    for name, values in columns.items():
+        if name.startswith("env_steps") or name.startswith("episodes"):
+            parts.append(f"{name} {int(values.mean()):,}")
         else:
             parts.append(f"{name} {values.mean():.4g}±{values.std():.2g}")
     if rate is not None:
         parts.append(f"{rate:,.0f} env steps/s")
     return " | ".join(parts)
+
+
+def _shown(column: str, progress: tuple[str, ...] | None) -> bool:
+    return progress is None or column.split("/")[0] in progress
+
+
+def _steps_per_second(
+    metrics: Mapping[str, np.ndarray], previous: list[dict[str, Any]], seconds: float
+) -> float | None:
+    """Env steps taken in the chunk by all seeds (and tasks) together, per second."""
+    if "env_steps" not in metrics:
+        return None
+    now = float(np.sum(metrics["env_steps"]))
+    before = sum(float(v) for r in previous for k, v in r.items() if k.startswith("env_steps"))
+    return (now - before) / seconds
 
 
 def run(
@@ -200,18 +240,20 @@ def run(
     try:
         for chunk in range(start + 1, trainer.num_chunks + 1):
             tic = time.perf_counter()
-            previous_steps = rows[-1].get("env_steps") if rows else None
             state, metrics = run_chunk(state)
             metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
             _check_finite(chunk, metrics, seeds)
-            rows += _rows_of(chunk, metrics)
+            columns = _columns(metrics, trainer.labels)
+            previous = rows[-num_seeds:] if rows else []
+            rows += _rows_of(chunk, columns)
             _write_rows(metrics_path, rows)
             checkpoints.save(chunk, state)
-            rate = None
-            if "env_steps" in metrics:
-                done = metrics["env_steps"].mean() - float(previous_steps or 0.0)
-                rate = done * num_seeds / (time.perf_counter() - tic)
-            print(_progress(chunk, trainer.num_chunks, metrics, rate), file=log, flush=True)
+            shown = {k: v for k, v in columns.items() if _shown(k, trainer.progress)}
+            rate = _steps_per_second(metrics, previous, time.perf_counter() - tic)
+            print(_progress(chunk, trainer.num_chunks, shown, rate), file=log, flush=True)
+            if "done" in metrics and np.all(metrics["done"]):
+                print(f"every seed has spent its budget after chunk {chunk}", file=log)
+                break
     finally:
         checkpoints.close()
     learning_curves(metrics_path, os.path.join(out, CURVES_FILE))

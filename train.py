@@ -1,0 +1,209 @@
+"""Train an agent of robust-options, seeds vmapped, into a run directory.
+
+    python train.py                          # the main job: RO-DQN, CartPole + Acrobot, 3 seeds
+    python train.py --algo odqn --seeds 5 --out runs/odqn
+    python train.py --algo rodqn --total-episodes 3000 --max-steps 500000   # the paper's budget
+    python train.py --out runs/rodqn --resume                                # continue a killed run
+    python train.py --algo rodqn --help                                      # every flag of an algo
+
+Each algorithm family supplies its config dataclass (the flags are generated from it),
+a trainer (``init`` / ``run_chunk``) and greedy policies; ``robust_options.runner`` does
+the rest (run directory, checkpoints, resume, progress). See README.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from importlib import metadata
+from typing import Any
+
+import jax
+import numpy as np
+
+from robust_options import config as cfg
+from robust_options import dqn, envs, runner
+from robust_options.evaluate import evaluate_grid
+
+# The main job: runs in under 10 minutes on a 2-core CPU (README.md, BENCHMARKS.md).
+MAIN_JOB = {"algo": "rodqn", "seeds": 3}
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """How train.py drives one family of algorithms.
+
+    Attributes:
+      config_cls: the frozen config dataclass; one flag per field.
+      algos: the ``--algo`` names it implements.
+      build: ``build(algo, overrides) -> Built``.
+    """
+
+    config_cls: type
+    algos: tuple[str, ...]
+    build: Callable[[str, dict[str, Any]], Built]
+
+
+@dataclasses.dataclass(frozen=True)
+class Built:
+    """A configured algorithm, ready to train and evaluate.
+
+    Attributes:
+      config: the validated config (saved in config.json).
+      trainer: what the runner drives.
+      uncertainty: the uncertainty set of each task, by task name.
+      greedy: ``greedy(state, task_index) -> policy(key, obs) -> action`` for one seed.
+      tasks: task names in the order of ``greedy``'s index.
+    """
+
+    config: Any
+    trainer: runner.Trainer
+    uncertainty: dict[str, envs.uncertainty.UncertaintySet]
+    greedy: Callable[[Any, int], Callable]
+    tasks: tuple[str, ...]
+
+
+def build_deep(algo: str, overrides: dict[str, Any]) -> Built:
+    config = dqn.DQNConfig(**{**overrides, "algo": algo})
+    agent = dqn.make_train(config)
+    trainer = runner.Trainer(
+        init=agent.init,
+        run_chunk=agent.run_chunk,
+        num_chunks=config.num_chunks,
+        labels=config.tasks,
+        progress=("env_steps", "episodes", "recent_return", "loss", "epsilon"),
+    )
+    sets = dict(zip(config.tasks, agent.uncertainty, strict=True))
+    return Built(config, trainer, sets, agent.greedy_policy, config.tasks)
+
+
+FAMILIES: dict[str, Family] = {
+    "deep": Family(dqn.DQNConfig, tuple(dqn.ALGORITHMS), build_deep),
+}
+ALGO_FAMILY = {algo: family for family in FAMILIES.values() for algo in family.algos}
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for package in ("robust-options", "jax", "flax", "optax", "orbax-checkpoint", "gymnasium"):
+        try:
+            out[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            out[package] = "not installed"
+    return out
+
+
+def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, Family]:
+    """Two passes: ``--algo`` picks the family, whose config fields become flags."""
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--algo", default=MAIN_JOB["algo"])
+    known, _ = first.parse_known_args(argv)
+    if known.algo not in ALGO_FAMILY:
+        raise SystemExit(
+            f"error: unknown --algo {known.algo!r}; choose one of {sorted(ALGO_FAMILY)}"
+        )
+    family = ALGO_FAMILY[known.algo]
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--algo", default=MAIN_JOB["algo"], choices=sorted(ALGO_FAMILY))
+    parser.add_argument("--seeds", type=int, default=MAIN_JOB["seeds"], help="seeds (vmapped)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed; seed i uses key i of split")
+    parser.add_argument("--out", default=None, help="run directory (default: runs/<algo>)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=100, help="greedy episodes per task at the end"
+    )
+    cfg.add_arguments(parser, family.config_cls, skip=("algo",))
+    args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    if args.eval_episodes < 0:
+        parser.error(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+    if args.resume and args.overwrite:
+        parser.error("--resume and --overwrite exclude each other")
+    return args, family
+
+
+def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict[str, Any]:
+    """Greedy return of every seed on each task's nominal model (common random numbers)."""
+    out = {}
+    for index, task in enumerate(built.tasks):
+        env = envs.make(task)
+        nominal = built.uncertainty[task].nominal
+        grid = jax.tree.map(lambda x: x[None], nominal)
+
+        def returns(one_seed: Any, env=env, index=index, grid=grid) -> jax.Array:
+            policy = built.greedy(one_seed, index)
+            return evaluate_grid(env, policy, grid, jax.random.key(seed), episodes)[0][0]
+
+        per_seed = np.asarray(jax.jit(jax.vmap(returns))(state))  # (seeds, episodes)
+        means = per_seed.mean(axis=1)
+        out[task] = {
+            "mean_return_per_seed": means.round(3).tolist(),
+            "mean": float(means.mean()),
+            "std_over_seeds": float(means.std()),
+            "episodes": episodes,
+        }
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args, family = parse_args(argv)
+    try:
+        built = family.build(args.algo, cfg.overrides_from(args, family.config_cls))
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join("runs", args.algo)
+    record = {
+        "algo": args.algo,
+        "config": dataclasses.asdict(built.config),
+        "seed": args.seed,
+        "seeds": args.seeds,
+        "versions": versions(),
+    }
+
+    def write_uncertainty(directory: str) -> None:
+        os.makedirs(os.path.join(directory, "uncertainty"))
+        for task, model_set in built.uncertainty.items():
+            model_set.save(os.path.join(directory, "uncertainty", f"{task}.json"))
+
+    tic = time.perf_counter()
+    print(f"training {args.algo} ({args.seeds} seeds) into {out}", flush=True)
+    try:
+        state = runner.run(
+            built.trainer,
+            out,
+            seed=args.seed,
+            num_seeds=args.seeds,
+            record=record,
+            resume=args.resume,
+            overwrite=args.overwrite,
+            write_files=write_uncertainty,
+        )
+    except (FileExistsError, FileNotFoundError, ValueError, runner.NonFiniteLossError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    if args.eval_episodes:
+        evaluation = evaluate_nominal(built, state, args.eval_episodes, args.seed)
+        with open(os.path.join(out, "evaluation.json"), "w") as f:
+            json.dump(evaluation, f, indent=2)
+        for task, result in evaluation.items():
+            print(
+                f"greedy return on nominal {task}: {result['mean']:.1f} ± "
+                f"{result['std_over_seeds']:.1f} over {args.seeds} seeds"
+            )
+    print(f"done in {time.perf_counter() - tic:.0f} s; results in {os.path.abspath(out)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
