@@ -139,7 +139,7 @@ class ActorCriticState:
     actor: Actor
     step_sizes: StepSizes
     key: jax.Array
-    steps: jax.Array  # environment steps taken (per environment)
+    env_steps: jax.Array  # environment steps taken, all environments together
 
 
 def td_error(
@@ -189,7 +189,7 @@ def make_train(
 
     Metrics per chunk: ``episode_return`` (mean over episodes that ended in the chunk,
     NaN if none), ``episodes``, ``td_error_abs`` (mean ``|delta|``), ``value`` (mean
-    ``V(s)``), ``entropy`` (mean policy entropy over visited states) and ``steps``.
+    ``V(s)``), ``entropy`` (mean policy entropy over visited states) and ``env_steps``.
     """
     env = envs.make("CartPole") if env is None else env
     nominal = env.default_params if nominal is None else nominal
@@ -214,7 +214,7 @@ def make_train(
             actor=reset_actor(env, nominal, env_key, config.num_envs),
             step_sizes=StepSizes(jnp.float32(config.actor_lr), jnp.float32(config.critic_lr)),
             key=run_key,
-            steps=jnp.zeros((), jnp.int32),
+            env_steps=jnp.zeros((), jnp.int32),
         )
 
     def update(state: ActorCriticState, _: Any) -> tuple[ActorCriticState, tuple]:
@@ -237,7 +237,11 @@ def make_train(
         log_pi = jax.vmap(policies.log_action_probs, in_axes=(None, 0))(state.policy, psi)
         entropy = -jnp.sum(jnp.exp(log_pi) * log_pi, axis=-1)
         new_state = state.replace(
-            policy=policy, critic=critic, actor=actor, key=key, steps=state.steps + 1
+            policy=policy,
+            critic=critic,
+            actor=actor,
+            key=key,
+            env_steps=state.env_steps + delta.shape[0],
         )
         value = phi @ state.critic
         return new_state, (transition, jnp.abs(delta), value, entropy)
@@ -251,7 +255,7 @@ def make_train(
             "td_error_abs": td_abs.mean(),
             "value": value.mean(),
             "entropy": entropy.mean(),
-            "steps": state.steps,
+            "env_steps": state.env_steps,
         }
         return state, metrics
 

@@ -1,0 +1,183 @@
+"""The online (robust) actor-critic: robust TD error vs brute force, truncation, seeds, resume."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from robust_options import envs
+from robust_options.envs import cartpole, uncertainty
+from robust_options.evaluate import evaluate_grid
+from robust_options.linear import actor_critic as ac
+from robust_options.linear import policies
+from robust_options.linear.features import CoarseFeatures
+from robust_options.linear.rollout import Transition, act, reset_actor
+
+GAMMA = 0.9
+ENV = envs.make("CartPole")
+FEATURES = CoarseFeatures()
+
+
+def random_states(n, seed):
+    """States with theta_dot near a bin edge, so the models' next states fall in different
+    cells; a quarter of them one Euler step from termination."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform([-1.0, -1.0, -0.2, -0.06], [1.0, 1.0, 0.2, 0.06], size=(n, 4))
+    s[:, 3] += rng.choice([-1.2, -0.4, 0.4, 1.2], size=n)
+    s[: n // 4, 2] = 0.205  # theta + tau * theta_dot > 12 degrees for theta_dot > 0.23
+    return s.astype(np.float32)
+
+
+def brute_force_robust_td(s, a, w, model_set):
+    """min over models of 1 + gamma (1 - terminated_p) phi(s'_p)^T w, minus phi(s)^T w."""
+    targets = []
+    for i in range(len(model_set)):
+        params = model_set.model(i)
+        s_next = cartpole.transition(jnp.asarray(s), jnp.int32(a), params)
+        terminated = bool(cartpole.is_terminal(s_next, params))
+        bootstrap = 0.0 if terminated else float(FEATURES(s_next) @ w)
+        targets.append(1.0 + GAMMA * bootstrap)
+    return min(targets) - float(FEATURES(jnp.asarray(s)) @ w), targets
+
+
+def transitions_from(states, actions):
+    n = len(states)
+    zeros = jnp.zeros(n)
+    return Transition(
+        physics=jnp.asarray(states),
+        obs=jnp.asarray(states),
+        action=jnp.asarray(actions, jnp.int32),
+        reward=jnp.ones(n),
+        terminated=jnp.zeros(n, bool),
+        next_obs=jnp.asarray(states),  # unused by the robust TD error
+        done=jnp.zeros(n, bool),
+        episode_return=zeros,
+    )
+
+
+def test_robust_td_error_equals_brute_force_stepping_of_each_model():
+    model_set = uncertainty.paper_set("CartPole", seed=0)
+    states = random_states(32, seed=0)
+    actions = np.arange(32) % 2
+    w = jax.random.normal(jax.random.key(0), (FEATURES.size,)) * 5.0
+    robust = jax.jit(jax.vmap(lambda t: ac.td_error(ENV, FEATURES, w, t, GAMMA, model_set.params)))(
+        transitions_from(states, actions)
+    )
+    distinct_targets = 0
+    for i in range(len(states)):
+        expected, targets = brute_force_robust_td(states[i], actions[i], w, model_set)
+        np.testing.assert_allclose(robust[i], expected, rtol=1e-5, atol=1e-5)
+        distinct_targets += len(set(np.round(targets, 4))) > 1
+    assert distinct_targets >= 5  # the models disagree, so the min is not trivial
+
+
+def test_robust_td_error_of_a_terminating_step_does_not_bootstrap():
+    model_set = uncertainty.paper_set("CartPole", seed=0)
+    s = np.array([[0.0, 0.0, 0.205, 1.0]], np.float32)  # theta' = 0.225 > 12 degrees
+    w = jnp.full(FEATURES.size, 50.0)
+    delta = ac.td_error(
+        ENV,
+        FEATURES,
+        w,
+        jax.tree.map(lambda x: x[0], transitions_from(s, [1])),
+        GAMMA,
+        model_set.params,
+    )
+    np.testing.assert_allclose(delta, 1.0 - 50.0)
+
+
+def test_td_error_bootstraps_through_truncation_never_through_termination():
+    params = ENV.default_params.replace(max_steps_in_episode=1)  # every step is truncated
+    actor = reset_actor(ENV, params, jax.random.key(0), 4)
+    policy = policies.init_params(jax.random.key(1), 1, 5, 2, 0.1)
+    _, t = act(ENV, params, policy, (2.4, 3.0, 0.21, 2.0), actor, jax.random.key(2))
+    assert t.done.all() and not t.terminated.any()
+    expected_next = jax.vmap(cartpole.transition, in_axes=(0, 0, None))(t.physics, t.action, params)
+    np.testing.assert_allclose(t.next_obs, expected_next)  # the real s', not the reset state
+    w = jax.random.normal(jax.random.key(3), (FEATURES.size,))
+    delta = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))(t)
+    bootstrapped = 1.0 + GAMMA * jax.vmap(FEATURES)(expected_next) @ w
+    np.testing.assert_allclose(delta, bootstrapped - jax.vmap(FEATURES)(t.obs) @ w, rtol=1e-6)
+    terminated = t.replace(terminated=jnp.ones(4, bool))
+    delta = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))(terminated)
+    np.testing.assert_allclose(delta, 1.0 - jax.vmap(FEATURES)(t.obs) @ w, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"gamma": 1.0}, "gamma"),
+        ({"actor_lr": -0.1}, "actor_lr"),
+        ({"critic_lr": 0.0}, "critic_lr"),
+        ({"num_hyperplanes": -1}, "num_hyperplanes"),
+        ({"steps_per_chunk": 0}, "steps_per_chunk"),
+        ({"robust": 1}, "robust"),
+        ({"bins": (1, 1, 8)}, "bin_lows"),
+        ({"partition_scale": (1.0, 1.0, 0.0, 1.0)}, "partition_scale"),
+    ],
+)
+def test_bad_config_names_the_field_and_value(kwargs, field):
+    with pytest.raises(ValueError, match=f"{field} must be .* got"):
+        ac.ActorCriticConfig(**kwargs)
+
+
+def test_the_three_agents_differ_by_two_switches():
+    assert ac.agent_config("misspecified").num_hyperplanes == 0
+    assert ac.agent_config("asap") == ac.ActorCriticConfig(num_hyperplanes=1, robust=False)
+    assert ac.agent_config("robust_asap", gamma=0.95).robust
+    with pytest.raises(ValueError, match="agent"):
+        ac.agent_config("dqn")
+
+
+SMALL = {"steps_per_chunk": 300, "num_chunks": 2, "num_envs": 2}
+
+
+def checkpoint(state):
+    """The runner state as plain arrays (what a checkpoint stores): keys as their data."""
+    is_key = lambda x: jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+    return jax.tree.map(lambda x: jax.random.key_data(x) if is_key(x) else x, state)
+
+
+def restore(saved):
+    return saved.replace(key=jax.random.wrap_key_data(jnp.asarray(saved.key)))
+
+
+@pytest.mark.parametrize("agent", ["asap", "robust_asap"])
+def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly(agent):
+    trainer = ac.make_train(ac.agent_config(agent, **SMALL))
+    keys = jax.random.split(jax.random.key(0), 3)
+    keys = jnp.stack([keys[0], keys[1], keys[0]])  # seeds 0 and 2 are the same
+    state = jax.vmap(trainer.init)(keys)
+    chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    middle, _ = chunk(state)
+    state, second = chunk(middle)
+    resumed, again = chunk(restore(jax.device_get(checkpoint(middle))))
+    for a, b in zip(
+        jax.tree.leaves(checkpoint(state)), jax.tree.leaves(checkpoint(resumed)), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)  # a run resumed from a checkpoint is exact
+    np.testing.assert_array_equal(second["td_error_abs"], again["td_error_abs"])
+    final, metrics = jax.jit(jax.vmap(trainer.train))(keys)
+    for a, b in zip(
+        jax.tree.leaves(checkpoint(state)), jax.tree.leaves(checkpoint(final)), strict=True
+    ):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)  # train == init + chunks
+    np.testing.assert_allclose(metrics["td_error_abs"][:, 1], second["td_error_abs"], rtol=1e-4)
+    critic = np.asarray(final.critic)
+    np.testing.assert_array_equal(critic[0], critic[2])
+    assert not np.allclose(critic[0], critic[1])
+    assert not np.allclose(final.policy.chi[0], final.policy.chi[1])
+    assert int(second["env_steps"][0]) == 2 * 300 * 2
+    assert np.isfinite(second["td_error_abs"]).all() and (second["episodes"] > 0).all()
+
+
+def test_policy_from_state_drives_evaluate_grid():
+    trainer = ac.make_train(ac.agent_config("misspecified", **SMALL))
+    state = trainer.init(jax.random.key(0))
+    grid = uncertainty.grid(ENV.default_params, length=[0.5, 2.0]).params
+    returns, lengths = evaluate_grid(
+        ENV, trainer.policy_from_state(state, greedy=True), grid, jax.random.key(1), 4
+    )
+    assert returns.shape == (2, 4)
+    # always pushing the same way drops the pole within a few dozen steps
+    assert (returns < 60).all() and (returns == lengths).all()
