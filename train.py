@@ -20,73 +20,20 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from importlib import metadata
 from typing import Any
 
 import jax
 import numpy as np
 
+from robust_options import algorithms, envs, runner
 from robust_options import config as cfg
-from robust_options import dqn, envs, runner
+from robust_options.algorithms import Built
 from robust_options.evaluate import evaluate_grid
 
 # The main job: runs in under 10 minutes on a 2-core CPU (README.md, BENCHMARKS.md).
 MAIN_JOB = {"algo": "rodqn", "seeds": 3}
-
-
-@dataclasses.dataclass(frozen=True)
-class Family:
-    """How train.py drives one family of algorithms.
-
-    Attributes:
-      config_cls: the frozen config dataclass; one flag per field.
-      algos: the ``--algo`` names it implements.
-      build: ``build(algo, overrides) -> Built``.
-    """
-
-    config_cls: type
-    algos: tuple[str, ...]
-    build: Callable[[str, dict[str, Any]], Built]
-
-
-@dataclasses.dataclass(frozen=True)
-class Built:
-    """A configured algorithm, ready to train and evaluate.
-
-    Attributes:
-      config: the validated config (saved in config.json).
-      trainer: what the runner drives.
-      uncertainty: the uncertainty set of each task, by task name.
-      greedy: ``greedy(state, task_index) -> policy(key, obs) -> action`` for one seed.
-      tasks: task names in the order of ``greedy``'s index.
-    """
-
-    config: Any
-    trainer: runner.Trainer
-    uncertainty: dict[str, envs.uncertainty.UncertaintySet]
-    greedy: Callable[[Any, int], Callable]
-    tasks: tuple[str, ...]
-
-
-def build_deep(algo: str, overrides: dict[str, Any]) -> Built:
-    config = dqn.DQNConfig(**{**overrides, "algo": algo})
-    agent = dqn.make_train(config)
-    trainer = runner.Trainer(
-        init=agent.init,
-        run_chunk=agent.run_chunk,
-        num_chunks=config.num_chunks,
-        labels=config.tasks,
-        progress=("env_steps", "episodes", "recent_return", "loss", "epsilon"),
-    )
-    sets = dict(zip(config.tasks, agent.uncertainty, strict=True))
-    return Built(config, trainer, sets, agent.greedy_policy, config.tasks)
-
-
-FAMILIES: dict[str, Family] = {
-    "deep": Family(dqn.DQNConfig, tuple(dqn.ALGORITHMS), build_deep),
-}
-ALGO_FAMILY = {algo: family for family in FAMILIES.values() for algo in family.algos}
 
 
 def versions() -> dict[str, str]:
@@ -99,29 +46,29 @@ def versions() -> dict[str, str]:
     return out
 
 
-def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, Family]:
+def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, algorithms.Family]:
     """Two passes: ``--algo`` picks the family, whose config fields become flags."""
     first = argparse.ArgumentParser(add_help=False)
     first.add_argument("--algo", default=MAIN_JOB["algo"])
     known, _ = first.parse_known_args(argv)
-    if known.algo not in ALGO_FAMILY:
+    if known.algo not in algorithms.ALGO_FAMILY:
         raise SystemExit(
-            f"error: unknown --algo {known.algo!r}; choose one of {sorted(ALGO_FAMILY)}"
+            f"error: unknown --algo {known.algo!r}; choose one of {sorted(algorithms.ALGO_FAMILY)}"
         )
-    family = ALGO_FAMILY[known.algo]
+    family = algorithms.ALGO_FAMILY[known.algo]
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default=MAIN_JOB["algo"], choices=sorted(ALGO_FAMILY))
+    parser.add_argument("--algo", default=MAIN_JOB["algo"], choices=sorted(algorithms.ALGO_FAMILY))
     parser.add_argument("--seeds", type=int, default=MAIN_JOB["seeds"], help="seeds (vmapped)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; seed i uses key i of split")
     parser.add_argument("--out", default=None, help="run directory (default: runs/<algo>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out")
     parser.add_argument("--overwrite", action="store_true", help="replace the run in --out")
     parser.add_argument(
-        "--eval-episodes", type=int, default=100, help="greedy episodes per task at the end"
+        "--eval-episodes", type=int, default=100, help="evaluation episodes per task at the end"
     )
-    cfg.add_arguments(parser, family.config_cls, skip=("algo",))
+    cfg.add_arguments(parser, family.config_cls, skip=family.fixed)
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
@@ -133,7 +80,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, Family]:
 
 
 def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict[str, Any]:
-    """Greedy return of every seed on each task's nominal model (common random numbers)."""
+    """Return of every seed's policy on each task's nominal model (common random numbers)."""
     out = {}
     for index, task in enumerate(built.tasks):
         env = envs.make(task)
@@ -141,7 +88,7 @@ def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict
         grid = jax.tree.map(lambda x: x[None], nominal)
 
         def returns(one_seed: Any, env=env, index=index, grid=grid) -> jax.Array:
-            policy = built.greedy(one_seed, index)
+            policy = built.policy(one_seed, index)
             return evaluate_grid(env, policy, grid, jax.random.key(seed), episodes)[0][0]
 
         per_seed = np.asarray(jax.jit(jax.vmap(returns))(state))  # (seeds, episodes)
@@ -198,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             json.dump(evaluation, f, indent=2)
         for task, result in evaluation.items():
             print(
-                f"greedy return on nominal {task}: {result['mean']:.1f} ± "
+                f"return on nominal {task}: {result['mean']:.1f} ± "
                 f"{result['std_over_seeds']:.1f} over {args.seeds} seeds"
             )
     print(f"done in {time.perf_counter() - tic:.0f} s; results in {os.path.abspath(out)}")

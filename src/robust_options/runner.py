@@ -192,8 +192,12 @@ def _progress(chunk: int, total: int, columns: Mapping[str, np.ndarray], rate: f
     return " | ".join(parts)
 
 
+HIDDEN_BY_DEFAULT = frozenset({"nonfinite_loss", "first_nonfinite_step", "done"})
+
+
 def _shown(column: str, progress: tuple[str, ...] | None) -> bool:
-    return progress is None or column.split("/")[0] in progress
+    name = column.split("/")[0]
+    return name not in HIDDEN_BY_DEFAULT if progress is None else name in progress
 
 
 def _steps_per_second(
