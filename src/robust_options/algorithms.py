@@ -89,7 +89,7 @@ def _linear_built(config: Any, linear: Any, num_chunks: int) -> Built:
         init=linear.init, run_chunk=_flag_divergence(linear.run_chunk), num_chunks=num_chunks
     )
     sets = {"CartPole": envs.uncertainty.paper_set("CartPole", 0)}
-    policy = lambda state, task: linear.policy_from_state(state)  # noqa: E731
+    policy = lambda state, task: linear.policy_from_state(state)
     return Built(config, trainer, sets, policy, ("CartPole",))
 
 
