@@ -37,3 +37,53 @@ def learning_curves(metrics_csv: str | os.PathLike, out_png: str | os.PathLike) 
     fig.tight_layout()
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
+
+
+def sweep_curves(
+    curves: dict[str, tuple[np.ndarray, np.ndarray]],
+    field: str,
+    task: str,
+    out_png: str | os.PathLike,
+    solved: float | None = None,
+) -> None:
+    """Return against one parameter, one line per agent (mean over seeds, min-max band).
+
+    ``curves`` maps an agent to ``(values, per_seed_returns)`` with ``per_seed_returns``
+    of shape ``(seeds, len(values))`` (the paper's Figures 2a and 2b).
+    """
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for agent, (values, per_seed) in curves.items():
+        order = np.argsort(values)
+        x, y = values[order], per_seed[:, order]
+        ax.plot(x, y.mean(0), marker="o", ms=3, label=agent)
+        ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
+    if solved is not None:
+        ax.axhline(solved, color="k", lw=0.8, ls="--", label="solved")
+    ax.set_xlabel(field)
+    ax.set_ylabel("mean return")
+    ax.set_title(task)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+
+
+def sweep_heatmap(
+    x: np.ndarray,
+    y: np.ndarray,
+    values: np.ndarray,
+    labels: tuple[str, str],
+    title: str,
+    out_png: str | os.PathLike,
+) -> None:
+    """Mean return over a 2-D grid: ``values[i, j]`` at ``(x[i], y[j])``."""
+    fig, ax = plt.subplots(figsize=(5.2, 4.2))
+    mesh = ax.pcolormesh(y, x, values, shading="nearest")
+    fig.colorbar(mesh, ax=ax, label="mean return")
+    ax.set_xlabel(labels[1])
+    ax.set_ylabel(labels[0])
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)

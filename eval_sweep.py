@@ -1,0 +1,158 @@
+"""Robustness sweeps of saved runs: every seed, over grids of models, 100 episodes each.
+
+    python eval_sweep.py runs/rodqn runs/odqn runs/dqn --out sweeps/deep
+    python eval_sweep.py runs/asap --grid CartPole:length=0.5:5:19,masspole=0.05:0.5:4
+    python eval_sweep.py runs/rodqn --grid Acrobot:link_mass_1=1:5.5:10,link_mass_2=1/2/3
+
+Default grids are the paper's (``robust_options.sweep.PAPER_GRIDS``): pole half-lengths
+0.5-5.0 m for CartPole, link-1 masses 1.0-5.5 kg for Acrobot, 10 points each. Writes into
+``--out``: ``sweep.csv`` (one row per agent, seed, task and setting), ``summary.csv`` and
+``summary.md`` (per agent and task: nominal return, grid mean, worst case, CVaR 10%,
+fraction solved, IQM over seeds with a 95% bootstrap interval), and figures (return vs
+parameter for 1-D grids, heatmaps for 2-D grids). Everything is checked before anything
+runs, and the outputs appear together at the end: a failed sweep leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+
+from robust_options import algorithms, plots, sweep
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("runs", nargs="+", help="run directories written by train.py")
+    parser.add_argument(
+        "--grid",
+        action="append",
+        default=None,
+        help="TASK:field=lo:hi:n[,field=v1/v2/...] (repeatable; default: the paper's grids)",
+    )
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per setting")
+    parser.add_argument("--seed", type=int, default=0, help="key of the episodes (shared: CRN)")
+    parser.add_argument("--out", default="sweeps/latest", help="output directory")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    parser.add_argument(
+        "--max-batch", type=int, default=1 << 18, help="most episodes in one compiled call"
+    )
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    if args.max_batch < 1:
+        parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
+    return args
+
+
+def agent_names(runs: Sequence[str]) -> list[str]:
+    """The run directories' base names, or their paths where base names collide."""
+    names = [os.path.basename(os.path.normpath(r)) for r in runs]
+    pairs = zip(names, runs, strict=True)
+    return [n if names.count(n) == 1 else os.path.normpath(r) for n, r in pairs]
+
+
+def write_csv(path: str, rows: list[dict]) -> None:
+    fields = list(dict.fromkeys(k for row in rows for k in row))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    columns = ["agent", "task", "nominal_return", "grid_mean", "worst_case", "cvar_10",
+               "solved_fraction", "iqm", "iqm_95_ci", "seeds"]  # fmt: skip
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for r in rows:
+        cells = {**r, "iqm_95_ci": f"[{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}]"}
+        lines.append(
+            "| " + " | ".join(
+                f"{cells[c]:.3g}" if isinstance(cells[c], float) else str(cells[c]) for c in columns
+            ) + " |"
+        )  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def figures(out: str, sweeps: dict[str, list[sweep.TaskSweep]]) -> None:
+    by_task: dict[tuple[str, tuple[str, ...]], dict[str, sweep.TaskSweep]] = {}
+    for agent, task_sweeps in sweeps.items():
+        for s in task_sweeps:
+            by_task.setdefault((s.task, tuple(s.axes)), {})[agent] = s
+    for (task, fields), agents in by_task.items():
+        if len(fields) == 1:
+            curves = {a: (s.settings[fields[0]], s.returns.mean(axis=2)) for a, s in agents.items()}
+            path = os.path.join(out, f"{task}_{fields[0]}.png")
+            plots.sweep_curves(curves, fields[0], task, path, sweep.SOLVED[task])
+        elif len(fields) == 2:
+            for agent, s in agents.items():
+                shape = (len(s.axes[fields[0]]), len(s.axes[fields[1]]))
+                values = s.returns.mean(axis=(0, 2)).reshape(shape)
+                path = os.path.join(out, f"{task}_{fields[0]}_x_{fields[1]}_{agent}.png")
+                plots.sweep_heatmap(
+                    s.axes[fields[0]], s.axes[fields[1]], values, fields, f"{task}: {agent}", path
+                )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
+        if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
+            raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
+        names = agent_names(args.runs)
+        restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
+    except (ValueError, FileNotFoundError, FileExistsError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tic = time.perf_counter()
+    tidy, table, sweeps = [], [], {}
+    try:
+        for agent, (built, state, record) in restored.items():
+            task_grids = grids or [(t, sweep.PAPER_GRIDS[t]) for t in built.tasks]
+            sweeps[agent] = []
+            for task, axes in task_grids:
+                if task not in built.tasks:
+                    continue
+                s = sweep.evaluate_run(
+                    built, state, task, axes, episodes=args.episodes, seed=args.seed,
+                    max_batch=args.max_batch,
+                )  # fmt: skip
+                sweeps[agent].append(s)
+                tidy += sweep.tidy_rows(agent, record["algo"], s)
+                table.append({"agent": agent, "task": task, **sweep.summary(s, args.seed)})
+                print(
+                    f"{agent} on {task}: {table[-1]['grid_mean']:.1f} mean over the grid",
+                    flush=True,
+                )
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if not tidy:
+        print("error: no run learned a task of the grids given", file=sys.stderr)
+        return 2
+    staging = tempfile.mkdtemp(prefix=".sweep-", dir=os.path.dirname(os.path.abspath(args.out)))
+    write_csv(os.path.join(staging, "sweep.csv"), tidy)
+    write_csv(os.path.join(staging, "summary.csv"), table)
+    with open(os.path.join(staging, "summary.md"), "w") as f:
+        f.write(markdown_table(table))
+    figures(staging, sweeps)
+    if os.path.exists(args.out):
+        shutil.rmtree(args.out)
+    os.replace(staging, args.out)
+    print(markdown_table(table))
+    print(f"swept {len(restored)} run(s) in {time.perf_counter() - tic:.1f} s; results in "
+          f"{os.path.abspath(args.out)}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""Robustness sweeps: every seed of a saved run, over grids of models x episodes.
+
+The paper evaluates each learned policy over 100 episodes per parameter setting: pole
+half-lengths 0.5-5.0 m for CartPole and link-1 masses 1.0-5.5 kg for Acrobot
+(:data:`PAPER_GRIDS`). A sweep of one run is one jitted ``vmap`` over seeds x settings x
+episodes (``evaluate_grid`` inside a ``vmap`` over the seeds' states), chunked over the
+settings when ``seeds x settings x episodes`` exceeds ``max_batch``. Every agent is
+evaluated with the same key, so episode ``e`` starts from the same state for every agent
+and setting (common random numbers).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from robust_options import envs, stats
+from robust_options.algorithms import Built
+from robust_options.envs import uncertainty
+from robust_options.evaluate import evaluate_grid
+
+PAPER_GRIDS: dict[str, dict[str, np.ndarray]] = {
+    "CartPole": {"length": np.round(np.linspace(0.5, 5.0, 10), 6)},
+    "Acrobot": {"link_mass_1": np.round(np.linspace(1.0, 5.5, 10), 6)},
+}
+SOLVED: dict[str, float] = {"CartPole": 195.0, "Acrobot": -100.0}
+
+
+def parse_grid(spec: str) -> tuple[str, dict[str, np.ndarray]]:
+    """``"TASK:field=lo:hi:n[,field=v1/v2/...]"`` -> ``(task, {field: values})``.
+
+    ``lo:hi:n`` is ``n`` evenly spaced values; ``v1/v2/...`` an explicit list; several
+    fields make the product grid.
+    """
+    task, sep, axes_text = spec.partition(":")
+    if not sep or task not in envs.REGISTRY:
+        raise ValueError(
+            f"grid {spec!r} must look like 'TASK:field=lo:hi:n' with TASK one of "
+            f"{sorted(envs.REGISTRY)}"
+        )
+    axes: dict[str, np.ndarray] = {}
+    for axis in axes_text.split(","):
+        name, eq, values = axis.partition("=")
+        if not eq or not name:
+            raise ValueError(f"grid axis {axis!r} of {spec!r} must look like 'field=lo:hi:n'")
+        try:
+            if "/" in values or ":" not in values:
+                axes[name] = np.array([float(v) for v in values.split("/")])
+            else:
+                lo, hi, n = values.split(":")
+                axes[name] = np.round(np.linspace(float(lo), float(hi), int(n)), 6)
+        except ValueError as err:
+            raise ValueError(f"cannot read the values {values!r} of grid axis {name!r}") from err
+        if axes[name].size == 0:
+            raise ValueError(f"grid axis {name!r} of {spec!r} is empty")
+    return task, axes
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSweep:
+    """The returns of every seed of one run on one task's grid.
+
+    Attributes:
+      task: environment name.
+      axes: field -> the grid's values along that field.
+      settings: field -> value of each setting (the product grid, flattened).
+      returns: ``(seeds, settings, episodes)`` undiscounted returns.
+      nominal: ``(seeds, episodes)`` returns in the nominal model.
+    """
+
+    task: str
+    axes: Mapping[str, np.ndarray]
+    settings: Mapping[str, np.ndarray]
+    returns: np.ndarray
+    nominal: np.ndarray
+
+
+def _chunks(num_settings: int, per_setting: int, max_batch: int) -> int:
+    """Settings per compiled call so that one call holds at most ``max_batch`` episodes."""
+    return max(1, min(num_settings, max_batch // max(1, per_setting)))
+
+
+def evaluate_run(
+    built: Built,
+    state: Any,
+    task: str,
+    axes: Mapping[str, Sequence[float]],
+    *,
+    episodes: int,
+    seed: int,
+    max_batch: int = 1 << 18,
+) -> TaskSweep:
+    """Evaluates every seed of a run on ``task`` over the product grid of ``axes``."""
+    if task not in built.tasks:
+        raise ValueError(f"this run learned {list(built.tasks)}, not {task!r}")
+    index = built.tasks.index(task)
+    env = envs.make(task)
+    nominal = built.uncertainty[task].nominal
+    grid = uncertainty.grid(nominal, **{k: list(map(float, v)) for k, v in axes.items()})
+    num_seeds = jax.tree.leaves(state)[0].shape[0]
+    settings_per_call = _chunks(len(grid) + 1, num_seeds * episodes, max_batch)
+    key = jax.random.key(seed)
+
+    def one_seed(seed_state: Any, params: Any) -> jax.Array:
+        policy = built.policy(seed_state, index)
+        return evaluate_grid(env, policy, params, key, episodes)[0]
+
+    sweep = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))
+    everything = jax.tree.map(
+        lambda n, g: np.concatenate([np.asarray(n)[None], np.asarray(g)]), nominal, grid.params
+    )
+    total = len(grid) + 1
+    pieces = []
+    for start in range(0, total, settings_per_call):
+        idx = np.minimum(np.arange(start, start + settings_per_call), total - 1)  # pad: no retrace
+        chunk = jax.tree.map(lambda x, idx=idx: x[idx], everything)
+        pieces.append(np.asarray(sweep(state, chunk))[:, : total - start])
+    returns = np.concatenate(pieces, axis=1)
+    return TaskSweep(
+        task=task,
+        axes={k: np.asarray(v, np.float64) for k, v in axes.items()},
+        settings=dict(grid.values),
+        returns=returns[:, 1:],
+        nominal=returns[:, 0],
+    )
+
+
+def summary(sweep: TaskSweep, seed: int = 0) -> dict[str, float]:
+    """The robustness summary of one run on one task (see README, "Sweeps")."""
+    per_setting = sweep.returns.mean(axis=2)  # (seeds, settings)
+    curve = per_setting.mean(axis=0)
+    per_seed = per_setting.mean(axis=1)
+    lo, hi = stats.bootstrap_ci(per_seed, seed=seed)
+    return {
+        "nominal_return": float(sweep.nominal.mean()),
+        "grid_mean": float(per_setting.mean()),
+        "worst_case": float(curve.min()),
+        "cvar_10": stats.cvar(sweep.returns, 0.1),
+        "solved_fraction": float(np.mean(curve >= SOLVED[sweep.task])),
+        "iqm": stats.iqm(per_seed),
+        "iqm_ci_low": lo,
+        "iqm_ci_high": hi,
+        "seeds": int(sweep.returns.shape[0]),
+    }
+
+
+def tidy_rows(agent: str, algo: str, sweep: TaskSweep) -> list[dict[str, Any]]:
+    """One CSV row per (seed, setting): the agent, the setting's values, return statistics."""
+    rows = []
+    fields = list(sweep.settings)
+    for seed in range(sweep.returns.shape[0]):
+        for i in range(sweep.returns.shape[1]):
+            r = sweep.returns[seed, i]
+            rows.append(
+                {
+                    "agent": agent,
+                    "algo": algo,
+                    "seed": seed,
+                    "task": sweep.task,
+                    **{f: float(sweep.settings[f][i]) for f in fields},
+                    "mean_return": float(r.mean()),
+                    "std_return": float(r.std()),
+                    "min_return": float(r.min()),
+                    "max_return": float(r.max()),
+                    "episodes": int(r.size),
+                }
+            )
+    return rows

@@ -1,0 +1,146 @@
+"""Robustness sweeps: parity with a plain loop, outputs, and bad input that writes nothing."""
+
+import csv
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import eval_sweep
+import train
+from robust_options import envs, runner, stats, sweep
+from robust_options.algorithms import Built
+
+
+def angle_feedback(key, obs):
+    del key
+    return (obs[2] + 0.3 * obs[3] > 0).astype(jnp.int32)
+
+
+def hand_written_built(gain_per_seed):
+    """A fake run whose 'state' per seed is a feedback gain (so seeds differ)."""
+
+    def policy(state, task):
+        return lambda key, obs: (obs[2] + state * obs[3] > 0).astype(jnp.int32)
+
+    trainer = runner.Trainer(init=lambda k: None, run_chunk=lambda s: (s, {}), num_chunks=1)
+    sets = {"CartPole": envs.uncertainty.paper_set("CartPole")}
+    return Built(None, trainer, sets, policy, ("CartPole",)), jnp.asarray(gain_per_seed)
+
+
+def python_loop_return(env, params, gain, episode_key):
+    reset_key, _ = jax.random.split(episode_key)
+    obs, state = env.reset(reset_key, params)
+    total, done = 0.0, False
+    while not done:
+        action = int(obs[2] + gain * obs[3] > 0)
+        obs, state, reward, terminated, truncated = env.step_env(state, action, params)
+        total += float(reward)
+        done = bool(terminated) or bool(truncated)
+    return total
+
+
+def test_sweep_of_a_hand_written_policy_equals_a_python_loop():
+    built, state = hand_written_built([0.0, 0.3])
+    axes = {"length": [0.5, 2.0, 5.0]}
+    result = sweep.evaluate_run(built, state, "CartPole", axes, episodes=4, seed=3, max_batch=5)
+    assert result.returns.shape == (2, 3, 4) and result.nominal.shape == (2, 4)
+    env = envs.make("CartPole")
+    keys = jax.random.split(jax.random.key(3), 4)
+    for s, gain in enumerate([0.0, 0.3]):
+        for i, length in enumerate(axes["length"]):
+            params = env.default_params.replace(length=length)
+            expected = [python_loop_return(env, params, gain, k) for k in keys]
+            np.testing.assert_array_equal(result.returns[s, i], expected)
+        nominal = [python_loop_return(env, env.default_params, gain, k) for k in keys]
+        np.testing.assert_array_equal(result.nominal[s], nominal)
+    assert not np.array_equal(result.returns[0], result.returns[1])  # the seeds' policies differ
+
+
+def test_chunking_does_not_change_the_result():
+    built, state = hand_written_built([0.1, 0.5, 1.0])
+    axes = {"length": np.linspace(0.5, 5.0, 7)}
+    whole = sweep.evaluate_run(built, state, "CartPole", axes, episodes=3, seed=0)
+    chunked = sweep.evaluate_run(built, state, "CartPole", axes, episodes=3, seed=0, max_batch=9)
+    np.testing.assert_array_equal(whole.returns, chunked.returns)
+
+
+def test_parse_grid_products_lists_and_errors():
+    task, axes = sweep.parse_grid("CartPole:length=0.5:5:10,masspole=0.1/0.2")
+    assert task == "CartPole" and len(axes["length"]) == 10 and list(axes["masspole"]) == [0.1, 0.2]
+    for bad, message in [
+        ("Pendulum:length=1:2:3", "TASK one of"),
+        ("CartPole", "TASK one of"),
+        ("CartPole:length", "field=lo:hi:n"),
+        ("CartPole:length=a:b:c", "cannot read"),
+        ("CartPole:length=1:2:0", "empty"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            sweep.parse_grid(bad)
+
+
+def test_summary_statistics_match_their_definitions():
+    returns = np.array([[[200.0, 100.0], [50.0, 50.0]], [[200.0, 200.0], [150.0, 190.0]]])
+    s = sweep.TaskSweep("CartPole", {"length": np.array([0.5, 1.0])},
+                        {"length": np.array([0.5, 1.0])}, returns, returns[:, 0])  # fmt: skip
+    out = sweep.summary(s)
+    assert out["grid_mean"] == pytest.approx(returns.mean())
+    assert out["worst_case"] == pytest.approx(min(np.mean([150, 200]), np.mean([50, 170])))
+    assert out["solved_fraction"] == 0.0
+    assert out["cvar_10"] == 50.0  # the worst 10% of 8 returns is the single worst one
+    assert stats.iqm([1, 2, 3, 4, 100, -100, 5, 6]) == pytest.approx(np.mean([2, 3, 4, 5]))
+    lo, hi = stats.bootstrap_ci(np.arange(20.0))
+    assert lo < stats.iqm(np.arange(20.0)) < hi
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "asap"
+    code = train.main(["--algo", "asap", "--seeds", "2", "--out", str(out),
+                       "--steps-per-chunk", "2000", "--num-chunks", "1", "--eval-episodes", "0"])  # fmt: skip
+    assert code == 0
+    return out
+
+
+def test_cli_writes_the_csv_schema_tables_and_figures(tiny_run, tmp_path):
+    out = tmp_path / "sweep"
+    code = eval_sweep.main([str(tiny_run), "--episodes", "3", "--out", str(out),
+                            "--grid", "CartPole:length=0.5:5:4",
+                            "--grid", "CartPole:length=0.5/1,masspole=0.1/0.3"])  # fmt: skip
+    assert code == 0
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    expected = {"agent", "algo", "seed", "task", "length", "masspole", "mean_return",
+                "std_return", "min_return", "max_return", "episodes"}  # fmt: skip
+    assert set(rows[0]) == expected
+    assert len(rows) == 2 * (4 + 4)  # seeds x (1-D grid + 2x2 grid)
+    assert {r["agent"] for r in rows} == {"asap"} and {r["algo"] for r in rows} == {"asap"}
+    summary = (out / "summary.md").read_text()
+    assert "| asap | CartPole |" in summary and "iqm_95_ci" in summary
+    assert (out / "CartPole_length.png").stat().st_size > 0
+    assert (out / "CartPole_length_x_masspole_asap.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--grid", "CartPole:lenght=1:2:3"], "no traced field 'lenght'"),
+        (["--grid", "CartPole:length=-1/2"], "length must be > 0"),
+        (["--grid", "Acrobot:link_mass_1=1:2:3"], "no run learned"),
+    ],
+)
+def test_bad_input_fails_clearly_and_writes_nothing(tiny_run, tmp_path, capsys, extra, message):
+    out = tmp_path / "never"
+    assert eval_sweep.main([str(tiny_run), "--episodes", "2", "--out", str(out), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".sweep-")]
+
+
+def test_missing_run_directory_fails_clearly(tmp_path, capsys):
+    out = tmp_path / "never"
+    assert eval_sweep.main([str(tmp_path / "nope"), "--out", str(out)]) == 2
+    assert "is not a run directory" in capsys.readouterr().err
+    assert not out.exists()
