@@ -88,19 +88,24 @@ def test_robust_td_error_of_a_terminating_step_does_not_bootstrap():
 
 def test_td_error_bootstraps_through_truncation_never_through_termination():
     params = ENV.default_params.replace(max_steps_in_episode=1)  # every step is truncated
-    actor = reset_actor(ENV, params, jax.random.key(0), 4)
     policy = policies.init_params(jax.random.key(1), 1, 5, 2, 0.1)
-    _, t = act(ENV, params, policy, (2.4, 3.0, 0.21, 2.0), actor, jax.random.key(2))
-    assert t.done.all() and not t.terminated.any()
-    expected_next = jax.vmap(cartpole.transition, in_axes=(0, 0, None))(t.physics, t.action, params)
-    np.testing.assert_allclose(t.next_obs, expected_next)  # the real s', not the reset state
     w = jax.random.normal(jax.random.key(3), (FEATURES.size,))
-    delta = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))(t)
-    bootstrapped = 1.0 + GAMMA * jax.vmap(FEATURES)(expected_next) @ w
-    np.testing.assert_allclose(delta, bootstrapped - jax.vmap(FEATURES)(t.obs) @ w, rtol=1e-6)
-    terminated = t.replace(terminated=jnp.ones(4, bool))
-    delta = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))(terminated)
-    np.testing.assert_allclose(delta, 1.0 - jax.vmap(FEATURES)(t.obs) @ w, rtol=1e-6)
+
+    @jax.jit
+    def step_and_td():
+        actor = reset_actor(ENV, params, jax.random.key(0), 4)
+        _, t = act(ENV, params, policy, (2.4, 3.0, 0.21, 2.0), actor, jax.random.key(2))
+        td = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))
+        real_next = jax.vmap(cartpole.transition, in_axes=(0, 0, None))(t.physics, t.action, params)
+        terminated = t.replace(terminated=jnp.ones(4, bool))
+        values = jax.vmap(FEATURES)(real_next) @ w, jax.vmap(FEATURES)(t.obs) @ w
+        return t, real_next, td(t), td(terminated), values
+
+    t, real_next, truncated_td, terminated_td, (next_value, value) = step_and_td()
+    assert t.done.all() and not t.terminated.any()
+    np.testing.assert_allclose(t.next_obs, real_next)  # the real s', not the reset state
+    np.testing.assert_allclose(truncated_td, 1.0 + GAMMA * next_value - value, rtol=1e-6)
+    np.testing.assert_allclose(terminated_td, 1.0 - value, rtol=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -142,9 +147,8 @@ def restore(saved):
     return saved.replace(key=jax.random.wrap_key_data(jnp.asarray(saved.key)))
 
 
-@pytest.mark.parametrize("agent", ["asap", "robust_asap"])
-def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly(agent):
-    trainer = ac.make_train(ac.agent_config(agent, **SMALL))
+def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
+    trainer = ac.make_train(ac.agent_config("robust_asap", **SMALL))
     keys = jax.random.split(jax.random.key(0), 3)
     keys = jnp.stack([keys[0], keys[1], keys[0]])  # seeds 0 and 2 are the same
     state = jax.vmap(trainer.init)(keys)

@@ -7,6 +7,8 @@ is its expectation, so the backup is ``min_p r(s, a) + gamma P_p[s, a] @ V``, th
 (s, a)-rectangular robust operator ``sigma`` of the paper's Background.
 """
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,6 +79,7 @@ def robust_vi(P, R, pi, iters=3000):
     return v
 
 
+@jax.jit
 def policy_probs(policy):
     return jax.vmap(policies.action_probs, in_axes=(None, 0))(policy, jnp.eye(S))
 
@@ -91,6 +94,15 @@ def float64():
         yield
 
 
+@jax.jit
+def tabular_rpvi(P, R, weights):
+    """RPVI with tabular features, samples at every pair with ``weights``."""
+    s, _ = pairs()
+    phi = jnp.eye(S)
+    project = ropi.projection(phi[s], weights, 1e-12)
+    return ropi.rpvi(project, sample_backup(P, R, phi), jnp.zeros(S), 2000, 1e-12)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_rpvi_fixed_point_with_tabular_features_is_exact_robust_value_iteration(seed):
     P, R, _ = finite_mdp(seed)
@@ -99,14 +111,7 @@ def test_rpvi_fixed_point_with_tabular_features_is_exact_robust_value_iteration(
     s, a = pairs()
     d = jnp.asarray(np.random.default_rng(seed).dirichlet(np.ones(S)))
     weights = d[s] * pi[s, a]  # D(x, a) = d(x) pi(a | x): the projection averages over pi
-    phi = jnp.eye(S)
-    w, diag = ropi.rpvi(
-        ropi.projection(phi[s], weights, 1e-12),
-        sample_backup(P, R, phi),
-        jnp.zeros(S),
-        2000,
-        1e-12,
-    )
+    w, diag = tabular_rpvi(P, R, weights)
     assert bool(diag.converged) and 0 < float(diag.contraction) <= GAMMA + 1e-3  # roundoff
     np.testing.assert_allclose(w, robust_vi(P, R, pi), rtol=1e-8, atol=1e-8)
     nominal = robust_vi(P[:1], R, pi)  # model 0 alone: a different (larger) value
@@ -192,8 +197,13 @@ def test_rpvi_warns_and_returns_nan_when_it_does_not_contract():
 
 def lemma1_exact(policy, P, R, mu, distribution="robust"):
     """Lemma 1's gradient with exact ``Q`` and the robust (or a nominal) state distribution."""
+    v = jnp.asarray(robust_vi(P, R, policy_probs(policy)))
+    return (*_lemma1(policy, P, R, mu, v, distribution), v)
+
+
+@partial(jax.jit, static_argnums=5)
+def _lemma1(policy, P, R, mu, v, distribution):
     pi = policy_probs(policy)
-    v = jnp.asarray(robust_vi(P, R, pi))
     expected_next = jnp.einsum("msat,t->msa", P, v)
     q = R + GAMMA * expected_next.min(0)
     if distribution == "robust":
@@ -203,7 +213,7 @@ def lemma1_exact(policy, P, R, mu, distribution="robust"):
         p_min = P[0]
     chain = jnp.einsum("sa,sat->st", pi, p_min)
     d_hat = jnp.linalg.solve((jnp.eye(S) - GAMMA * chain).T, mu)
-    return ropi.robust_policy_gradient(policy, jnp.eye(S), d_hat, q), d_hat, q, v
+    return ropi.robust_policy_gradient(policy, jnp.eye(S), d_hat, q), d_hat, q
 
 
 def robust_objective(flat, unravel, P, R, mu):
@@ -222,15 +232,28 @@ def test_robust_policy_gradient_equals_finite_differences_of_the_robust_objectiv
     policy = random_policy(10 + seed)
     gradient, *_ = lemma1_exact(policy, P, R, mu)
     flat, unravel = ravel_pytree(policy)
-    J = jax.jit(lambda f: robust_objective(f, unravel, P, R, mu))
+    J = lambda f: robust_objective(f, unravel, P, R, mu)
     eps = 1e-6
-    basis = np.eye(flat.size)
-    fd = np.array([(J(flat + eps * e) - J(flat - eps * e)) / (2 * eps) for e in basis])
+    central = jax.jit(jax.vmap(lambda e: (J(flat + eps * e) - J(flat - eps * e)) / (2 * eps)))
+    fd = np.asarray(central(jnp.eye(flat.size)))
     exact = np.asarray(ravel_pytree(gradient)[0])
     np.testing.assert_allclose(exact, fd, rtol=1e-5, atol=1e-7)
     nominal, *_ = lemma1_exact(policy, P, R, mu, distribution="nominal")
     # the robust state distribution matters: the nominal one gives a different gradient
     assert np.abs(np.asarray(ravel_pytree(nominal)[0]) - fd).max() > 100 * 1e-5 * np.abs(fd).max()
+
+
+@jax.jit
+def compatible_gradient(policy, d_hat, q, v):
+    """Lemma 2's gradient: ``f_w`` fitted to the advantage at every pair, weights ``d_hat pi``."""
+    pi = policy_probs(policy)
+    s, a = pairs()
+    psi = jnp.eye(S)[s]
+    scores = jax.vmap(ropi.compatible_features, in_axes=(None, 0, 0))(policy, psi, a)
+    weights = d_hat[s] * pi[s, a]
+    w_c = ropi.fit_compatible(scores, weights, q[s, a] - v[s], 1e-12)
+    f = (scores @ w_c).reshape(S, A)
+    return ropi.robust_policy_gradient(policy, jnp.eye(S), d_hat, f), f
 
 
 @pytest.mark.parametrize("k", [0, 2])
@@ -239,14 +262,7 @@ def test_compatible_critic_gives_the_same_gradient(k):
     P, R, mu = finite_mdp(4)
     policy = random_policy(4, k)
     gradient, d_hat, q, v = lemma1_exact(policy, P, R, mu)
-    pi = policy_probs(policy)
-    s, a = pairs()
-    psi = jnp.eye(S)[s]
-    scores = jax.vmap(ropi.compatible_features, in_axes=(None, 0, 0))(policy, psi, a)
-    weights = d_hat[s] * pi[s, a]
-    w_c = ropi.fit_compatible(scores, weights, q[s, a] - v[s], 1e-12)
-    f = (scores @ w_c).reshape(S, A)
-    compatible = ropi.robust_policy_gradient(policy, jnp.eye(S), d_hat, f)
+    compatible, f = compatible_gradient(policy, d_hat, q, v)
     exact, approx = ravel_pytree(gradient)[0], ravel_pytree(compatible)[0]
     np.testing.assert_allclose(approx, exact, rtol=1e-6, atol=1e-9)
     if k == 0:  # a state-independent policy's f_w cannot be the advantage, yet the gradient is

@@ -241,7 +241,7 @@ class RopiConfig:
     num_hyperplanes: int = 1
     robust: bool = True
     gamma: float = 0.99
-    actor_lr: float = 1.0
+    actor_lr: float = 3.0
     num_envs: int = 16
     rollout_steps: int = 200
     iterations_per_chunk: int = 10
