@@ -9,8 +9,10 @@ and evaluates the target network on every outcome, about twice the FLOPs of the 
 target; the issue's target is a ratio of at most 1.7.
 
 Each timing is a jitted ``lax.fori_loop`` of ``--inner`` updates (the training loop's
-pattern: no per-update dispatch), repeated ``--repeats`` times; the median per update is
-reported. Compilation is excluded.
+pattern: no per-update dispatch) cycling through 16 distinct batches, repeated
+``--repeats`` times with the two algorithms interleaved (so load from other processes
+hits both); the median and minimum per update and the median ratio of the interleaved
+pairs are reported. Compilation is excluded.
 
     python benchmarks/dqn_update.py
     python benchmarks/dqn_update.py --batch 128 --repeats 5
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +31,7 @@ import jax.numpy as jnp
 from robust_options import dqn
 
 ALGOS = ("odqn", "rodqn")
+BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
 def random_batch(trainer: dqn.DQN, key: jax.Array, per_task: int) -> dqn.Transition:
@@ -45,28 +49,30 @@ def random_batch(trainer: dqn.DQN, key: jax.Array, per_task: int) -> dqn.Transit
     return jax.tree.map(lambda *xs: jnp.stack(xs), *items)
 
 
-def time_update(algo: str, batch_size: int, inner: int, repeats: int) -> float:
-    """Median seconds per update of ``algo``."""
+def compiled_updates(algo: str, batch_size: int, inner: int) -> Callable[[], float]:
+    """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
     trainer = dqn.make_train(dqn.DQNConfig(algo=algo, batch_size=batch_size))
     runner = trainer.init(jax.random.key(0))
-    batch = random_batch(trainer, jax.random.key(1), batch_size // trainer.num_tasks)
+    keys = jax.random.split(jax.random.key(1), BANK)
+    bank = jax.vmap(lambda k: random_batch(trainer, k, batch_size // trainer.num_tasks))(keys)
 
     @jax.jit
     def many(params, opt_state):
-        def body(_, carry):
+        def body(i, carry):
             params, opt_state, total = carry
+            batch = jax.tree.map(lambda x: x[i % BANK], bank)
             params, opt_state, loss = trainer.update(params, runner.target_params, opt_state, batch)
             return params, opt_state, total + loss
 
         return jax.lax.fori_loop(0, inner, body, (params, opt_state, jnp.float32(0)))
 
-    jax.block_until_ready(many(runner.params, runner.opt_state))  # compile and warm up
-    times = []
-    for _ in range(repeats):
+    def run() -> float:
         start = time.perf_counter()
         jax.block_until_ready(many(runner.params, runner.opt_state))
-        times.append((time.perf_counter() - start) / inner)
-    return statistics.median(times)
+        return (time.perf_counter() - start) / inner
+
+    run()  # compile and warm up
+    return run
 
 
 def main() -> None:
@@ -76,11 +82,21 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     print(f"jax {jax.__version__} on {jax.devices()[0].platform}; batch {args.batch}")
-    cost = {algo: time_update(algo, args.batch, args.inner, args.repeats) for algo in ALGOS}
-    for algo, seconds in cost.items():
-        print(f"{algo:>6}: {seconds * 1e6:8.1f} us per update")
-    ratio = cost["rodqn"] / cost["odqn"]
-    print(f"ratio rodqn / odqn: {ratio:.2f} (target <= 1.7: {'ok' if ratio <= 1.7 else 'MISSED'})")
+    runs = {algo: compiled_updates(algo, args.batch, args.inner) for algo in ALGOS}
+    times: dict[str, list[float]] = {algo: [] for algo in ALGOS}
+    for _ in range(args.repeats):  # interleaved, so load from other processes hits both
+        for algo, run in runs.items():
+            times[algo].append(run())
+    for algo, ts in times.items():
+        print(
+            f"{algo:>6}: median {statistics.median(ts) * 1e6:7.1f} us, min {min(ts) * 1e6:7.1f} us"
+        )
+    ratios = [r / o for r, o in zip(times["rodqn"], times["odqn"], strict=True)]
+    ratio = statistics.median(ratios)
+    verdict = "ok" if ratio <= 1.7 else "MISSED"
+    print(
+        f"ratio rodqn / odqn (median of interleaved pairs): {ratio:.2f} (target <= 1.7: {verdict})"
+    )
 
 
 if __name__ == "__main__":

@@ -239,6 +239,11 @@ class RunnerState:
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
 
 
+def _task(tree: Any, task: int) -> Any:
+    """Task ``task``'s slice of a pytree with a leading task axis."""
+    return jax.tree.map(lambda x: x[task], tree)
+
+
 @dataclasses.dataclass(frozen=True)
 class DQN:
     """The training functions of one config; build with :func:`make_train`.
@@ -316,26 +321,39 @@ class DQN:
 
         return jax.vmap(one)(batch.state, batch.action, observed)
 
-    def task_loss(self, params: Any, target_params: Any, task: int, batch: Transition) -> jax.Array:
-        """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions."""
+    def targets(self, target_params: Any, batch: Transition) -> jax.Array:
+        """:meth:`td_target` of every task, ``(num_tasks, B)``."""
+        return jnp.stack(
+            [self.td_target(target_params, k, _task(batch, k)) for k in range(self.num_tasks)]
+        )
+
+    def task_loss(self, params: Any, task: int, batch: Transition, target: jax.Array) -> jax.Array:
+        """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions.
+
+        ``Q(s, a)`` is read with a one-hot product rather than a gather, whose gradient
+        (a scatter) costs more than the rest of the backward pass on CPU.
+        """
         obs = self.observe(task, batch.state, self.nominal(task))
         q = self.q_values(params, task, obs)
-        q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
-        target = jax.lax.stop_gradient(self.td_target(target_params, task, batch))
+        q_taken = jnp.sum(q * jax.nn.one_hot(batch.action, q.shape[-1], dtype=q.dtype), axis=-1)
         return optax.huber_loss(q_taken, target, delta=self.config.huber_delta).mean()
 
-    def loss(self, params: Any, target_params: Any, batch: Transition) -> jax.Array:
+    def loss(self, params: Any, batch: Transition, targets: jax.Array) -> jax.Array:
         """Sum over tasks of each task's loss; ``batch`` leaves are ``(num_tasks, B, ...)``."""
         return sum(
-            self.task_loss(params, target_params, k, jax.tree.map(lambda x, k=k: x[k], batch))
-            for k in range(self.num_tasks)
+            self.task_loss(params, k, _task(batch, k), targets[k]) for k in range(self.num_tasks)
         )
 
     def update(
         self, params: Any, target_params: Any, opt_state: Any, batch: Transition
     ) -> tuple[Any, Any, jax.Array]:
-        """One gradient step: ``(params, opt_state, loss)``."""
-        loss, grads = jax.value_and_grad(self.loss)(params, target_params, batch)
+        """One gradient step: ``(params, opt_state, loss)``.
+
+        The targets are computed first, outside the differentiated function: no gradient
+        flows into them and autodiff never traces the (robust) target computation.
+        """
+        targets = self.targets(target_params, batch)
+        loss, grads = jax.value_and_grad(self.loss)(params, batch, targets)
         updates, opt_state = self.optimizer.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
@@ -431,7 +449,7 @@ class DQN:
         eps = self.epsilon(runner.step)
         items, new_states, rewards, dones = [], [], [], []
         for k, env in enumerate(self.envs):
-            state = jax.tree.map(lambda x, k=k: x[k], runner.env_state)
+            state = _task(runner.env_state, k)
             action = self.act(runner.params, k, state.physics, jax.random.fold_in(act_key, k), eps)
             params = self.acting_params(k, runner.model[k])
             _, new_state, reward, done, info = env.step(
