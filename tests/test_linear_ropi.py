@@ -275,8 +275,9 @@ def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
             num_envs=4, rollout_steps=50, iterations_per_chunk=2, num_chunks=2, actor_lr=5.0
         )
         trainer = ropi.make_train(config)
-        keys = jax.random.split(jax.random.key(0), 2)
+        keys = jax.vmap(jax.random.key)(jnp.array([0, 1, 0]))  # seeds 0 and 2 are the same
         state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
+        np.testing.assert_array_equal(state.policy.chi[0], state.policy.chi[2])
         assert (np.asarray(metrics["rpvi_failures"]) == 0).all()
         assert (np.asarray(metrics["rpvi_contraction"]) < 1.0).all()
         assert (np.asarray(metrics["grad_norm"]) > 0).all()

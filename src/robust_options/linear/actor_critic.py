@@ -51,10 +51,9 @@ from robust_options.linear.rollout import (
     asap_policy,
     chunked_train,
     episode_metrics,
-    is_int,
     reset_actor,
-    validate_common,
 )
+from robust_options.linear.validation import is_int, is_real, validate_common
 from robust_options.robust import robust_target
 
 
@@ -94,7 +93,7 @@ class ActorCriticConfig:
 
     def __post_init__(self) -> None:
         validate_common(self)
-        require(self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
+        require(is_real(self.critic_lr) and self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
         for name in ("num_envs", "steps_per_chunk"):
             require(
                 is_int(getattr(self, name)) and getattr(self, name) >= 1,

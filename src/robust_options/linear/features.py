@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from robust_options.config import require
+from robust_options.linear.validation import is_int, is_real
 
 # CartPole's termination thresholds bound x and theta; the velocity ranges cover what a
 # 200-step episode visits. With one bin, a dimension's range is irrelevant.
@@ -45,11 +46,11 @@ class CoarseFeatures:
     def __post_init__(self) -> None:
         n = len(self.bins)
         require(n > 0, "bins", self.bins, "a non-empty tuple")
-        require(all(int(b) == b and b >= 1 for b in self.bins), "bins", self.bins, "integers >= 1")
+        require(all(is_int(b) and b >= 1 for b in self.bins), "bins", self.bins, "integers >= 1")
         require(len(self.bin_lows) == n, "bin_lows", self.bin_lows, f"of length len(bins) = {n}")
         require(len(self.bin_highs) == n, "bin_highs", self.bin_highs, f"of length len(bins) = {n}")
         pairs = zip(self.bin_lows, self.bin_highs, strict=True)
-        ordered = all(math.isfinite(lo) and math.isfinite(hi) and lo < hi for lo, hi in pairs)
+        ordered = all(is_real(lo) and is_real(hi) and lo < hi for lo, hi in pairs)
         require(ordered, "bin_highs", self.bin_highs, f"finite and > bin_lows = {self.bin_lows}")
 
     @property

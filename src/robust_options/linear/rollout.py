@@ -18,41 +18,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from robust_options.config import require
 from robust_options.envs import EnvState
 from robust_options.evaluate import Policy
 from robust_options.linear import policies
-from robust_options.linear.features import CoarseFeatures, partition_features
-
-
-def is_int(value: Any) -> bool:
-    """An ``int`` that is not a ``bool``."""
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def validate_common(config: Any) -> None:
-    """Checks the fields both linear configs share; errors name the field and its value."""
-    k = config.num_hyperplanes
-    require(is_int(k) and 0 <= k <= 8, "num_hyperplanes", k, "an integer in [0, 8]")
-    require(isinstance(config.robust, bool), "robust", config.robust, "a bool")
-    require(0.0 <= config.gamma < 1.0, "gamma", config.gamma, "in [0, 1)")
-    require(config.actor_lr > 0, "actor_lr", config.actor_lr, "> 0")
-    require(
-        is_int(config.num_chunks) and config.num_chunks >= 1,
-        "num_chunks",
-        config.num_chunks,
-        "an integer >= 1",
-    )
-    require(config.init_scale >= 0, "init_scale", config.init_scale, ">= 0")
-    CoarseFeatures(config.bins, config.bin_lows, config.bin_highs)
-    n = len(config.bins)
-    scale = config.partition_scale
-    require(
-        len(scale) == n and all(s > 0 for s in scale),
-        "partition_scale",
-        scale,
-        f"{n} positive numbers (one per state dimension)",
-    )
+from robust_options.linear.features import partition_features
 
 
 @struct.dataclass

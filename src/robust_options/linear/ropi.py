@@ -66,10 +66,9 @@ from robust_options.linear.rollout import (
     asap_policy,
     chunked_train,
     episode_metrics,
-    is_int,
     reset_actor,
-    validate_common,
 )
+from robust_options.linear.validation import is_int, is_real, validate_common
 from robust_options.robust import robust_target
 
 
@@ -85,7 +84,8 @@ class RpviDiagnostics:
       iterations: projected robust Bellman iterations run.
       residual: ``||w_k - w_{k-1}||_inf`` at the last iteration.
       contraction: ratio of the last two residuals, an estimate of the modulus of
-        ``Pi T^pi`` (``>= 1``: it does not contract here).
+        ``Pi T^pi`` (``>= 1``: it does not contract here). Near a float32 tolerance,
+        roundoff in the residuals can put it slightly above ``gamma``.
       converged: the residual fell below ``tol * max(1, ||w||_inf)``.
     """
 
@@ -260,8 +260,8 @@ class RopiConfig:
         for name in ("num_envs", "rollout_steps", "iterations_per_chunk", "rpvi_max_iters"):
             value = getattr(self, name)
             require(is_int(value) and value >= 1, name, value, "an integer >= 1")
-        require(self.rpvi_tol > 0, "rpvi_tol", self.rpvi_tol, "> 0")
-        require(self.ridge > 0, "ridge", self.ridge, "> 0")
+        require(is_real(self.rpvi_tol) and self.rpvi_tol > 0, "rpvi_tol", self.rpvi_tol, "> 0")
+        require(is_real(self.ridge) and self.ridge > 0, "ridge", self.ridge, "> 0")
 
     @property
     def features(self) -> CoarseFeatures:
