@@ -5,7 +5,7 @@ Every JAX environment (ours and gymnax's) runs through one harness, :func:`make_
 random actions drawn each step with ``jax.random.randint`` and one step key per
 environment from ``jax.random.split``. The params are an argument of the jitted function
 (never a closed-over constant that XLA could fold), shared by all environments or one
-model per environment (``--per-env`` rows: a grid of pole lengths / link-1 masses, the
+model per environment (the per-env rows: a grid of pole lengths / link-1 masses, the
 shape of a robust backup or a domain-randomised batch). The rollout accumulates the
 rewards and the first observation component and returns the final state, so XLA cannot
 eliminate any of the work. gymnasium's numpy ``CartPoleVectorEnv`` runs the same
@@ -17,7 +17,7 @@ with like: CartPole with gymnasium's 500-step episodes and Acrobot with its thre
 torques (``envs.*.GYMNASIUM_V1``).
 
     python benchmarks/env_throughput.py                 # the table in BENCHMARKS.md
-    python benchmarks/env_throughput.py --quick         # a smoke run in seconds
+    python benchmarks/env_throughput.py --quick         # a smoke run, about a minute
     python benchmarks/env_throughput.py --out results/throughput.json
 """
 
@@ -27,6 +27,7 @@ import argparse
 import csv
 import dataclasses
 import importlib.metadata
+import io
 import json
 import os
 import platform
@@ -71,15 +72,28 @@ class JaxSubject:
 
 
 @dataclasses.dataclass(frozen=True)
-class Result:
-    """One measured row of the table."""
+class Prepared:
+    """One row, ready to time: ``run()`` does one rollout of ``batch * steps`` env steps."""
 
     env: str
     impl: str
     params: str  # "shared" or "per-env"
     batch: int
-    scan_steps: int
+    steps: int  # scan length (JAX) or loop length (numpy)
     compile_s: float | None  # None where nothing is compiled (numpy)
+    run: Callable[[], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class Result:
+    """One measured row of the table."""
+
+    env: str
+    impl: str
+    params: str
+    batch: int
+    steps: int
+    compile_s: float | None
     steps_per_s: float  # median over the repeats
     steps_per_s_all: tuple[float, ...]
 
@@ -94,13 +108,11 @@ def ours(env_name: str, batch: int, per_env: bool) -> JaxSubject:
         values = np.linspace(low, high, batch)
         params = envs.uncertainty.from_values(params, **{field: values}).params
 
-    def step(key, state, action, params):
+    def step(key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple:
         obs, state, reward, done, _ = env.step(key, state, action, params)
         return obs, state, reward, done
 
-    return JaxSubject(
-        env_name, "ours", env.reset, step, env.num_actions(params), params, per_env
-    )
+    return JaxSubject(env_name, "ours", env.reset, step, env.num_actions(params), params, per_env)
 
 
 def gymnax_subject(env_name: str) -> JaxSubject:
@@ -109,7 +121,7 @@ def gymnax_subject(env_name: str) -> JaxSubject:
 
     env, params = gymnax.make(GYMNAX_IDS[env_name])
 
-    def step(key, state, action, params):
+    def step(key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple:
         out = env.step(key, state, action, params)
         # gymnax >= 1.0 returns (obs, state, reward, terminated, truncated, info);
         # earlier releases (obs, state, reward, done, info).
@@ -119,7 +131,7 @@ def gymnax_subject(env_name: str) -> JaxSubject:
     return JaxSubject(env_name, "gymnax", env.reset, step, env.num_actions, params, False)
 
 
-def gymnax_available() -> str | None:
+def gymnax_missing() -> str | None:
     """``None`` if gymnax imports, else why not."""
     try:
         import gymnax  # noqa: F401
@@ -161,31 +173,28 @@ def make_rollout(
     return rollout
 
 
-def time_jax(
-    subject: JaxSubject, batch: int, scan_steps: int, repeats: int, unroll: int
-) -> Result:
-    """Compiles the rollout (timed apart), runs it once to warm up, then ``repeats`` times."""
+def prepare_jax(subject: JaxSubject, batch: int, scan_steps: int, unroll: int) -> Prepared:
+    """Compiles the rollout (timed: ``lower`` + ``compile``) and runs it once to warm up."""
     rollout = jax.jit(make_rollout(subject, batch, scan_steps, unroll))
     key = jax.random.key(0)
     start = time.perf_counter()
     compiled = rollout.lower(key, subject.params).compile()
     compile_s = time.perf_counter() - start
     jax.block_until_ready(compiled(key, subject.params))
-    rates = []
-    for i in range(repeats):
-        key = jax.random.key(i + 1)
-        start = time.perf_counter()
+
+    def run() -> None:
         jax.block_until_ready(compiled(key, subject.params))
-        rates.append(batch * scan_steps / (time.perf_counter() - start))
-    return _result(subject.env, subject.impl, subject.per_env, batch, scan_steps, compile_s, rates)
+
+    params = "per-env" if subject.per_env else "shared"
+    return Prepared(subject.env, subject.impl, params, batch, scan_steps, compile_s, run)
 
 
 # ---- gymnasium's numpy vector env ---------------------------------------------------------
-def time_gymnasium_vector(batch: int, num_steps: int, repeats: int) -> Result:
+def prepare_gymnasium_vector(batch: int, num_steps: int) -> Prepared:
     """gymnasium's ``CartPoleVectorEnv`` (500-step episodes), random actions from numpy.
 
     The loop does what the JAX rollout does: draw actions, step (auto-reset inside),
-    accumulate the rewards and the first observation component.
+    accumulate the rewards and the first observation component. Warmed up once.
     """
     from gymnasium.envs.classic_control.cartpole import CartPoleVectorEnv
 
@@ -193,34 +202,42 @@ def time_gymnasium_vector(batch: int, num_steps: int, repeats: int) -> Result:
     rng = np.random.default_rng(0)
     obs, _ = env.reset(seed=0)
 
-    def rollout() -> None:
+    def run() -> None:
         reward_sum, obs0_sum = np.zeros(batch, np.float32), obs[:, 0].copy()
         for _ in range(num_steps):
             step_obs, reward, *_ = env.step(rng.integers(0, 2, size=batch))
             reward_sum += reward
             obs0_sum += step_obs[:, 0]
 
-    rollout()  # warm-up, as for JAX
-    rates = []
+    run()
+    return Prepared("CartPole", "gymnasium-vector", "shared", batch, num_steps, None, run)
+
+
+def measure(group: Sequence[Prepared], repeats: int) -> list[Result]:
+    """Times every row of ``group`` ``repeats`` times, interleaved, and keeps the medians.
+
+    Interleaving (row 1, row 2, ..., row 1, row 2, ...) exposes the rows compared in a
+    ratio to the same drift in machine load.
+    """
+    rates: list[list[float]] = [[] for _ in group]
     for _ in range(repeats):
-        start = time.perf_counter()
-        rollout()
-        rates.append(batch * num_steps / (time.perf_counter() - start))
-    return _result("CartPole", "gymnasium-vector", False, batch, num_steps, None, rates)
-
-
-def _result(
-    env: str,
-    impl: str,
-    per_env: bool,
-    batch: int,
-    scan_steps: int,
-    compile_s: float | None,
-    rates: Sequence[float],
-) -> Result:
-    params = "per-env" if per_env else "shared"
-    median = statistics.median(rates)
-    return Result(env, impl, params, batch, scan_steps, compile_s, median, tuple(rates))
+        for row, row_rates in zip(group, rates, strict=True):
+            start = time.perf_counter()
+            row.run()
+            row_rates.append(row.batch * row.steps / (time.perf_counter() - start))
+    return [
+        Result(
+            row.env,
+            row.impl,
+            row.params,
+            row.batch,
+            row.steps,
+            row.compile_s,
+            statistics.median(row_rates),
+            tuple(row_rates),
+        )
+        for row, row_rates in zip(group, rates, strict=True)
+    ]
 
 
 # ---- the run ------------------------------------------------------------------------------
@@ -229,26 +246,29 @@ def scan_steps_for(batch: int, total_steps: int) -> int:
     return min(MAX_SCAN_STEPS, max(MIN_SCAN_STEPS, total_steps // batch))
 
 
-def run(args: argparse.Namespace) -> list[Result]:
-    """Every row of the table, printing each as it is measured."""
-    skip_gymnax = gymnax_available()
-    if skip_gymnax is not None:
-        print(f"gymnax is not importable ({skip_gymnax}): skipping its rows.", file=sys.stderr)
-        print("  install it with: pip install --no-deps gymnax==1.0.1", file=sys.stderr)
+def prepare_group(
+    env_name: str, batch: int, args: argparse.Namespace, with_gymnax: bool
+) -> list[Prepared]:
+    """Every row of one (env, batch) cell: ours shared and per-env, gymnax, gymnasium."""
+    n = scan_steps_for(batch, args.steps)
+    subjects = [ours(env_name, batch, False), ours(env_name, batch, True)]
+    if with_gymnax:
+        subjects.append(gymnax_subject(env_name))
+    group = [prepare_jax(s, batch, n, args.unroll) for s in subjects]
+    if env_name == "CartPole" and not args.no_gymnasium:
+        group.append(prepare_gymnasium_vector(batch, min(n, MAX_PYTHON_STEPS)))
+    return group
+
+
+def run(args: argparse.Namespace, with_gymnax: bool) -> list[Result]:
+    """Every row of the table, printing each (env, batch) cell as it is measured."""
     results = []
     for env_name in args.envs:
         for batch in args.batches:
-            n = scan_steps_for(batch, args.steps)
-            subjects = [ours(env_name, batch, False), ours(env_name, batch, True)]
-            if skip_gymnax is None:
-                subjects.append(gymnax_subject(env_name))
-            for subject in subjects:
-                results.append(time_jax(subject, batch, n, args.repeats, args.unroll))
-                print(format_row(results[-1]), flush=True)
-            if env_name == "CartPole" and not args.no_gymnasium:
-                m = min(n, MAX_PYTHON_STEPS)
-                results.append(time_gymnasium_vector(batch, m, args.repeats))
-                print(format_row(results[-1]), flush=True)
+            group = prepare_group(env_name, batch, args, with_gymnax)
+            cell = measure(group, args.repeats)
+            print("\n".join(format_row(r) for r in cell), flush=True)
+            results.extend(cell)
     return results
 
 
@@ -264,7 +284,7 @@ def format_row(r: Result) -> str:
     compile_s = "-" if r.compile_s is None else f"{r.compile_s:.2f}"
     spread = f"({min(r.steps_per_s_all) / 1e6:.3g}-{max(r.steps_per_s_all) / 1e6:.3g})"
     return (
-        f"{r.env:<9} {r.impl:<17} {r.params:<8} {r.batch:>6} {r.scan_steps:>7} "
+        f"{r.env:<9} {r.impl:<17} {r.params:<8} {r.batch:>6} {r.steps:>7} "
         f"{compile_s:>9} {r.steps_per_s / 1e6:>10.3f}  {spread}"
     )
 
@@ -322,6 +342,7 @@ def machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "jax_backend": jax.default_backend(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "prng_impl": jax.config.jax_default_prng_impl,
         "load_average": os.getloadavg(),
         **versions,
     }
@@ -330,45 +351,52 @@ def machine() -> dict[str, Any]:
 def write_out(path: Path, args: argparse.Namespace, results: Sequence[Result]) -> None:
     """Writes ``.json`` (everything) or ``.csv`` (the rows); never overwrites a file."""
     rows = [dataclasses.asdict(r) for r in results]
+    if path.suffix == ".csv":
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        content = text.getvalue()
+    else:
+        report = {
+            "command": sys.argv,
+            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+            "machine": machine(),
+            "results": rows,
+            "ratios": ratios(results),
+        }
+        content = json.dumps(report, indent=2)
     with path.open("x", newline="") as f:  # "x": fails if the file exists
-        if path.suffix == ".csv":
-            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
-        else:
-            report = {
-                "command": sys.argv,
-                "args": vars(args),
-                "machine": machine(),
-                "results": rows,
-                "ratios": ratios(results),
-            }
-            json.dump(report, f, indent=2)
+        f.write(content)
     print(f"wrote {path}")
 
 
 # ---- CLI ----------------------------------------------------------------------------------
+FULL = {"batches": [1, 256, 4096, 65536], "steps": 2**21, "repeats": 5}
+QUICK = {"batches": [1, 256, 4096], "steps": 2**16, "repeats": 3}
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """Command-line options; ``--quick`` shrinks the run to a smoke test."""
+    """Command-line options; ``--quick`` changes the defaults of the others, not their values."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", nargs="+", choices=ENV_NAMES, default=list(ENV_NAMES))
-    parser.add_argument("--batches", nargs="+", type=int, default=[1, 256, 4096, 65536])
+    parser.add_argument("--batches", nargs="+", type=int, help=f"default {FULL['batches']}")
     parser.add_argument(
         "--steps",
         type=int,
-        default=2**21,
-        help="environment steps per timed run (batch x scan length, the scan length "
-        f"kept in [{MIN_SCAN_STEPS}, {MAX_SCAN_STEPS}]; gymnasium's Python loop makes at "
-        f"most {MAX_PYTHON_STEPS} calls)",
+        help=f"environment steps per timed run, default 2^21 (batch x scan length, the scan "
+        f"length kept in [{MIN_SCAN_STEPS}, {MAX_SCAN_STEPS}]; gymnasium's Python loop makes "
+        f"at most {MAX_PYTHON_STEPS} calls)",
     )
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs; the median is kept")
+    parser.add_argument("--repeats", type=int, help="timed runs, median kept; default 5")
     parser.add_argument("--unroll", type=int, default=1, help="lax.scan unroll (every JAX row)")
     parser.add_argument("--no-gymnasium", action="store_true", help="skip gymnasium's rows")
-    parser.add_argument("--quick", action="store_true", help="small batches, steps, repeats")
+    parser.add_argument("--quick", action="store_true", help=f"smoke test: defaults {QUICK}")
     parser.add_argument("--out", type=Path, help="write results to a new .json or .csv file")
     args = parser.parse_args(argv)
-    if args.quick:
-        args.batches, args.steps, args.repeats = [1, 256, 4096], 2**16, 3
+    for name, default in (QUICK if args.quick else FULL).items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
     if args.out is not None:
         if args.out.suffix not in (".json", ".csv"):
             parser.error(f"--out must end in .json or .csv, got {args.out}")
@@ -382,13 +410,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> None:
     """Runs the benchmark, prints the table and the ratios, writes ``--out`` if asked."""
     args = parse_args(argv)
+    why_not = gymnax_missing()
+    if why_not is not None:
+        print(f"gymnax is not importable ({why_not}): skipping its rows.", file=sys.stderr)
+        print("  to install it, see benchmarks/README.md", file=sys.stderr)
     info = machine()
     print(
         f"{info['cpu']}, {info['nproc']} cpus, jax {info['jax']} ({info['jax_backend']}), "
         f"gymnax {info['gymnax']}, gymnasium {info['gymnasium']}, load {info['load_average']}"
     )
     print(HEADER)
-    results = run(args)
+    results = run(args, with_gymnax=why_not is None)
     print("\nmedians (M steps/s):\n" + HEADER)
     print("\n".join(format_row(r) for r in results))
     print("\nratios (per-env cost = shared steps/s over per-env steps/s):")
