@@ -21,7 +21,6 @@ import abc
 from typing import Any, Generic, TypeVar
 
 import jax
-import jax.extend
 import jax.numpy as jnp
 from flax import struct
 
@@ -36,17 +35,42 @@ class EnvState:
     time: jax.Array  # steps taken in the current episode (int32)
 
 
+_THREEFRY_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+
+
+def threefry_2x32_block(
+    key_data: jax.Array, x0: jax.Array, x1: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """One block of the Threefry-2x32 PRF (20 rounds; Salmon et al. 2011), unrolled.
+
+    Bit-identical to ``jax.extend.random.threefry_2x32`` on the same key and counter
+    (tested), but written as plain uint32 arithmetic: on CPU, JAX lowers its own
+    threefry to a rolled loop that XLA cannot fuse into the surrounding step, while this
+    fuses, which makes CartPole's auto-reset step about 1.2-1.4x faster (BENCHMARKS.md).
+    """
+    k0, k1 = key_data[0], key_data[1]
+    ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
+    x0, x1 = x0 + ks[0], x1 + ks[1]
+    for i in range(5):
+        for r in _THREEFRY_ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = ((x1 << jnp.uint32(r)) | (x1 >> jnp.uint32(32 - r))) ^ x0
+        x0 = x0 + ks[(i + 1) % 3]
+        x1 = x1 + ks[(i + 2) % 3] + jnp.uint32(i + 1)
+    return x0, x1
+
+
 def random_64_bits(key: jax.Array) -> jax.Array:
     """Two uniformly random uint32 words from ``key``.
 
-    For threefry keys, one block of the threefry-2x32 PRF on ``key``'s data yields both
-    words, as ``jax.random.bits`` does without ``jax_threefry_partitionable``; the
-    partitionable default would spend two blocks on them. Other key types fall back to
-    ``jax.random.bits``.
+    For threefry keys, one block of the threefry-2x32 PRF on ``key``'s data with counter
+    ``(0, 1)`` yields both words, as ``jax.random.bits`` does without
+    ``jax_threefry_partitionable``; the partitionable default would spend two blocks on
+    them. Other key types fall back to ``jax.random.bits``.
     """
     if str(jax.random.key_impl(key)) == "threefry2x32":
-        counter = jnp.arange(2, dtype=jnp.uint32)
-        return jax.extend.random.threefry_2x32(jax.random.key_data(key), counter)
+        data = jax.random.key_data(key)
+        return jnp.stack(threefry_2x32_block(data, jnp.uint32(0), jnp.uint32(1)))
     return jax.random.bits(key, (2,), jnp.uint32)
 
 
@@ -58,8 +82,8 @@ def uniform_reset(key: jax.Array, params: Any) -> jax.Array:
     1.5e-6 for CartPole). ``step`` draws a reset state at every step (its auto-reset is a
     select, as everything under ``vmap``), so this draw is a large part of its cost: 64
     random bits from one threefry block instead of four float32 draws (four blocks)
-    makes CartPole's auto-reset step about 1.5x faster (BENCHMARKS.md), and no RL
-    experiment can tell the grid from a continuum.
+    made CartPole's step 1.11x faster at batch 4096 and 1.44x at 65536 (BENCHMARKS.md),
+    and no RL experiment can tell the grid from a continuum.
     """
     bits = random_64_bits(key)
     halves = jnp.concatenate([bits >> 16, bits & 0xFFFF])  # four independent 16-bit draws

@@ -155,3 +155,18 @@ def test_observations_are_float32_with_the_declared_size():
         env = envs.make(name)
         obs, _ = env.reset(jax.random.key(0))
         assert obs.dtype == jnp.float32 and obs.shape == (env.observation_size,)
+
+
+def test_unrolled_threefry_block_is_bit_identical_to_jax():
+    from jax.extend.random import threefry_2x32
+
+    from robust_options.envs.environment import random_64_bits, threefry_2x32_block
+
+    keys = jax.random.split(jax.random.key(11), 10_000)
+    data = jax.vmap(jax.random.key_data)(keys)
+    ours = jax.jit(
+        jax.vmap(lambda d: jnp.stack(threefry_2x32_block(d, jnp.uint32(0), jnp.uint32(1))))
+    )
+    ref = jax.vmap(lambda d: threefry_2x32(d, jnp.arange(2, dtype=jnp.uint32)))
+    np.testing.assert_array_equal(ours(data), ref(data))
+    np.testing.assert_array_equal(jax.vmap(random_64_bits)(keys), ref(data))
