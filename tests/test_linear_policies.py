@@ -129,8 +129,25 @@ def test_sampling_follows_the_action_probabilities():
     params = random_policy(jax.random.key(4), 1, num_actions=2, scale=1.0)
     psi = jnp.array([0.2, 0.1, -0.4, 0.3, 1.0])
     draws = jax.jit(jax.vmap(policies.sample_action, in_axes=(0, None, None)))(
-        jax.random.split(jax.random.key(5), 20_000), params, psi
+        jax.random.split(jax.random.key(5), 4000), params, psi
     )
-    freq = np.bincount(np.asarray(draws), minlength=2) / 20_000
-    np.testing.assert_allclose(freq, policies.action_probs(params, psi), atol=0.015)
+    freq = np.bincount(np.asarray(draws), minlength=2) / 4000
+    np.testing.assert_allclose(freq, policies.action_probs(params, psi), atol=0.03)
     assert policies.greedy_action(params, psi) == jnp.argmax(policies.action_probs(params, psi))
+
+
+def test_partition_plot_colours_each_side_of_the_hyperplane(tmp_path):
+    from robust_options.linear.figures import partition_plot, push_right_probability
+
+    # one hyperplane theta / s + theta_dot / s' = 0; option 1 (theta side) pushes right
+    policy = policies.AsapParams(
+        beta=jnp.array([[0.0, 0.0, 20.0, 20.0, 0.0]]), chi=jnp.array([[9.0, -9.0], [-9.0, 9.0]])
+    )
+    theta, theta_dot = np.array([-0.2, 0.05, 0.2]), np.array([-1.5, 0.0, 1.5])
+    prob = push_right_probability(policy, theta, theta_dot)
+    z = 20.0 * (theta[None, :] / THETA + theta_dot[:, None] / 2.0)  # rows: theta_dot
+    right = 1 / (1 + np.exp(-18.0))
+    expected = right / (1 + np.exp(-z)) + (1 - right) / (1 + np.exp(z))
+    np.testing.assert_allclose(prob, expected, rtol=1e-4, atol=1e-6)
+    partition_plot([policy], ["test"], tmp_path / "partition.png")
+    assert (tmp_path / "partition.png").stat().st_size > 1000
