@@ -67,7 +67,8 @@ class ActorCriticConfig:
       robust: critic learns from the robust TD error (eq. 1) instead of the TD error.
       gamma: discount.
       actor_lr, critic_lr: constant step sizes (the paper: "a constant learning rate").
-        They are the initial ``runner_state.step_sizes`` and can be vmapped from there.
+        They are the initial ``runner_state.step_sizes`` and can be vmapped from there;
+        the defaults come from the grid of ``benchmarks/linear_cartpole.py --grid``.
       num_envs: environments stepped in parallel, their updates averaged (1: the
         paper's single online stream).
       steps_per_chunk: environment steps per ``run_chunk``; ``num_chunks`` per ``train``.

@@ -107,5 +107,5 @@ def greedy_action(params: AsapParams, psi: jax.Array) -> jax.Array:
 
 
 def option_probs(params: AsapParams, psi: jax.Array) -> jax.Array:
-    """``p_beta(. | x)``, the probability of executing each option (for plots)."""
+    """``p_beta(. | x)``, the probability of executing each option."""
     return jnp.exp(log_partition_probs(params.beta, psi))
