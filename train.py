@@ -32,8 +32,10 @@ from robust_options import config as cfg
 from robust_options.algorithms import Built
 from robust_options.evaluate import evaluate_grid
 
-# The main job: runs in under 10 minutes on a 2-core CPU (README.md, BENCHMARKS.md).
+# The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
+# 3 seeds, 100k env steps per task (README.md gives its measured wall time).
 MAIN_JOB = {"algo": "rodqn", "seeds": 3}
+MAIN_JOB_ARGS = ["--max-steps", "100000", "--chunk-steps", "10000"]
 
 
 def versions() -> dict[str, str]:
@@ -103,6 +105,11 @@ def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        argv = MAIN_JOB_ARGS
+        print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']} "
+              f"{' '.join(MAIN_JOB_ARGS)}")  # fmt: skip
     args, family = parse_args(argv)
     try:
         built = family.build(args.algo, cfg.overrides_from(args, family.config_cls))
