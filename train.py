@@ -33,9 +33,9 @@ from robust_options.algorithms import Built
 from robust_options.evaluate import evaluate_grid
 
 # The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
-# 3 seeds, 100k env steps per task (README.md gives its measured wall time).
+# 3 seeds, 50k env steps per task (README.md gives its measured wall time).
 MAIN_JOB = {"algo": "rodqn", "seeds": 3}
-MAIN_JOB_ARGS = ["--max-steps", "100000", "--chunk-steps", "10000"]
+MAIN_JOB_ARGS = ["--max-steps", "50000", "--chunk-steps", "5000"]
 
 
 def versions() -> dict[str, str]:
