@@ -98,8 +98,8 @@ def test_summary_statistics_match_their_definitions():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "asap"
-    code = train.main(["--algo", "asap", "--seeds", "2", "--out", str(out),
-                       "--steps-per-chunk", "2000", "--num-chunks", "1", "--eval-episodes", "0"])  # fmt: skip
+    flags = "--algo asap --seeds 2 --steps-per-chunk 2000 --num-chunks 1 --eval-episodes 0"
+    code = train.main([*flags.split(), "--out", str(out)])
     assert code == 0
     return out
 
