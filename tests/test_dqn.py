@@ -78,7 +78,7 @@ def two_task_trainer(algo: str, **changes) -> dqn.DQN:
 
 
 def random_params(trainer, seed):
-    params = trainer.init(jax.random.key(seed)).params
+    params = jax.jit(trainer.init)(jax.random.key(seed)).params
     return jax.tree.map(lambda w: 3.0 * w, params)  # larger weights: Q-values of varied sign
 
 
@@ -135,8 +135,8 @@ def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
     target_params = random_params(nominal, 2)
     for task, env in enumerate(nominal.envs):
         batch = random_transitions(env, nominal.nominal(task), jax.random.key(10 + task), 64)
-        y_robust = robust.td_target(target_params, task, batch)
-        y_nominal = nominal.td_target(target_params, task, batch)
+        y_robust = jax.jit(robust.td_target, static_argnums=1)(target_params, task, batch)
+        y_nominal = jax.jit(nominal.td_target, static_argnums=1)(target_params, task, batch)
         np.testing.assert_allclose(y_robust, y_nominal, rtol=1e-6, atol=1e-6)
         assert np.ptp(np.asarray(y_nominal)) > 1.0  # not trivially equal
 
@@ -151,10 +151,10 @@ def head_leaves(params, head):
 
 def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     trainer = two_task_trainer("odqn")
-    runner = trainer.init(jax.random.key(0))
+    runner = jax.jit(trainer.init)(jax.random.key(0))
     batch = random_transitions(trainer.envs[0], trainer.nominal(0), jax.random.key(3), 32)
     target = trainer.td_target(runner.target_params, 0, batch)
-    grads = jax.grad(trainer.task_loss)(runner.params, 0, batch, target)
+    grads = jax.jit(jax.grad(trainer.task_loss), static_argnums=1)(runner.params, 0, batch, target)
     assert all(np.all(g == 0) for g in head_leaves(grads, "heads_1"))
     assert all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
     assert all(np.any(g != 0) for g in jax.tree.leaves(grads["params"]["trunk_1"]))
@@ -165,8 +165,8 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     assert sum(moved) == len(moved) - len(head_leaves(new, "heads_1"))
     # The single-head DQN has no such protection: CartPole moves the head Acrobot uses.
     single = two_task_trainer("dqn")
-    params = single.init(jax.random.key(0)).params
-    grads = jax.grad(single.task_loss)(params, 0, batch, target)
+    params = jax.jit(single.init)(jax.random.key(0)).params
+    grads = jax.jit(jax.grad(single.task_loss), static_argnums=1)(params, 0, batch, target)
     assert single.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
 
 

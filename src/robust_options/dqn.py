@@ -92,6 +92,13 @@ class DQNConfig:
 
     Step counts are per task (the tasks step in lockstep); ``batch_size`` is the total
     over tasks per update.
+
+    Defaults were chosen on the nominal two-task problem (3 seeds, 100k steps). The
+    Huber threshold matters most: CartPole's Q-values approach ``1 / (1 - gamma) = 100``
+    and its TD errors routinely exceed 1, so with ``huber_delta=1`` the loss is an L1
+    loss for them, too weak to correct the max-operator's overestimation: mean Q grew
+    past 400 (four times the bound) and the policy collapsed to ~10 steps. With 10 the
+    loss is quadratic for typical errors and still caps outliers' gradients.
     """
 
     algo: str = "rodqn"
@@ -103,17 +110,18 @@ class DQNConfig:
     uncertainty_seed: int = 0  # seed of the sampled uncertainty sets
     nominal_reward_termination: bool = False  # robust target with the observed r, done
     hidden_size: int = 128
-    learning_rate: float = 5e-4
+    learning_rate: float = 2.5e-4
+    anneal_lr: bool = False  # decay the learning rate linearly to 0 over max_steps
     adam_eps: float = 1e-8
     max_grad_norm: float = 10.0  # global-norm gradient clipping
     gamma: float = 0.99
-    huber_delta: float = 1.0
+    huber_delta: float = 10.0  # quadratic for |TD error| < 10 (see the class docstring)
     buffer_size: int = 50_000  # transitions stored per task
     batch_size: int = 64  # transitions per update, split equally between tasks
     learning_starts: int = 1_000  # env steps before the first update
     train_every: int = 1  # env steps between updates
-    target_update_every: int = 500  # env steps between target-network updates
-    target_tau: float = 1.0  # 1: copy the online network; < 1: Polyak averaging
+    target_update_every: int = 1  # env steps between target-network updates
+    target_tau: float = 0.005  # < 1: Polyak averaging; 1: copy the online network
     epsilon_start: float = 1.0
     epsilon_end: float = 0.05
     exploration_steps: int = 20_000  # env steps of the linear epsilon decay
@@ -379,10 +387,10 @@ class DQN:
             ]
         )
 
-    def act(self, params: Any, task: int, s: jax.Array, key: jax.Array, eps: jax.Array) -> Any:
-        """Epsilon-greedy action of ``task``'s head in physical state ``s``."""
+    def act(self, params: Any, task: int, obs: jax.Array, key: jax.Array, eps: jax.Array) -> Any:
+        """Epsilon-greedy action of ``task``'s head for padded observation ``obs``."""
         explore_key, action_key = jax.random.split(key)
-        greedy = jnp.argmax(self.q_values(params, task, self.observe(task, s, self.nominal(task))))
+        greedy = jnp.argmax(self.q_values(params, task, obs))
         random = jax.random.randint(action_key, (), 0, self.network.num_actions)
         return jnp.where(jax.random.uniform(explore_key) < eps, random, greedy)
 
@@ -450,8 +458,9 @@ class DQN:
         items, new_states, rewards, dones = [], [], [], []
         for k, env in enumerate(self.envs):
             state = _task(runner.env_state, k)
-            action = self.act(runner.params, k, state.physics, jax.random.fold_in(act_key, k), eps)
             params = self.acting_params(k, runner.model[k])
+            obs = self.observe(k, state.physics, params)
+            action = self.act(runner.params, k, obs, jax.random.fold_in(act_key, k), eps)
             _, new_state, reward, done, info = env.step(
                 jax.random.fold_in(env_key, k), state, action, params
             )
@@ -577,6 +586,14 @@ class DQN:
         )
 
 
+def learning_rate(config: DQNConfig) -> float | optax.Schedule:
+    """The constant rate, or (``anneal_lr``) a linear decay to 0 at the run's last update."""
+    if not config.anneal_lr:
+        return config.learning_rate
+    updates = max(1, (config.max_steps - config.learning_starts + 1) // config.train_every)
+    return optax.linear_schedule(config.learning_rate, 0.0, updates)
+
+
 def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | None = None) -> DQN:
     """The training functions of ``config``.
 
@@ -607,6 +624,6 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | N
     )
     optimizer = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm),
-        optax.adam(config.learning_rate, eps=config.adam_eps),
+        optax.adam(learning_rate(config), eps=config.adam_eps),
     )
     return DQN(config, task_envs, sets, network, optimizer)
