@@ -137,7 +137,9 @@ def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
         batch = random_transitions(env, nominal.nominal(task), jax.random.key(10 + task), 64)
         y_robust = jax.jit(robust.td_target, static_argnums=1)(target_params, task, batch)
         y_nominal = jax.jit(nominal.td_target, static_argnums=1)(target_params, task, batch)
-        np.testing.assert_allclose(y_robust, y_nominal, rtol=1e-6, atol=1e-6)
+        # Equal up to float32 rounding: the robust path recomputes s' = transition(s, a, p)
+        # inside a vmap, which XLA may fuse differently from the stored next observation.
+        np.testing.assert_allclose(y_robust, y_nominal, rtol=1e-5, atol=1e-4)
         assert np.ptp(np.asarray(y_nominal)) > 1.0  # not trivially equal
 
 

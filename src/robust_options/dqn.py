@@ -98,7 +98,10 @@ class DQNConfig:
     and its TD errors routinely exceed 1, so with ``huber_delta=1`` the loss is an L1
     loss for them, too weak to correct the max-operator's overestimation: mean Q grew
     past 400 (four times the bound) and the policy collapsed to ~10 steps. With 10 the
-    loss is quadratic for typical errors and still caps outliers' gradients.
+    loss is quadratic for typical errors and still caps outliers' gradients. Annealing
+    the learning rate to 0 over ``max_steps`` steadies the end of a run: Option-DQN at
+    150k steps, 3 seeds, greedy CartPole return 182.9 +- 24.1 with a constant rate and
+    200.0 +- 0.0 annealed (Acrobot -76.9 +- 2.0 and -78.5 +- 1.9).
     """
 
     algo: str = "rodqn"
@@ -111,7 +114,7 @@ class DQNConfig:
     nominal_reward_termination: bool = False  # robust target with the observed r, done
     hidden_size: int = 128
     learning_rate: float = 2.5e-4
-    anneal_lr: bool = False  # decay the learning rate linearly to 0 over max_steps
+    anneal_lr: bool = True  # decay the learning rate linearly to 0 over max_steps
     adam_eps: float = 1e-8
     max_grad_norm: float = 10.0  # global-norm gradient clipping
     gamma: float = 0.99
