@@ -40,6 +40,14 @@ The run is PureJaxRL-shaped: :meth:`DQN.init` builds a pytree of arrays,
 :meth:`DQN.run_chunk` is a ``lax.scan`` of ``chunk_steps`` steps, and :meth:`DQN.train`
 is ``init`` plus every chunk; all three jit and vmap over seeds, and a run stopped between
 chunks resumes exactly from its runner state.
+
+Hyperparameters come in two kinds (rejax's split). *Static* fields of :class:`DQNConfig`
+set array shapes, loop lengths or code paths (sizes, step counts, ``algo``, ``tasks``,
+``num_models``) and are baked into the compiled function. *Traced* ones
+(:data:`TRACED`: learning rate, Adam's epsilon, clipping threshold, gamma, Huber
+threshold, Polyak rate, epsilon schedule) are float32 arrays in :class:`Hyperparams`,
+carried in the runner state: ``jax.vmap(agent.train)(keys, hyperparams)`` runs many
+configs x seeds in one compiled call, and a checkpoint holds its own hyperparameters.
 """
 
 from __future__ import annotations
@@ -92,6 +100,9 @@ class DQNConfig:
 
     Step counts are per task (the tasks step in lockstep); ``batch_size`` is the total
     over tasks per update.
+
+    The fields in :data:`TRACED` reach the compiled run as arrays (:meth:`hyperparams`),
+    so one compilation serves every value of them; the others are static.
 
     Defaults were chosen on the nominal two-task problem (3 seeds, 100k steps). The
     Huber threshold matters most: CartPole's Q-values approach ``1 / (1 - gamma) = 100``
@@ -194,6 +205,51 @@ class DQNConfig:
         """The paper's uncertainty set of each task (5 sampled pole lengths / link masses)."""
         return tuple(paper_set(t, self.uncertainty_seed, self.num_models) for t in self.tasks)
 
+    def hyperparams(self) -> Hyperparams:
+        """The traced fields (:data:`TRACED`) as float32 scalars."""
+        return Hyperparams(
+            **{name: jnp.asarray(getattr(self, name), jnp.float32) for name in TRACED}
+        )
+
+
+# Fields that may differ between runs of one compiled function (see the module docstring).
+TRACED: tuple[str, ...] = (
+    "learning_rate",
+    "adam_eps",
+    "max_grad_norm",
+    "gamma",
+    "huber_delta",
+    "target_tau",
+    "epsilon_start",
+    "epsilon_end",
+    "exploration_steps",
+)
+
+
+@struct.dataclass
+class Hyperparams:
+    """The traced hyperparameters of one run (:data:`TRACED`), float32 arrays.
+
+    Built by :meth:`DQNConfig.hyperparams`; stack several (:func:`stack_hyperparams`) to
+    ``vmap`` training over configs. ``exploration_steps`` is a float here (exact for
+    counts below 2**24).
+    """
+
+    learning_rate: jax.Array
+    adam_eps: jax.Array
+    max_grad_norm: jax.Array
+    gamma: jax.Array
+    huber_delta: jax.Array
+    target_tau: jax.Array
+    epsilon_start: jax.Array
+    epsilon_end: jax.Array
+    exploration_steps: jax.Array
+
+
+def stack_hyperparams(configs: Sequence[DQNConfig]) -> Hyperparams:
+    """The hyperparameters of ``configs`` stacked on a leading axis (for ``vmap``)."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *(c.hyperparams() for c in configs))
+
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
@@ -245,6 +301,7 @@ class RunnerState:
     step: jax.Array  # scan steps taken (= env steps per task while every task is active)
     updates: jax.Array  # gradient updates taken
     key: jax.Array
+    hyperparams: Hyperparams  # the traced hyperparameters this run trains with
 
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]
@@ -264,14 +321,36 @@ class DQN:
       envs: one environment per task.
       uncertainty: each task's uncertainty set; its ``nominal`` is the model trained in.
       network: the Q-network (one head, or one per task).
-      optimizer: global-norm clipping, then Adam.
+
+    Methods that use a traced hyperparameter take ``hp`` (a :class:`Hyperparams`);
+    ``None`` means the config's own (:meth:`DQNConfig.hyperparams`).
     """
 
     config: DQNConfig
     envs: tuple[envs.Environment, ...]
     uncertainty: tuple[UncertaintySet, ...]
     network: QNetwork
-    optimizer: optax.GradientTransformation
+
+    def hp(self, hp: Hyperparams | None) -> Hyperparams:
+        """``hp``, or the config's hyperparameters when ``None``."""
+        return self.config.hyperparams() if hp is None else hp
+
+    def make_optimizer(self, hp: Hyperparams | None = None) -> optax.GradientTransformation:
+        """Global-norm clipping, then Adam, at (traced) hyperparameters ``hp``.
+
+        Built inside the traced function, so its constants may be tracers; the state's
+        structure does not depend on ``hp``. The rate is annealed as :func:`learning_rate`.
+        """
+        hp = self.hp(hp)
+        return optax.chain(
+            optax.clip_by_global_norm(hp.max_grad_norm),
+            optax.adam(learning_rate(self.config, hp.learning_rate), eps=hp.adam_eps),
+        )
+
+    @property
+    def optimizer(self) -> optax.GradientTransformation:
+        """:meth:`make_optimizer` at the config's hyperparameters."""
+        return self.make_optimizer()
 
     # ---- static layout ----------------------------------------------------------------
     @property
@@ -302,7 +381,9 @@ class DQN:
         return self.network.apply(params, obs, self.head(task))
 
     # ---- targets and loss -------------------------------------------------------------
-    def td_target(self, target_params: Any, task: int, batch: Transition) -> jax.Array:
+    def td_target(
+        self, target_params: Any, task: int, batch: Transition, hp: Hyperparams | None = None
+    ) -> jax.Array:
         """The TD target of each transition of ``batch`` (one task, leading batch axis).
 
         Nominal: ``r + gamma (1 - terminated) max_a' Q_target(obs(s'), a')``. Robust /
@@ -311,7 +392,7 @@ class DQN:
         model's own reward and termination (or the observed ones, with
         ``nominal_reward_termination``).
         """
-        gamma = self.config.gamma
+        gamma = self.hp(hp).gamma
 
         def next_value(s_next: jax.Array, params: Any) -> jax.Array:
             q = self.q_values(target_params, task, self.observe(task, s_next, params))
@@ -332,13 +413,22 @@ class DQN:
 
         return jax.vmap(one)(batch.state, batch.action, observed)
 
-    def targets(self, target_params: Any, batch: Transition) -> jax.Array:
+    def targets(
+        self, target_params: Any, batch: Transition, hp: Hyperparams | None = None
+    ) -> jax.Array:
         """:meth:`td_target` of every task, ``(num_tasks, B)``."""
         return jnp.stack(
-            [self.td_target(target_params, k, _task(batch, k)) for k in range(self.num_tasks)]
+            [self.td_target(target_params, k, _task(batch, k), hp) for k in range(self.num_tasks)]
         )
 
-    def task_loss(self, params: Any, task: int, batch: Transition, target: jax.Array) -> jax.Array:
+    def task_loss(
+        self,
+        params: Any,
+        task: int,
+        batch: Transition,
+        target: jax.Array,
+        hp: Hyperparams | None = None,
+    ) -> jax.Array:
         """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions.
 
         ``Q(s, a)`` is read with a one-hot product rather than a gather, whose gradient
@@ -347,33 +437,41 @@ class DQN:
         obs = self.observe(task, batch.state, self.nominal(task))
         q = self.q_values(params, task, obs)
         q_taken = jnp.sum(q * jax.nn.one_hot(batch.action, q.shape[-1], dtype=q.dtype), axis=-1)
-        return optax.huber_loss(q_taken, target, delta=self.config.huber_delta).mean()
+        return optax.huber_loss(q_taken, target, delta=self.hp(hp).huber_delta).mean()
 
-    def loss(self, params: Any, batch: Transition, targets: jax.Array) -> jax.Array:
+    def loss(
+        self, params: Any, batch: Transition, targets: jax.Array, hp: Hyperparams | None = None
+    ) -> jax.Array:
         """Sum over tasks of each task's loss; ``batch`` leaves are ``(num_tasks, B, ...)``."""
         return sum(
-            self.task_loss(params, k, _task(batch, k), targets[k]) for k in range(self.num_tasks)
+            self.task_loss(params, k, _task(batch, k), targets[k], hp)
+            for k in range(self.num_tasks)
         )
 
     def update(
-        self, params: Any, target_params: Any, opt_state: Any, batch: Transition
+        self,
+        params: Any,
+        target_params: Any,
+        opt_state: Any,
+        batch: Transition,
+        hp: Hyperparams | None = None,
     ) -> tuple[Any, Any, jax.Array]:
         """One gradient step: ``(params, opt_state, loss)``.
 
         The targets are computed first, outside the differentiated function: no gradient
         flows into them and autodiff never traces the (robust) target computation.
         """
-        targets = self.targets(target_params, batch)
-        loss, grads = jax.value_and_grad(self.loss)(params, batch, targets)
-        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        targets = self.targets(target_params, batch, hp)
+        loss, grads = jax.value_and_grad(self.loss)(params, batch, targets, hp)
+        updates, opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
 
     # ---- acting -----------------------------------------------------------------------
-    def epsilon(self, step: jax.Array) -> jax.Array:
+    def epsilon(self, step: jax.Array, hp: Hyperparams | None = None) -> jax.Array:
         """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``exploration_steps``."""
-        c = self.config
-        frac = jnp.clip(step / c.exploration_steps, 0.0, 1.0)
-        return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+        hp = self.hp(hp)
+        frac = jnp.clip(step / hp.exploration_steps, 0.0, 1.0)
+        return hp.epsilon_start + frac * (hp.epsilon_end - hp.epsilon_start)
 
     def acting_params(self, task: int, model: jax.Array) -> Any:
         """The model ``task`` acts in: nominal, or model ``model`` of its set (``dr``)."""
@@ -422,8 +520,12 @@ class DQN:
         quota = self.episodes_per_task
         return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
 
-    def init(self, key: jax.Array) -> RunnerState:
-        """A fresh run: network, optimiser, empty buffers, and one reset per task."""
+    def init(self, key: jax.Array, hyperparams: Hyperparams | None = None) -> RunnerState:
+        """A fresh run: network, optimiser, empty buffers, and one reset per task.
+
+        ``hyperparams`` (default: the config's) are stored in the state, which every
+        later step reads them from.
+        """
         net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
         dummy = jnp.zeros((self.input_size,), jnp.float32)
         params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
@@ -441,7 +543,7 @@ class DQN:
         return RunnerState(
             params=params,
             target_params=params,
-            opt_state=self.optimizer.init(params),
+            opt_state=self.make_optimizer().init(params),
             buffer=replay.init(example, self.num_tasks, self.config.buffer_size),
             env_state=env_state,
             model=model,
@@ -452,12 +554,13 @@ class DQN:
             step=jnp.int32(0),
             updates=jnp.int32(0),
             key=jax.random.key_data(run_key),
+            hyperparams=self.hp(hyperparams),
         )
 
     def collect(self, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
         """One epsilon-greedy env step in every active task; stores the transitions."""
         act_key, env_key, model_key = jax.random.split(key, 3)
-        eps = self.epsilon(runner.step)
+        eps = self.epsilon(runner.step, runner.hyperparams)
         items, new_states, rewards, dones = [], [], [], []
         for k, env in enumerate(self.envs):
             state = _task(runner.env_state, k)
@@ -507,7 +610,7 @@ class DQN:
         """An update on a fresh batch (each task's share from its own buffer)."""
         batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
         params, opt_state, loss = self.update(
-            runner.params, runner.target_params, runner.opt_state, batch
+            runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
         )
         return runner.replace(params=params, opt_state=opt_state, updates=runner.updates + 1), loss
 
@@ -533,7 +636,8 @@ class DQN:
                 runner,
             )
             refresh = learning & (t % c.target_update_every == 0)
-            target = optax.incremental_update(runner.params, runner.target_params, c.target_tau)
+            tau = runner.hyperparams.target_tau
+            target = optax.incremental_update(runner.params, runner.target_params, tau)
             target = jax.tree.map(
                 lambda n, o: jnp.where(refresh, n, o), target, runner.target_params
             )
@@ -573,7 +677,7 @@ class DQN:
                 num_updates > 0, jnp.sum(jnp.where(updated, losses, 0.0)) / num_updates, jnp.nan
             ),
             "updates": runner.updates,
-            "epsilon": self.epsilon(runner.step),
+            "epsilon": self.epsilon(runner.step, runner.hyperparams),
             "nonfinite_loss": jnp.any(bad),
             "first_nonfinite_step": jnp.where(
                 jnp.any(bad), jnp.min(jnp.where(bad, steps, t_max)), -1
@@ -582,19 +686,31 @@ class DQN:
         }
         return runner, metrics
 
-    def train(self, key: jax.Array) -> tuple[RunnerState, dict[str, jax.Array]]:
+    def train(
+        self, key: jax.Array, hyperparams: Hyperparams | None = None
+    ) -> tuple[RunnerState, dict[str, jax.Array]]:
         """The whole run: ``init`` and ``num_chunks`` chunks; metrics have a chunk axis."""
         return jax.lax.scan(
-            lambda r, _: self.run_chunk(r), self.init(key), None, self.config.num_chunks
+            lambda r, _: self.run_chunk(r),
+            self.init(key, hyperparams),
+            None,
+            self.config.num_chunks,
         )
 
 
-def learning_rate(config: DQNConfig) -> float | optax.Schedule:
-    """The constant rate, or (``anneal_lr``) a linear decay to 0 at the run's last update."""
+def learning_rate(
+    config: DQNConfig, rate: float | jax.Array | None = None
+) -> float | jax.Array | optax.Schedule:
+    """The constant rate, or (``anneal_lr``) a linear decay to 0 at the run's last update.
+
+    ``rate`` (default ``config.learning_rate``) may be traced; the decay's length is set
+    by static fields only.
+    """
+    rate = config.learning_rate if rate is None else rate
     if not config.anneal_lr:
-        return config.learning_rate
+        return rate
     updates = max(1, (config.max_steps - config.learning_starts + 1) // config.train_every)
-    return optax.linear_schedule(config.learning_rate, 0.0, updates)
+    return optax.linear_schedule(rate, 0.0, updates)
 
 
 def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | None = None) -> DQN:
@@ -625,8 +741,4 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | N
         num_heads=len(task_envs) if switches.option_heads else 1,
         hidden_size=config.hidden_size,
     )
-    optimizer = optax.chain(
-        optax.clip_by_global_norm(config.max_grad_norm),
-        optax.adam(learning_rate(config), eps=config.adam_eps),
-    )
-    return DQN(config, task_envs, sets, network, optimizer)
+    return DQN(config, task_envs, sets, network)
