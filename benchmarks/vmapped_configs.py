@@ -1,0 +1,106 @@
+"""N configs in one vmapped call vs N sequential ``train`` calls (compile time counted).
+
+The configs differ only in traced hyperparameters (learning rate, epsilon schedule,
+gamma; ``robust_options.dqn.TRACED``). Three ways to train all N, one seed each:
+
+- ``sequential``: what one would do without traced hyperparameters: for each config,
+  ``jax.jit(make_train(config).train)(key)``, a fresh compilation per config;
+- ``sequential-shared``: one ``jax.jit(agent.train)`` compiled once and called N times
+  with each config's :class:`~robust_options.dqn.Hyperparams`;
+- ``vmapped``: ``jax.jit(jax.vmap(agent.train))`` over the N configs, one call.
+
+Each timing is wall time from nothing compiled to every result on the host
+(``jax.clear_caches()`` before each), repeated ``--repeats`` times with the three
+interleaved; medians and the median ratios of the interleaved repeats are printed.
+
+    python benchmarks/vmapped_configs.py
+    python benchmarks/vmapped_configs.py --configs 8 --max-steps 2000 --algo odqn --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from robust_options import dqn
+
+
+def configs_of(args: argparse.Namespace) -> list[dqn.DQNConfig]:
+    """N configs spread over learning rate, exploration length and gamma."""
+    base = dqn.DQNConfig(
+        algo=args.algo,
+        total_episodes=None,
+        max_steps=args.max_steps,
+        chunk_steps=args.max_steps // 2,
+        hidden_size=args.hidden_size,
+    )
+    rates = np.geomspace(1e-4, 1e-3, args.configs)
+    return [
+        dataclasses.replace(
+            base,
+            learning_rate=float(lr),
+            exploration_steps=500 * (1 + i % 4),
+            gamma=(0.98, 0.99)[i % 2],
+        )
+        for i, lr in enumerate(rates)
+    ]
+
+
+def sequential(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
+    return [jax.device_get(jax.jit(dqn.make_train(c).train)(key)[0].params) for c in configs]
+
+
+def sequential_shared(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
+    train = jax.jit(dqn.make_train(configs[0]).train)
+    return [jax.device_get(train(key, c.hyperparams())[0].params) for c in configs]
+
+
+def vmapped(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
+    train = jax.jit(jax.vmap(dqn.make_train(configs[0]).train))
+    keys = jax.random.split(key, 1).repeat(len(configs), axis=0)
+    return jax.device_get(train(keys, dqn.stack_hyperparams(configs))[0].params)
+
+
+def timed(fn: Callable, *args) -> float:
+    jax.clear_caches()
+    tic = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - tic
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--algo", default="rodqn", choices=sorted(dqn.ALGORITHMS))
+    parser.add_argument("--configs", type=int, default=8)
+    parser.add_argument("--max-steps", type=int, default=2000, help="env steps per task")
+    parser.add_argument("--hidden-size", type=int, default=128)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    configs = configs_of(args)
+    key = jax.random.key(0)
+    ways = {"sequential": sequential, "sequential-shared": sequential_shared, "vmapped": vmapped}
+    times: dict[str, list[float]] = {w: [] for w in ways}
+    for _ in range(args.repeats):
+        for name, fn in ways.items():
+            times[name].append(timed(fn, configs, key))
+    print(
+        f"{args.configs} configs of {args.algo}, CartPole + Acrobot, {args.max_steps} env steps "
+        f"per task, hidden {args.hidden_size}, {args.repeats} repeats, device "
+        f"{jax.devices()[0].platform} x{jax.device_count()}"
+    )
+    for name, values in times.items():
+        print(f"{name:>18}: median {statistics.median(values):7.1f} s  (all: "
+              f"{', '.join(f'{v:.1f}' for v in values)})")  # fmt: skip
+    for name in ("sequential", "sequential-shared"):
+        ratios = [s / v for s, v in zip(times[name], times["vmapped"], strict=True)]
+        print(f"{name} / vmapped: median ratio {statistics.median(ratios):.2f}")
+
+
+if __name__ == "__main__":
+    main()

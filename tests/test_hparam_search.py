@@ -1,0 +1,200 @@
+"""Hyperparameter search: vmapped configs, sharding, resume, bad spaces, outputs."""
+
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+import hparam_search
+import train
+from robust_options import config as cfg
+from robust_options import dqn, search
+
+TINY = dict(
+    tasks=("CartPole",),
+    total_episodes=None,
+    max_steps=200,
+    chunk_steps=100,
+    buffer_size=256,
+    batch_size=8,
+    learning_starts=50,
+    exploration_steps=100,
+    hidden_size=16,
+)
+TINY_FLAGS = [
+    "--tasks", "CartPole", "--total-episodes", "none", "--max-steps", "200",
+    "--chunk-steps", "100", "--buffer-size", "256", "--batch-size", "8",
+    "--learning-starts", "50", "--exploration-steps", "100", "--hidden-size", "16",
+    "--grid", "CartPole:length=0.5/2", "--episodes", "2", "--seeds", "2",
+]  # fmt: skip
+
+
+def tiny(**changes) -> dqn.DQNConfig:
+    return dqn.DQNConfig(**{**TINY, "algo": "rodqn", **changes})
+
+
+def variants() -> list[dqn.DQNConfig]:
+    """Configs that differ in every traced field."""
+    return [
+        tiny(),
+        tiny(learning_rate=1e-3, gamma=0.95, epsilon_end=0.2, exploration_steps=60),
+        tiny(target_tau=0.1, huber_delta=1.0, max_grad_norm=0.5, adam_eps=1e-5, epsilon_start=0.5),
+    ]
+
+
+def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
+    configs = variants()
+    agent = dqn.make_train(configs[0])
+    keys = jax.random.split(jax.random.key(4), len(configs))
+    batched, metrics = jax.jit(jax.vmap(agent.train))(keys, dqn.stack_hyperparams(configs))
+    for i, config in enumerate(configs):
+        alone, alone_metrics = jax.jit(dqn.make_train(config).train)(keys[i])
+        np.testing.assert_array_equal(batched.buffer.data.action[i], alone.buffer.data.action)
+        for got, want in zip(
+            jax.tree.leaves(batched.params), jax.tree.leaves(alone.params), strict=True
+        ):
+            np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(metrics["loss"][i], alone_metrics["loss"], rtol=1e-5)
+    assert not np.allclose(metrics["loss"][0], metrics["loss"][1])  # the values mattered
+
+
+SHARDED = textwrap.dedent(
+    """
+    import jax, numpy as np
+    from robust_options import dqn, search
+    import test_hparam_search as t
+    assert jax.device_count() == 4
+    configs = t.variants()
+    agent = dqn.make_train(configs[0])
+    member = search.member_fn(agent, search.Evaluation({"CartPole": {"length": [0.5, 2.0]}}, 2, 0))
+    keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 3)))
+    hps = dqn.stack_hyperparams(configs)
+    one = search.run_members(member, keys, hps)
+    four = search.run_members(member, keys, hps, jax.devices())
+    for name in one:
+        np.testing.assert_array_equal(one[name], four[name])
+    print("sharded equals unsharded", one["CartPole"].shape)
+    """
+)
+
+
+def test_sharded_over_four_cpu_devices_equals_unsharded():
+    env = {
+        **os.environ,
+        "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+        "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path]),
+    }
+    done = subprocess.run(
+        [sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "sharded equals unsharded (3, 3, 2)" in done.stdout
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A 3-config search run one config per call: (its directory, the CLI's return code)."""
+    out = tmp_path_factory.mktemp("search") / "s"
+    argv = [*TINY_FLAGS, "--space", "learning_rate=1e-3,5e-3", "--method", "grid"]
+    argv += ["--max-configs-per-call", "1", "--out", str(out)]
+    return out, argv, hparam_search.main(argv)
+
+
+def test_resume_runs_only_the_chunks_a_kill_lost(finished, monkeypatch, capsys):
+    out, argv, code = finished
+    assert code == 0
+    chunks = sorted(os.listdir(out / "chunks"))
+    assert chunks == ["configs_00000.npz", "configs_00001.npz", "configs_00002.npz"]
+    with open(out / search.RESULTS_CSV) as f:
+        before = list(csv.DictReader(f))
+    os.remove(out / "chunks" / chunks[1])  # as if killed while running config 1
+    mtimes = {c: os.stat(out / "chunks" / c).st_mtime_ns for c in (chunks[0], chunks[2])}
+    calls = []
+    real = search.run_members
+    monkeypatch.setattr(search, "run_members", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert hparam_search.main([*argv, "--resume"]) == 0
+    assert len(calls) == 1 and "2 configs done before, 1 to run" in capsys.readouterr().out
+    assert {c: os.stat(out / "chunks" / c).st_mtime_ns for c in mtimes} == mtimes
+    with open(out / search.RESULTS_CSV) as f:
+        assert list(csv.DictReader(f)) == before  # the recomputed chunk is the same
+    assert hparam_search.main(argv) == 2  # an existing search is never overwritten
+    assert "already holds" in capsys.readouterr().err
+    changed = [a.replace("5e-3", "2e-3") for a in argv]
+    assert hparam_search.main([*changed, "--resume"]) == 2
+    assert "differs" in capsys.readouterr().err
+
+
+def test_the_ranked_csv_markdown_and_best_config(finished):
+    out, _, _ = finished
+    with open(out / search.RESULTS_CSV) as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:7] == [
+        "rank", "config", "is_base", "learning_rate", "objective", "worst_score", "CartPole/nominal"
+    ]  # fmt: skip
+    assert {
+        "CartPole/grid_mean",
+        "CartPole/worst_case",
+        "CartPole/cvar_10",
+        "diverged_seeds",
+    } <= set(rows[0])
+    assert [int(r["rank"]) for r in rows] == [1, 2, 3]
+    assert sorted(int(r["config"]) for r in rows) == [0, 1, 2]
+    assert [r["is_base"] for r in rows].count("True") == 1
+    objective = [float(r["objective"]) for r in rows]
+    assert objective == sorted(objective, reverse=True)
+    for r in rows:  # the objective is the grid mean scaled by CartPole's return range
+        assert float(r["CartPole/worst_case"]) <= float(r["CartPole/grid_mean"]) + 1e-9
+        np.testing.assert_allclose(float(r["objective"]), float(r["CartPole/grid_mean"]) / 200)
+    table = (out / search.RESULTS_MD).read_text()
+    assert table.startswith("| rank | config | learning_rate | objective |") and "(base)" in table
+    saved = json.loads((out / search.BEST_JSON).read_text())
+    best = dqn.DQNConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    assert best.learning_rate == float(rows[0]["learning_rate"])
+    args, family = train.parse_args((out / search.BEST_ARGS).read_text().split())
+    rebuilt = dqn.DQNConfig(**{**cfg.overrides_from(args, family.config_cls), "algo": args.algo})
+    assert rebuilt == best
+
+
+@pytest.mark.parametrize(
+    "space, message",
+    [
+        ("learning_rate=log:1e-3:1e-4", "low (0.001) must be < high (0.0001)"),
+        ("learning_rate=linear:0.1:0.1", "an empty range"),
+        ("learning_rate=log:0:1e-3", "bounds > 0, got low 0.0"),
+        ("learning_rate=", "an empty value"),
+        ("learning_rate=1e-3,,1e-4", "an empty value"),
+        ("learning_rate=log:1e-4:1e-3:0", "point count '0'"),
+        ("learning_rate=fast", "'fast' is not a number"),
+        ("learning_rat=1e-3", "unknown field 'learning_rat'"),
+        ("hidden_size=16,32", "'hidden_size' is static"),
+        ("gamma=0.9,1.5", "gamma must be in [0, 1], got 1.5"),
+    ],
+)
+def test_bad_search_spaces_fail_at_start_naming_the_value(space, message, tmp_path, capsys):
+    out = tmp_path / "s"
+    assert hparam_search.main([*TINY_FLAGS, "--space", space, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_grid_search_needs_point_counts_and_random_draws_are_seeded():
+    base = tiny()
+    space = search.parse_space(["learning_rate=log:1e-4:1e-2", "exploration_steps=linear:10:90"])
+    with pytest.raises(ValueError, match="grid search needs a point count"):
+        search.candidates(space, "grid", 0, 0, base)
+    draws = search.candidates(space, "random", 4, 3, base)
+    assert draws == search.candidates(space, "random", 4, 3, base) and len(draws) == 5
+    assert draws[0] == {"learning_rate": base.learning_rate, "exploration_steps": 100}
+    assert all(isinstance(d["exploration_steps"], int) for d in draws)  # ints stay ints
+    assert all(1e-4 <= d["learning_rate"] <= 1e-2 for d in draws[1:])
+    grid = search.candidates(search.parse_space(["gamma=0.9,0.95", "target_tau=log:0.01:1:3"]),
+                             "grid", 0, 0, base)  # fmt: skip
+    assert len(grid) == 1 + 6 and grid[1] == {"gamma": 0.9, "target_tau": 0.01}
+    assert dataclasses.replace(base, **grid[-1]).target_tau == 1.0
