@@ -2,16 +2,24 @@
 
 The runner state of every algorithm is a pytree (network and optimiser state, replay
 buffer, env states, PRNG keys, counters), so restoring the latest checkpoint and running
-the remaining chunks reproduces an uninterrupted run exactly (same machine).
+the remaining chunks reproduces an uninterrupted run exactly (same machine). Orbax cannot
+save arrays of zero size (the misspecified agent's empty option hyperplanes): they are
+saved as ``None`` and rebuilt from ``like`` on restore.
 """
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
+
+
+def _is_empty(x: Any) -> bool:
+    return math.prod(x.shape) == 0
 
 
 class Checkpoints:
@@ -27,13 +35,24 @@ class Checkpoints:
 
     def save(self, chunk: int, state: Any) -> None:
         """Writes ``state`` as the checkpoint after ``chunk`` chunks; blocks until done."""
-        self._manager.save(chunk, args=ocp.args.StandardSave(state))
+        saved = jax.tree.map(lambda x: None if _is_empty(x) else x, state)
+        self._manager.save(chunk, args=ocp.args.StandardSave(saved))
         self._manager.wait_until_finished()
 
     def restore(self, chunk: int, like: Any) -> Any:
         """The state saved after ``chunk`` chunks, with the structure and dtypes of ``like``."""
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-        return self._manager.restore(chunk, args=ocp.args.StandardRestore(abstract))
+        empty = lambda x: None if _is_empty(x) else ocp.utils.to_shape_dtype_struct(x)
+        restored = self._manager.restore(
+            chunk, args=ocp.args.StandardRestore(jax.tree.map(empty, like))
+        )
+        leaves, treedef = jax.tree.flatten(like)
+        loaded = jax.tree.leaves(restored, is_leaf=lambda x: x is None)
+        return treedef.unflatten(
+            [
+                jnp.zeros(x.shape, x.dtype) if _is_empty(x) else r
+                for x, r in zip(leaves, loaded, strict=True)
+            ]
+        )
 
     def close(self) -> None:
         self._manager.close()
