@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from robust_options import dqn
@@ -38,6 +39,7 @@ def configs_of(args: argparse.Namespace) -> list[dqn.DQNConfig]:
         total_episodes=None,
         max_steps=args.max_steps,
         chunk_steps=args.max_steps // 2,
+        learning_starts=args.max_steps // 4,  # updates from a quarter of the run on
         hidden_size=args.hidden_size,
     )
     rates = np.geomspace(1e-4, 1e-3, args.configs)
@@ -63,7 +65,7 @@ def sequential_shared(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
 
 def vmapped(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
     train = jax.jit(jax.vmap(dqn.make_train(configs[0]).train))
-    keys = jax.random.split(key, 1).repeat(len(configs), axis=0)
+    keys = jnp.stack([key] * len(configs))  # the same seed as the sequential runs
     return jax.device_get(train(keys, dqn.stack_hyperparams(configs))[0].params)
 
 
