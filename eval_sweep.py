@@ -139,7 +139,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not tidy:
         print("error: no run learned a task of the grids given", file=sys.stderr)
         return 2
-    staging = tempfile.mkdtemp(prefix=".sweep-", dir=os.path.dirname(os.path.abspath(args.out)))
+    parent = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(parent, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=".sweep-", dir=parent)
     write_csv(os.path.join(staging, "sweep.csv"), tidy)
     write_csv(os.path.join(staging, "summary.csv"), table)
     with open(os.path.join(staging, "summary.md"), "w") as f:
