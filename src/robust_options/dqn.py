@@ -321,6 +321,7 @@ class DQN:
       envs: one environment per task.
       uncertainty: each task's uncertainty set; its ``nominal`` is the model trained in.
       network: the Q-network (one head, or one per task).
+      axis_name: the name of the ``vmap`` axis over runs, if any (see :meth:`shared`).
 
     Methods that use a traced hyperparameter take ``hp`` (a :class:`Hyperparams`);
     ``None`` means the config's own (:meth:`DQNConfig.hyperparams`).
@@ -330,6 +331,17 @@ class DQN:
     envs: tuple[envs.Environment, ...]
     uncertainty: tuple[UncertaintySet, ...]
     network: QNetwork
+    axis_name: str | None = None
+
+    def shared(self, pred: jax.Array) -> jax.Array:
+        """``pred``, or under ``jax.vmap(..., axis_name=self.axis_name)`` whether any run has it.
+
+        A ``lax.cond`` whose predicate is batched becomes a ``select`` that runs both
+        branches and copies the whole state (replay buffer included) every step; with a
+        predicate shared over the runs it stays a ``cond``, and each run masks its own
+        outcome (:meth:`learn_if`, :meth:`step`).
+        """
+        return pred if self.axis_name is None else jax.lax.pmax(pred, self.axis_name)
 
     def hp(self, hp: Hyperparams | None) -> Hyperparams:
         """``hp``, or the config's hyperparameters when ``None``."""
@@ -614,40 +626,61 @@ class DQN:
         )
         return runner.replace(params=params, opt_state=opt_state, updates=runner.updates + 1), loss
 
+    def learn_if(
+        self, runner: RunnerState, key: jax.Array, updated: jax.Array
+    ) -> tuple[RunnerState, jax.Array]:
+        """:meth:`learn` where ``updated``; the loss, or 0 where not."""
+        learned, loss = jax.lax.cond(
+            self.shared(updated),
+            lambda r: self.learn(r, key),
+            lambda r: (r, jnp.float32(0.0)),
+            runner,
+        )
+        if self.axis_name is None:
+            return learned, loss
+        pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(updated, n, o), new, old)
+        learned = runner.replace(
+            params=pick(learned.params, runner.params),
+            opt_state=pick(learned.opt_state, runner.opt_state),
+            updates=jnp.where(updated, learned.updates, runner.updates),
+        )
+        return learned, jnp.where(updated, loss, 0.0)
+
     def step(self, runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
         """One scan step: collect, then maybe update and refresh the target network.
 
         Returns the new state and ``(loss, updated)``; once every task has spent its
-        episode budget the state is returned unchanged.
+        episode budget the state is returned unchanged (``live`` is then a no-op too, so
+        runs vmapped with a shared predicate may finish at different steps).
         """
         c = self.config
         active = self.active(runner)
+        alive = jnp.any(active)
         key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
         t = runner.step + 1
 
         def live(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
             runner = self.collect(runner, collect_key, active)
-            learning = t >= c.learning_starts
+            learning = alive & (t >= c.learning_starts)
             updated = learning & (t % c.train_every == 0)
-            runner, loss = jax.lax.cond(
-                updated,
-                lambda r: self.learn(r, sample_key),
-                lambda r: (r, jnp.float32(0.0)),
-                runner,
-            )
+            runner, loss = self.learn_if(runner, sample_key, updated)
             refresh = learning & (t % c.target_update_every == 0)
             tau = runner.hyperparams.target_tau
             target = optax.incremental_update(runner.params, runner.target_params, tau)
             target = jax.tree.map(
                 lambda n, o: jnp.where(refresh, n, o), target, runner.target_params
             )
-            runner = runner.replace(target_params=target, step=t, key=jax.random.key_data(key))
+            runner = runner.replace(
+                target_params=target,
+                step=jnp.where(alive, t, runner.step),
+                key=jnp.where(alive, jax.random.key_data(key), runner.key),
+            )
             return runner, (loss, updated)
 
         def frozen(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
             return runner, (jnp.float32(0.0), jnp.bool_(False))
 
-        return jax.lax.cond(jnp.any(active), live, frozen, runner)
+        return jax.lax.cond(self.shared(alive), live, frozen, runner)
 
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
         """``chunk_steps`` steps; metrics of the chunk (per-task entries have a task axis).

@@ -39,6 +39,7 @@ from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 
 KINDS = ("values", "log", "linear")
+AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 REWARD_PER_STEP = {"CartPole": 1.0, "Acrobot": -1.0}  # returns span [0, T] or [-T, 0]
 
 
@@ -245,8 +246,11 @@ def member_fn(agent: dqn.DQN, evaluation: Evaluation) -> Callable[[jax.Array, An
     """``member(key_data, hyperparams) -> {task: returns (1 + settings, episodes), ...}``.
 
     Trains one run and evaluates its greedy policy per task on the nominal model (row 0)
-    and every grid setting; ``diverged`` flags a non-finite loss during training.
+    and every grid setting; ``diverged`` flags a non-finite loss during training. To be
+    vmapped with ``axis_name=AXIS`` (:func:`vectorised`): the agent's conds then share
+    their predicates over the members (``DQN.shared``).
     """
+    agent = dataclasses.replace(agent, axis_name=AXIS)
     settings = [settings_of(agent, k, evaluation) for k in range(agent.num_tasks)]
 
     def member(key_data: jax.Array, hp: dqn.Hyperparams) -> dict[str, jax.Array]:
@@ -261,10 +265,15 @@ def member_fn(agent: dqn.DQN, evaluation: Evaluation) -> Callable[[jax.Array, An
     return member
 
 
+def vectorised(member: Callable) -> Callable:
+    """``member`` over a leading member axis, jitted: one compiled call for every member."""
+    return jax.jit(jax.vmap(member, axis_name=AXIS))
+
+
 def shard(tree: Any, devices: Sequence[jax.Device]) -> Any:
     """``tree`` placed with its leading (member) axis split over a 1-D mesh of ``devices``."""
-    mesh = Mesh(np.asarray(devices), ("members",))
-    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec("members")))
+    mesh = Mesh(np.asarray(devices), (AXIS,))
+    return jax.device_put(tree, NamedSharding(mesh, PartitionSpec(AXIS)))
 
 
 def to_host(tree: Any) -> Any:
@@ -292,10 +301,10 @@ def run_members(
 
     With ``devices``, the members are padded (repeating the last) to a multiple of the
     device count and sharded over them; the padding is dropped from the result.
-    ``compiled`` reuses ``jax.jit(jax.vmap(member))`` across calls.
+    ``compiled`` reuses ``vectorised(member)`` across calls.
     """
     n = len(keys)
-    fn = compiled or jax.jit(jax.vmap(member))
+    fn = compiled or vectorised(member)
     inputs = (keys, hps)
     if devices is not None and len(devices) > 1:
         idx = np.minimum(np.arange(padded(n, len(devices))), n - 1)
@@ -354,6 +363,10 @@ def summarise(
     return [{"rank": k + 1, **r} for k, r in enumerate(rows)]
 
 
+def _cell(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
 def markdown(rows: Sequence[Mapping[str, Any]], fields: Sequence[str], tasks: Sequence[str]) -> str:
     """The ranked table: searched values, objective, worst case, per-task grid and nominal."""
     head = ["rank", "config", *fields, "objective", "worst score"]
@@ -362,7 +375,7 @@ def markdown(rows: Sequence[Mapping[str, Any]], fields: Sequence[str], tasks: Se
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         name = f"{r['config']} (base)" if r["is_base"] else str(r["config"])
-        cells = [str(r["rank"]), name, *(f"{r[f]:.4g}" for f in fields)]
+        cells = [str(r["rank"]), name, *(_cell(r[f]) for f in fields)]
         cells += [f"{r['objective']:.3f}", f"{r['worst_score']:.3f}"]
         for t in tasks:
             cells += [
@@ -514,7 +527,7 @@ def run_search(
         jax.random.key_data(jax.random.split(jax.random.key(search.seed), search.seeds))
     )
     hps = dqn.stack_hyperparams(configs)
-    compiled = jax.jit(jax.vmap(member))
+    compiled = vectorised(member)
     tic = time.perf_counter()
     for call, start in enumerate(range(0, len(todo), per_call), 1):
         ids = todo[start : start + per_call]
