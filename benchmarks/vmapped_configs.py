@@ -1,17 +1,22 @@
 """N configs in one vmapped call vs N sequential ``train`` calls (compile time counted).
 
 The configs differ only in traced hyperparameters (learning rate, epsilon schedule,
-gamma; ``robust_options.dqn.TRACED``). Three ways to train all N, one seed each:
+gamma; ``robust_options.dqn.TRACED``). Four ways to train all N, one seed each:
 
 - ``sequential``: what one would do without traced hyperparameters: for each config,
   ``jax.jit(make_train(config).train)(key)``, a fresh compilation per config;
 - ``sequential-shared``: one ``jax.jit(agent.train)`` compiled once and called N times
   with each config's :class:`~robust_options.dqn.Hyperparams`;
-- ``vmapped``: ``jax.jit(jax.vmap(agent.train))`` over the N configs, one call.
+- ``vmapped``: ``jax.jit(jax.vmap(agent.train, axis_name=...))`` over the N configs, one
+  call, the agent's conds sharing their predicates over the configs (``DQN.shared``, as
+  ``hparam_search.py`` runs);
+- ``vmapped-plain``: the same without the shared predicates (every ``lax.cond`` becomes a
+  ``select`` that runs both branches and copies the state, replay buffer included).
 
 Each timing is wall time from nothing compiled to every result on the host
-(``jax.clear_caches()`` before each), repeated ``--repeats`` times with the three
-interleaved; medians and the median ratios of the interleaved repeats are printed.
+(``jax.clear_caches()`` before each; compiled ahead of time, so the compile share is
+shown), repeated ``--repeats`` times with the four interleaved; medians and the median
+ratios of the interleaved repeats are printed.
 
     python benchmarks/vmapped_configs.py
     python benchmarks/vmapped_configs.py --configs 8 --max-steps 2000 --algo odqn --repeats 3
@@ -24,6 +29,7 @@ import dataclasses
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -54,26 +60,44 @@ def configs_of(args: argparse.Namespace) -> list[dqn.DQNConfig]:
     ]
 
 
-def sequential(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
-    return [jax.device_get(jax.jit(dqn.make_train(c).train)(key)[0].params) for c in configs]
+def compile_then_run(fn: Callable, *args: Any) -> float:
+    """Compiles ``fn`` for ``args`` (ahead of time), runs it; returns the compile seconds."""
+    tic = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    seconds = time.perf_counter() - tic
+    jax.device_get(compiled(*args)[0].params)
+    return seconds
 
 
-def sequential_shared(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
+def sequential(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
+    return sum(compile_then_run(dqn.make_train(c).train, key) for c in configs)
+
+
+def sequential_shared(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
     train = jax.jit(dqn.make_train(configs[0]).train)
-    return [jax.device_get(train(key, c.hyperparams())[0].params) for c in configs]
+    seconds = compile_then_run(train, key, configs[0].hyperparams())
+    for c in configs[1:]:  # the compilation is cached
+        jax.device_get(train(key, c.hyperparams())[0].params)
+    return seconds
 
 
-def vmapped(configs: list[dqn.DQNConfig], key: jax.Array) -> list:
-    train = jax.jit(jax.vmap(dqn.make_train(configs[0]).train))
+def vmapped(configs: list[dqn.DQNConfig], key: jax.Array, axis_name: str | None = "runs") -> float:
+    agent = dataclasses.replace(dqn.make_train(configs[0]), axis_name=axis_name)
     keys = jnp.stack([key] * len(configs))  # the same seed as the sequential runs
-    return jax.device_get(train(keys, dqn.stack_hyperparams(configs))[0].params)
+    train = jax.vmap(agent.train, axis_name=axis_name)
+    return compile_then_run(train, keys, dqn.stack_hyperparams(configs))
 
 
-def timed(fn: Callable, *args) -> float:
+def vmapped_plain(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
+    return vmapped(configs, key, axis_name=None)
+
+
+def timed(fn: Callable, *args: Any) -> tuple[float, float]:
+    """Wall seconds of ``fn(*args)`` from an empty compilation cache, and its compile part."""
     jax.clear_caches()
     tic = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - tic
+    compile_seconds = fn(*args)
+    return time.perf_counter() - tic, compile_seconds
 
 
 def main() -> None:
@@ -86,20 +110,29 @@ def main() -> None:
     args = parser.parse_args()
     configs = configs_of(args)
     key = jax.random.key(0)
-    ways = {"sequential": sequential, "sequential-shared": sequential_shared, "vmapped": vmapped}
+    ways = {
+        "sequential": sequential,
+        "sequential-shared": sequential_shared,
+        "vmapped": vmapped,
+        "vmapped-plain": vmapped_plain,
+    }
     times: dict[str, list[float]] = {w: [] for w in ways}
+    compiles: dict[str, list[float]] = {w: [] for w in ways}
     for _ in range(args.repeats):
         for name, fn in ways.items():
-            times[name].append(timed(fn, configs, key))
+            total, compile_seconds = timed(fn, configs, key)
+            times[name].append(total)
+            compiles[name].append(compile_seconds)
     print(
         f"{args.configs} configs of {args.algo}, CartPole + Acrobot, {args.max_steps} env steps "
         f"per task, hidden {args.hidden_size}, {args.repeats} repeats, device "
         f"{jax.devices()[0].platform} x{jax.device_count()}"
     )
     for name, values in times.items():
-        print(f"{name:>18}: median {statistics.median(values):7.1f} s  (all: "
+        print(f"{name:>18}: median {statistics.median(values):6.1f} s, of which compile "
+              f"{statistics.median(compiles[name]):5.1f} s  (all: "
               f"{', '.join(f'{v:.1f}' for v in values)})")  # fmt: skip
-    for name in ("sequential", "sequential-shared"):
+    for name in ("sequential", "sequential-shared", "vmapped-plain"):
         ratios = [s / v for s, v in zip(times[name], times["vmapped"], strict=True)]
         print(f"{name} / vmapped: median ratio {statistics.median(ratios):.2f}")
 

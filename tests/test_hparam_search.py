@@ -49,19 +49,30 @@ def variants() -> list[dqn.DQNConfig]:
     ]
 
 
+def assert_runs_equal(batched, metrics, i, alone, alone_metrics):
+    np.testing.assert_array_equal(batched.buffer.data.action[i], alone.buffer.data.action)
+    for got, want in zip(
+        jax.tree.leaves(batched.params), jax.tree.leaves(alone.params), strict=True
+    ):
+        np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["loss"][i], alone_metrics["loss"], rtol=1e-5)
+    np.testing.assert_array_equal(metrics["episodes"][i], alone_metrics["episodes"])
+
+
 def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
-    configs = variants()
-    agent = dqn.make_train(configs[0])
+    # Budgets of 6 episodes: the runs also stop acting at different steps.
+    configs = [dataclasses.replace(c, total_episodes=6) for c in variants()]
+    agent = dataclasses.replace(dqn.make_train(configs[0]), axis_name="runs")  # DQN.shared
     keys = jax.random.split(jax.random.key(4), len(configs))
-    batched, metrics = jax.jit(jax.vmap(agent.train))(keys, dqn.stack_hyperparams(configs))
+    state, metrics = jax.jit(jax.vmap(agent.train, axis_name="runs"))(
+        keys, dqn.stack_hyperparams(configs)
+    )
+    finished = []
     for i, config in enumerate(configs):
-        alone, alone_metrics = jax.jit(dqn.make_train(config).train)(keys[i])
-        np.testing.assert_array_equal(batched.buffer.data.action[i], alone.buffer.data.action)
-        for got, want in zip(
-            jax.tree.leaves(batched.params), jax.tree.leaves(alone.params), strict=True
-        ):
-            np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(metrics["loss"][i], alone_metrics["loss"], rtol=1e-5)
+        alone = jax.jit(dqn.make_train(config).train)(keys[i])
+        assert_runs_equal(state, metrics, i, *alone)
+        finished.append(int(alone[0].step))
+    assert len(set(finished)) == len(configs) and max(finished) < 200, finished
     assert not np.allclose(metrics["loss"][0], metrics["loss"][1])  # the values mattered
 
 
