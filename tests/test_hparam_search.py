@@ -208,3 +208,18 @@ def test_grid_search_needs_point_counts_and_random_draws_are_seeded():
                              "grid", 0, 0, base)  # fmt: skip
     assert len(grid) == 1 + 6 and grid[1] == {"gamma": 0.9, "target_tau": 0.01}
     assert dataclasses.replace(base, **grid[-1]).target_tau == 1.0
+
+
+def test_space_files_in_toml_and_json_read_as_the_cli_syntax(tmp_path):
+    (tmp_path / "space.toml").write_text(
+        'learning_rate = "log:1e-4:1e-3:3"\ngamma = [0.98, 0.99]\n'
+    )
+    (tmp_path / "space.json").write_text(
+        '{"learning_rate": "log:1e-4:1e-3:3", "gamma": [0.98, 0.99]}'
+    )
+    cli = search.parse_space(["learning_rate=log:1e-4:1e-3:3", "gamma=0.98,0.99"])
+    assert search.load_space(tmp_path / "space.toml") == cli
+    assert search.load_space(tmp_path / "space.json") == cli
+    (tmp_path / "bad.json").write_text('{"gamma": []}')
+    with pytest.raises(ValueError, match=r"gamma=\[\]: an empty list"):
+        search.load_space(tmp_path / "bad.json")
