@@ -48,6 +48,9 @@ set array shapes, loop lengths or code paths (sizes, step counts, ``algo``, ``ta
 threshold, Polyak rate, epsilon schedule) are float32 arrays in :class:`Hyperparams`,
 carried in the runner state: ``jax.vmap(agent.train)(keys, hyperparams)`` runs many
 configs x seeds in one compiled call, and a checkpoint holds its own hyperparameters.
+With ``dataclasses.replace(agent, axis_name="runs")`` and ``jax.vmap(...,
+axis_name="runs")`` the run's ``lax.cond``s stay conds under the ``vmap``
+(:meth:`DQN.shared`), as ``robust_options.search`` runs them.
 """
 
 from __future__ import annotations
