@@ -286,25 +286,20 @@ def test_domain_randomisation_acts_in_models_of_the_set():
     assert (error(trainer.nominal(0)) > 1e-6).mean() > 0.9  # not the nominal model
 
 
-@pytest.mark.xfail(
-    reason="issue 3, open: at this 12k-step budget the greedy CartPole return stays near "
-    "random (about 22, measured); the budget or hyperparameters that pass it are not found yet",
-    strict=False,
-)
 def test_a_short_fixed_seed_run_learns_cartpole_beyond_random():
     config = small(
         algo="odqn",
-        max_steps=12_000,
-        chunk_steps=12_000,
+        max_steps=15_000,
+        chunk_steps=15_000,
         hidden_size=64,
         batch_size=64,
-        buffer_size=12_000,
+        buffer_size=15_000,
         learning_starts=500,
-        exploration_steps=6_000,
+        exploration_steps=5_000,
         learning_rate=1e-3,
-        target_update_every=250,
-        train_every=2,
-    )
+        target_update_every=1,
+        target_tau=0.01,
+    )  # greedy returns of seeds 0-3 at this budget, measured: 123, 127, 124, 187
     trainer = dqn.make_train(config)
     runner, metrics = jax.jit(trainer.train)(jax.random.key(0))
     env, grid = trainer.envs[0], jax.tree.map(lambda x: x[None], trainer.nominal(0))

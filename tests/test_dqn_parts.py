@@ -85,7 +85,7 @@ def test_observations_share_one_input_layout_without_a_task_flag():
 
 def test_uncertainty_sets_come_from_the_config():
     sets = dqn.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
-    assert [len(u) for u in sets] == [3, 3]
+    assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
     expected = uncertainty.paper_set("CartPole", 4, 3).values["length"]
     np.testing.assert_array_equal(sets[0].values["length"], expected)
 

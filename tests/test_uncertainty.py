@@ -9,21 +9,25 @@ from robust_options import envs
 from robust_options.envs import uncertainty
 
 
-def test_paper_sets_have_five_models_in_range_and_are_reproducible():
+def test_paper_sets_hold_the_nominal_and_five_samples_in_range_reproducibly():
     cart = uncertainty.paper_set("CartPole", seed=0)
-    assert len(cart) == 5
+    assert len(cart) == 6
     lengths = cart.values["length"]
+    assert lengths[0] == 0.5  # the nominal model
     assert np.all((lengths >= 0.5) & (lengths <= 5.0))
     np.testing.assert_array_equal(
         lengths, uncertainty.paper_set("CartPole", seed=0).values["length"]
     )
     assert not np.array_equal(lengths, uncertainty.paper_set("CartPole", seed=1).values["length"])
+    sampled = uncertainty.paper_set("CartPole", seed=0, include_nominal=False)
+    np.testing.assert_array_equal(lengths[1:], sampled.values["length"])
     acro = uncertainty.paper_set("Acrobot", seed=0)
     masses = acro.values["link_mass_1"]
-    assert np.all((masses >= 1.0) & (masses <= 5.0)) and len(np.unique(masses)) == 5
-    assert acro.params.link_mass_1.shape == (5,)
-    assert acro.params.link_mass_2.shape == (5,)  # other fields broadcast along the model axis
-    assert acro.params.torques.shape == (5, 2)
+    assert masses[0] == 1.0 and len(np.unique(masses)) == 6
+    assert np.all((masses >= 1.0) & (masses <= 5.0))
+    assert acro.params.link_mass_1.shape == (6,)
+    assert acro.params.link_mass_2.shape == (6,)  # other fields broadcast along the model axis
+    assert acro.params.torques.shape == (6, 2)
 
 
 def test_truncated_normal_samples_follow_the_distribution():
