@@ -33,9 +33,9 @@ from robust_options.algorithms import Built
 from robust_options.evaluate import evaluate_grid
 
 # The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
-# 3 seeds, 50k env steps per task (README.md gives its measured wall time).
+# 3 seeds, the config's defaults (150k env steps per task). README.md gives its measured
+# wall time, memory and result.
 MAIN_JOB = {"algo": "rodqn", "seeds": 3}
-MAIN_JOB_ARGS = ["--max-steps", "50000", "--chunk-steps", "5000"]
 
 
 def versions() -> dict[str, str]:
@@ -107,9 +107,7 @@ def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv:
-        argv = MAIN_JOB_ARGS
-        print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']} "
-              f"{' '.join(MAIN_JOB_ARGS)}")  # fmt: skip
+        print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']}")
     args, family = parse_args(argv)
     try:
         built = family.build(args.algo, cfg.overrides_from(args, family.config_cls))

@@ -120,10 +120,13 @@ class DQNConfig:
 
     algo: str = "rodqn"
     tasks: tuple[str, ...] = ("CartPole", "Acrobot")
-    total_episodes: int | None = 3000  # the paper's budget, split equally; None: max_steps only
-    max_steps: int = 500_000  # cap on env steps per task: the length of train()
-    chunk_steps: int = 10_000  # env steps per task in one run_chunk
-    num_models: int = 5  # models in each task's uncertainty set (the paper: 5)
+    # The paper's budget is 3000 episodes in total (``--total-episodes 3000``), but early
+    # CartPole episodes last ~20 steps, so 1500 of them end training after ~40k steps:
+    # by default the budget is ``max_steps`` alone (150k: Option-DQN solves both tasks).
+    total_episodes: int | None = None  # episodes over all tasks, split equally; None: no cap
+    max_steps: int = 150_000  # cap on env steps per task: the length of train()
+    chunk_steps: int = 15_000  # env steps per task in one run_chunk
+    num_models: int = 5  # sampled models per task's set (the paper: 5), plus the nominal
     uncertainty_seed: int = 0  # seed of the sampled uncertainty sets
     nominal_reward_termination: bool = False  # robust target with the observed r, done
     hidden_size: int = 128
