@@ -27,24 +27,33 @@ therefore stores the physical state ``s``. The nominal target is the usual
 ``r + gamma (1 - terminated) max_a' Q_target(obs(s'), a')`` of the stored transition.
 Both bootstrap through truncation (a time limit) and never through termination.
 
-Training acts in both tasks *at once*, one environment per task stepped in lockstep,
-rather than in alternating episodes as the paper does. Why: under ``jit``/``vmap`` an
-alternation is a ``lax.cond`` whose branches both run, so it would pay for both tasks'
-steps and keep only one; in lockstep each update trains every head on a batch of its own
-task's transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale
-while the other task plays. The single-head DQN receives the same mixed updates. The
-episode budget (the paper: 3000 episodes in total) is split equally: a task stops acting
-after ``total_episodes / num_tasks`` episodes, and training stops when every task has.
+Training acts in both tasks *at once*, ``num_envs`` environments per task (default one)
+stepped in lockstep, rather than in alternating episodes as the paper does. Why: under
+``jit``/``vmap`` an alternation is a ``lax.cond`` whose branches both run, so it would pay
+for both tasks' steps and keep only one; in lockstep each update trains every head on a
+batch of its own task's transitions (``batch_size / num_tasks`` each), so no head's Adam
+moments go stale while the other task plays. The single-head DQN receives the same mixed
+updates. The episode budget (the paper: 3000 episodes in total) is split equally: a task
+stops acting after ``total_episodes / num_tasks`` episodes, and training stops when every
+task has.
+
+Beyond the paper, four static switches bring rejax's CartPole-v1 DQN config within reach
+(``benchmarks/rejax_dqn.py``): ``num_envs`` parallel environments per task (one scan
+step steps them all and stores each one's transition; step counts are env steps summed
+over them), ``updates_per_step`` gradient updates whenever an update is due, ``double_dqn``
+(the online network picks the bootstrap action, the target network values it, in the
+nominal and in the robust target alike) and ``dueling`` heads (``networks.dueling_q``).
+Their defaults (1, 1, off, off) give the paper's agent, bit for bit as before they existed.
 
 The run is PureJaxRL-shaped: :meth:`DQN.init` builds a pytree of arrays,
-:meth:`DQN.run_chunk` is a ``lax.scan`` of ``chunk_steps`` steps, and :meth:`DQN.train`
+:meth:`DQN.run_chunk` is a ``lax.scan`` over ``chunk_steps`` env steps, and :meth:`DQN.train`
 is ``init`` plus every chunk; all three jit and vmap over seeds, and a run stopped between
 chunks resumes exactly from its runner state.
 
 Hyperparameters come in two kinds (rejax's split). *Static* fields of :class:`DQNConfig`
 set array shapes, loop lengths or code paths (sizes, step counts, ``algo``, ``tasks``,
-``num_models``) and are baked into the compiled function. *Traced* ones
-(:data:`TRACED`: learning rate, Adam's epsilon, clipping threshold, gamma, Huber
+``num_models``, the four switches above) and are baked into the compiled function.
+*Traced* ones (:data:`TRACED`: learning rate, Adam's epsilon, clipping threshold, gamma, Huber
 threshold, Polyak rate, epsilon schedule) are float32 arrays in :class:`Hyperparams`,
 carried in the runner state: ``jax.vmap(agent.train)(keys, hyperparams)`` runs many
 configs x seeds in one compiled call, and a checkpoint holds its own hyperparameters.
@@ -101,8 +110,9 @@ ALGORITHMS: dict[str, Switches] = {
 class DQNConfig:
     """Hyperparameters of a run; validated on construction (errors name the field).
 
-    Step counts are per task (the tasks step in lockstep); ``batch_size`` is the total
-    over tasks per update.
+    Step counts are env steps per task, summed over the task's ``num_envs`` parallel
+    environments (the tasks step in lockstep; one scan step is ``num_envs`` env steps per
+    task); ``batch_size`` is the total over tasks per update.
 
     The fields in :data:`TRACED` reach the compiled run as arrays (:meth:`hyperparams`),
     so one compilation serves every value of them; the others are static.
@@ -129,7 +139,10 @@ class DQNConfig:
     num_models: int = 5  # sampled models per task's set (the paper: 5), plus the nominal
     uncertainty_seed: int = 0  # seed of the sampled uncertainty sets
     nominal_reward_termination: bool = False  # robust target with the observed r, done
+    num_envs: int = 1  # parallel environments per task, stepped together
     hidden_size: int = 128
+    dueling: bool = False  # dueling output layers: Q = V + A - mean(A)
+    double_dqn: bool = False  # bootstrap Q_target(s', argmax_a' Q_online(s', a'))
     learning_rate: float = 2.5e-4
     anneal_lr: bool = True  # decay the learning rate linearly to 0 over max_steps
     adam_eps: float = 1e-8
@@ -140,6 +153,7 @@ class DQNConfig:
     batch_size: int = 64  # transitions per update, split equally between tasks
     learning_starts: int = 1_000  # env steps before the first update
     train_every: int = 1  # env steps between updates
+    updates_per_step: int = 1  # gradient updates each time an update is due
     target_update_every: int = 1  # env steps between target-network updates
     target_tau: float = 0.005  # < 1: Polyak averaging; 1: copy the online network
     epsilon_start: float = 1.0
@@ -172,6 +186,11 @@ class DQNConfig:
             _require_positive_int(self, name)
         for name in ("learning_starts", "train_every", "target_update_every"):
             _require_positive_int(self, name)
+        for name in ("num_envs", "updates_per_step"):
+            _require_positive_int(self, name)
+        for name in ("dueling", "double_dqn"):
+            value = getattr(self, name)
+            require(isinstance(value, bool), name, value, "a bool")
         _require_positive_int(self, "exploration_steps")
         _require_positive_int(self, "return_window")
         require(
@@ -179,6 +198,20 @@ class DQNConfig:
             "max_steps",
             self.max_steps,
             f"a multiple of chunk_steps ({self.chunk_steps})",
+        )
+        require(
+            self.chunk_steps % self.num_envs == 0,
+            "chunk_steps",
+            self.chunk_steps,
+            f"a multiple of num_envs ({self.num_envs}): a scan step is num_envs env steps",
+        )
+        require(
+            self.num_envs <= min(self.buffer_size, self.return_window),
+            "num_envs",
+            self.num_envs,
+            f"at most buffer_size ({self.buffer_size}) and return_window "
+            f"({self.return_window}): one step's transitions and finished episodes go to "
+            "distinct rows",
         )
         for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta"):
             value = getattr(self, name)
@@ -206,6 +239,11 @@ class DQNConfig:
     @property
     def num_chunks(self) -> int:
         return self.max_steps // self.chunk_steps
+
+    @property
+    def scan_steps(self) -> int:
+        """Scan steps in a chunk: each steps every task's ``num_envs`` environments once."""
+        return self.chunk_steps // self.num_envs
 
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
         """The paper's uncertainty set of each task (5 sampled pole lengths / link masses)."""
@@ -290,21 +328,23 @@ class Transition:
 class RunnerState:
     """Everything a run carries between steps and chunks: a pytree of arrays only.
 
-    Per-task leaves have a leading task axis. ``key`` is raw key data (uint32), so the
-    state checkpoints like any array pytree.
+    Per-task leaves have a leading task axis; per-environment leaves have a leading axis
+    of ``num_tasks * num_envs`` rows, task-major (row ``k * num_envs + j`` is environment
+    ``j`` of task ``k``), so one environment per task keeps the per-task layout. ``key`` is
+    raw key data (uint32), so the state checkpoints like any array pytree.
     """
 
     params: Any
     target_params: Any
     opt_state: Any
     buffer: replay.ReplayBuffer
-    env_state: envs.EnvState  # leaves (num_tasks, ...)
-    model: jax.Array  # (num_tasks,) index of the model acted in (domain randomisation)
-    episode_return: jax.Array  # (num_tasks,) return of the episode in progress
+    env_state: envs.EnvState  # leaves (num_tasks * num_envs, ...)
+    model: jax.Array  # (num_tasks * num_envs,) index of the model acted in (``dr``)
+    episode_return: jax.Array  # (num_tasks * num_envs,) return of the episode in progress
     recent_returns: jax.Array  # (num_tasks, return_window) returns of the last episodes
-    episodes: jax.Array  # (num_tasks,) finished episodes
-    env_steps: jax.Array  # (num_tasks,) env steps taken
-    step: jax.Array  # scan steps taken (= env steps per task while every task is active)
+    episodes: jax.Array  # (num_tasks,) finished episodes, over the task's environments
+    env_steps: jax.Array  # (num_tasks,) env steps taken, over the task's environments
+    step: jax.Array  # scan steps taken (x num_envs = env steps per task while it is active)
     updates: jax.Array  # gradient updates taken
     key: jax.Array
     hyperparams: Hyperparams  # the traced hyperparameters this run trains with
@@ -316,6 +356,33 @@ Policy = Callable[[jax.Array, jax.Array], jax.Array]
 def _task(tree: Any, task: int) -> Any:
     """Task ``task``'s slice of a pytree with a leading task axis."""
     return jax.tree.map(lambda x: x[task], tree)
+
+
+def _by_task(tree: Any, num_tasks: int) -> Any:
+    """Leaves ``(num_tasks * n, ...)`` (task-major rows) as ``(num_tasks, n, ...)``."""
+    return jax.tree.map(lambda x: x.reshape(num_tasks, -1, *x.shape[1:]), tree)
+
+
+def _rows(tree: Any) -> Any:
+    """The inverse of :func:`_by_task`: leaves ``(num_tasks, n, ...)`` as rows."""
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), tree)
+
+
+def split_keys(key: jax.Array, n: int) -> jax.Array:
+    """``n`` keys from ``key``, ``(n,)``: ``key`` itself when ``n == 1``.
+
+    So one environment (or one update per step) draws exactly what it drew before
+    ``num_envs`` and ``updates_per_step`` existed.
+    """
+    return key[None] if n == 1 else jax.random.split(key, n)
+
+
+def crossed(steps: jax.Array, before: jax.Array, every: int) -> jax.Array:
+    """Whether a multiple of ``every`` lies in ``(before, steps]``: an event is due.
+
+    With one env step per scan step it is ``steps % every == 0``.
+    """
+    return steps // every > before // every
 
 
 @dataclasses.dataclass(frozen=True)
@@ -399,22 +466,45 @@ class DQN:
         return self.network.apply(params, obs, self.head(task))
 
     # ---- targets and loss -------------------------------------------------------------
+    def next_value(
+        self, target_params: Any, task: int, obs: jax.Array, online_params: Any = None
+    ) -> jax.Array:
+        """Bootstrap value ``V(s')`` of padded next observations ``obs``.
+
+        ``max_a' Q_target(s', a')``; with ``double_dqn`` (van Hasselt et al. 2016)
+        ``Q_target(s', argmax_a' Q_online(s', a'))``, which needs ``online_params``: the
+        online network picks the action and the target network values it, so one network's
+        overestimated action is not also the value bootstrapped from.
+        """
+        q = self.q_values(target_params, task, obs)
+        if not self.config.double_dqn:
+            return jnp.max(q, axis=-1)
+        if online_params is None:
+            raise ValueError("double_dqn targets need the online network's params")
+        greedy = jnp.argmax(self.q_values(online_params, task, obs), axis=-1)
+        return jnp.take_along_axis(q, greedy[..., None], axis=-1)[..., 0]
+
     def td_target(
-        self, target_params: Any, task: int, batch: Transition, hp: Hyperparams | None = None
+        self,
+        target_params: Any,
+        task: int,
+        batch: Transition,
+        hp: Hyperparams | None = None,
+        online_params: Any = None,
     ) -> jax.Array:
         """The TD target of each transition of ``batch`` (one task, leading batch axis).
 
-        Nominal: ``r + gamma (1 - terminated) max_a' Q_target(obs(s'), a')``. Robust /
-        soft-robust: the paper's robust TD target, the ``min`` / ``mean`` over the task's
-        uncertainty set of the same backup with ``s'_p = transition(s, a, p)`` and each
-        model's own reward and termination (or the observed ones, with
-        ``nominal_reward_termination``).
+        Nominal: ``r + gamma (1 - terminated) V(obs(s'))``. Robust / soft-robust: the
+        paper's robust TD target, the ``min`` / ``mean`` over the task's uncertainty set of
+        the same backup with ``s'_p = transition(s, a, p)`` and each model's own reward and
+        termination (or the observed ones, with ``nominal_reward_termination``). ``V`` is
+        :meth:`next_value` (``online_params`` only for ``double_dqn``), in every model.
         """
         gamma = self.hp(hp).gamma
 
         def next_value(s_next: jax.Array, params: Any) -> jax.Array:
-            q = self.q_values(target_params, task, self.observe(task, s_next, params))
-            return jnp.max(q, axis=-1)
+            obs = self.observe(task, s_next, params)
+            return self.next_value(target_params, task, obs, online_params)
 
         target = self.config.switches.target
         if target == "nominal":
@@ -432,11 +522,18 @@ class DQN:
         return jax.vmap(one)(batch.state, batch.action, observed)
 
     def targets(
-        self, target_params: Any, batch: Transition, hp: Hyperparams | None = None
+        self,
+        target_params: Any,
+        batch: Transition,
+        hp: Hyperparams | None = None,
+        online_params: Any = None,
     ) -> jax.Array:
         """:meth:`td_target` of every task, ``(num_tasks, B)``."""
         return jnp.stack(
-            [self.td_target(target_params, k, _task(batch, k), hp) for k in range(self.num_tasks)]
+            [
+                self.td_target(target_params, k, _task(batch, k), hp, online_params)
+                for k in range(self.num_tasks)
+            ]
         )
 
     def task_loss(
@@ -479,7 +576,7 @@ class DQN:
         The targets are computed first, outside the differentiated function: no gradient
         flows into them and autodiff never traces the (robust) target computation.
         """
-        targets = self.targets(target_params, batch, hp)
+        targets = self.targets(target_params, batch, hp, params)
         loss, grads = jax.value_and_grad(self.loss)(params, batch, targets, hp)
         updates, opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss
@@ -491,17 +588,23 @@ class DQN:
         frac = jnp.clip(step / hp.exploration_steps, 0.0, 1.0)
         return hp.epsilon_start + frac * (hp.epsilon_end - hp.epsilon_start)
 
-    def acting_params(self, task: int, model: jax.Array) -> Any:
-        """The model ``task`` acts in: nominal, or model ``model`` of its set (``dr``)."""
+    def acting_params(self, task: int, model: jax.Array) -> tuple[Any, int | None]:
+        """The models ``task``'s environments act in, and their ``vmap`` axis.
+
+        ``model`` holds one index per environment. Nominal: the one unbatched nominal
+        model (axis ``None``); ``dr``: model ``model[j]`` of the set for environment ``j``.
+        """
         if not self.config.switches.randomise:
-            return self.nominal(task)
-        return jax.tree.map(lambda x: x[model], self.uncertainty[task].params)
+            return self.nominal(task), None
+        return jax.tree.map(lambda x: x[model], self.uncertainty[task].params), 0
 
     def draw_models(self, key: jax.Array) -> jax.Array:
-        """A uniformly drawn model index per task (only ``dr`` uses it)."""
-        return jnp.stack(
+        """A uniformly drawn model index per environment, task-major (only ``dr`` uses it)."""
+        n = self.config.num_envs
+        draw = lambda size: jax.vmap(lambda k: jax.random.randint(k, (), 0, size))
+        return jnp.concatenate(
             [
-                jax.random.randint(jax.random.fold_in(key, k), (), 0, len(u))
+                draw(len(u))(split_keys(jax.random.fold_in(key, k), n))
                 for k, u in enumerate(self.uncertainty)
             ]
         )
@@ -539,7 +642,7 @@ class DQN:
         return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
 
     def init(self, key: jax.Array, hyperparams: Hyperparams | None = None) -> RunnerState:
-        """A fresh run: network, optimiser, empty buffers, and one reset per task.
+        """A fresh run: network, optimiser, empty buffers, and one reset per environment.
 
         ``hyperparams`` (default: the config's) are stored in the state, which every
         later step reads them from.
@@ -547,13 +650,15 @@ class DQN:
         net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
         dummy = jnp.zeros((self.input_size,), jnp.float32)
         params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
+        n = self.config.num_envs
         model = self.draw_models(model_key)
-        states = [
-            env.reset(jax.random.fold_in(reset_key, k), self.acting_params(k, model[k]))[1]
-            for k, env in enumerate(self.envs)
-        ]
-        env_state = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
-        s = states[0].physics
+        states = []
+        for k, env in enumerate(self.envs):
+            models, axis = self.acting_params(k, model[k * n : (k + 1) * n])
+            keys = split_keys(jax.random.fold_in(reset_key, k), n)
+            states.append(jax.vmap(env.reset, in_axes=(0, axis))(keys, models)[1])
+        env_state = _rows(jax.tree.map(lambda *xs: jnp.stack(xs), *states))
+        s = env_state.physics[0]
         example = Transition(
             state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
         )
@@ -565,7 +670,7 @@ class DQN:
             buffer=replay.init(example, self.num_tasks, self.config.buffer_size),
             env_state=env_state,
             model=model,
-            episode_return=jnp.zeros((self.num_tasks,), jnp.float32),
+            episode_return=jnp.zeros((self.num_tasks * n,), jnp.float32),
             recent_returns=jnp.zeros((self.num_tasks, self.config.return_window), jnp.float32),
             episodes=zeros,
             env_steps=zeros,
@@ -575,62 +680,88 @@ class DQN:
             hyperparams=self.hp(hyperparams),
         )
 
-    def collect(self, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
-        """One epsilon-greedy env step in every active task; stores the transitions."""
-        act_key, env_key, model_key = jax.random.split(key, 3)
-        eps = self.epsilon(runner.step, runner.hyperparams)
-        items, new_states, rewards, dones = [], [], [], []
-        for k, env in enumerate(self.envs):
-            state = _task(runner.env_state, k)
-            params = self.acting_params(k, runner.model[k])
-            obs = self.observe(k, state.physics, params)
-            action = self.act(runner.params, k, obs, jax.random.fold_in(act_key, k), eps)
-            _, new_state, reward, done, info = env.step(
-                jax.random.fold_in(env_key, k), state, action, params
-            )
-            items.append(
-                Transition(
-                    state=state.physics,
-                    action=action.astype(jnp.int32),
-                    reward=reward,
-                    terminated=info["terminated"],
-                    next_state=info["final_state"].physics,
-                )
-            )
-            new_states.append(new_state)
-            rewards.append(reward)
-            dones.append(done)
-        stack = lambda xs: jax.tree.map(lambda *x: jnp.stack(x), *xs)
-        new_state, reward, done = stack(new_states), jnp.stack(rewards), jnp.stack(dones)
-        finished = done & active
-        ret = runner.episode_return + reward
-        slot = runner.episodes % self.config.return_window
-        tasks = jnp.arange(self.num_tasks)
-        recent = runner.recent_returns.at[tasks, slot].set(
-            jnp.where(finished, ret, runner.recent_returns[tasks, slot])
+    def env_step(
+        self,
+        task: int,
+        q_params: Any,
+        eps: jax.Array,
+        state: envs.EnvState,
+        params: Any,
+        act_key: jax.Array,
+        env_key: jax.Array,
+    ) -> tuple[Transition, envs.EnvState, jax.Array, jax.Array]:
+        """One epsilon-greedy step of one environment of ``task``: its transition, new
+        state (auto-reset), reward and done."""
+        obs = self.observe(task, state.physics, params)
+        action = self.act(q_params, task, obs, act_key, eps)
+        _, new_state, reward, done, info = self.envs[task].step(env_key, state, action, params)
+        item = Transition(
+            state=state.physics,
+            action=action.astype(jnp.int32),
+            reward=reward,
+            terminated=info["terminated"],
+            next_state=info["final_state"].physics,
         )
+        return item, new_state, reward, done
+
+    def collect(self, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
+        """One epsilon-greedy env step in every environment of every active task.
+
+        Stores every environment's transition; env steps and episodes count over the
+        environments. Episodes finished in the same step enter the recent-return window
+        in environment order.
+        """
+        act_key, env_key, model_key = jax.random.split(key, 3)
+        c, tasks = self.config, jnp.arange(self.num_tasks)
+        eps = self.epsilon(runner.step * c.num_envs, runner.hyperparams)
+        env_state = _by_task(runner.env_state, self.num_tasks)
+        model = _by_task(runner.model, self.num_tasks)
+        outcomes = []
+        for k in range(self.num_tasks):
+            models, axis = self.acting_params(k, model[k])
+            keys = [split_keys(jax.random.fold_in(x, k), c.num_envs) for x in (act_key, env_key)]
+            step = jax.vmap(self.env_step, in_axes=(None, None, None, 0, axis, 0, 0))
+            outcomes.append(step(k, runner.params, eps, _task(env_state, k), models, *keys))
+        items, new_state, reward, done = jax.tree.map(lambda *x: jnp.stack(x), *outcomes)
+        finished = done & active[:, None]  # (num_tasks, num_envs)
+        before = _by_task(runner.episode_return, self.num_tasks)
+        ret = before + reward
+        nth = runner.episodes[:, None] + jnp.cumsum(finished, axis=1) - 1
+        slot = jnp.where(finished, nth % c.return_window, c.return_window)  # else dropped
+        running = jnp.where(active[:, None], ret, before)
+        row_active = jnp.repeat(active, c.num_envs)
         keep = lambda new, old: jax.tree.map(
-            lambda n, o: jnp.where(active.reshape(active.shape + (1,) * (n.ndim - 1)), n, o),
+            lambda n, o: jnp.where(
+                row_active.reshape(row_active.shape + (1,) * (n.ndim - 1)), n, o
+            ),
             new,
             old,
         )
         return runner.replace(
-            buffer=replay.insert(runner.buffer, stack(items), active),
-            env_state=keep(new_state, runner.env_state),
-            model=jnp.where(finished, self.draw_models(model_key), runner.model),
-            episode_return=jnp.where(finished, 0.0, jnp.where(active, ret, runner.episode_return)),
-            recent_returns=recent,
-            episodes=runner.episodes + finished,
-            env_steps=runner.env_steps + active,
+            buffer=replay.extend(runner.buffer, items, active),
+            env_state=keep(_rows(new_state), runner.env_state),
+            model=jnp.where(_rows(finished), self.draw_models(model_key), runner.model),
+            episode_return=_rows(jnp.where(finished, 0.0, running)),
+            recent_returns=runner.recent_returns.at[tasks[:, None], slot].set(ret, mode="drop"),
+            episodes=runner.episodes + jnp.sum(finished, axis=1),
+            env_steps=runner.env_steps + active * c.num_envs,
         )
 
     def learn(self, runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
-        """An update on a fresh batch (each task's share from its own buffer)."""
-        batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
-        params, opt_state, loss = self.update(
-            runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
-        )
-        return runner.replace(params=params, opt_state=opt_state, updates=runner.updates + 1), loss
+        """``updates_per_step`` updates, each on a fresh batch (each task's share from its
+        own buffer), against the same target network; their mean loss."""
+
+        def one(runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
+            batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
+            params, opt_state, loss = self.update(
+                runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
+            )
+            return runner.replace(
+                params=params, opt_state=opt_state, updates=runner.updates + 1
+            ), loss
+
+        runner, losses = jax.lax.scan(one, runner, split_keys(key, self.config.updates_per_step))
+        return runner, jnp.mean(losses)
 
     def learn_if(
         self, runner: RunnerState, key: jax.Array, updated: jax.Array
@@ -664,13 +795,14 @@ class DQN:
         alive = jnp.any(active)
         key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
         t = runner.step + 1
+        steps, before = t * c.num_envs, runner.step * c.num_envs  # env steps per task
 
         def live(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
             runner = self.collect(runner, collect_key, active)
-            learning = alive & (t >= c.learning_starts)
-            updated = learning & (t % c.train_every == 0)
+            learning = alive & (steps >= c.learning_starts)
+            updated = learning & crossed(steps, before, c.train_every)
             runner, loss = self.learn_if(runner, sample_key, updated)
-            refresh = learning & (t % c.target_update_every == 0)
+            refresh = learning & crossed(steps, before, c.target_update_every)
             tau = runner.hyperparams.target_tau
             target = optax.incremental_update(runner.params, runner.target_params, tau)
             target = jax.tree.map(
@@ -689,20 +821,21 @@ class DQN:
         return jax.lax.cond(self.shared(alive), live, frozen, runner)
 
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
-        """``chunk_steps`` steps; metrics of the chunk (per-task entries have a task axis).
+        """``chunk_steps`` env steps per task; metrics of the chunk (per-task entries have a
+        task axis).
 
         Metrics: ``env_steps`` and ``episodes`` (cumulative, per task), ``recent_return``
         (mean of the last ``return_window`` episodes per task; NaN before the first),
         ``loss`` (mean over the chunk's updates; NaN if none), ``updates``, ``epsilon``,
         ``nonfinite_loss`` (an update's loss was NaN or inf), ``first_nonfinite_step``
-        (its scan step, -1 if none) and ``done`` (every task has spent its budget).
+        (its env step per task, -1 if none) and ``done`` (every task has spent its budget).
         """
-        start = runner.step
+        n, start = self.config.num_envs, runner.step
         runner, (losses, updated) = jax.lax.scan(
-            lambda r, _: self.step(r), runner, None, self.config.chunk_steps
+            lambda r, _: self.step(r), runner, None, self.config.scan_steps
         )
         bad = updated & ~jnp.isfinite(losses)
-        steps = start + 1 + jnp.arange(self.config.chunk_steps)
+        steps = (start + 1 + jnp.arange(self.config.scan_steps)) * n
         filled = jnp.minimum(runner.episodes, self.config.return_window)
         window = jnp.arange(self.config.return_window)[None, :] < filled[:, None]
         recent = jnp.sum(jnp.where(window, runner.recent_returns, 0.0), axis=1) / filled
@@ -716,7 +849,7 @@ class DQN:
                 num_updates > 0, jnp.sum(jnp.where(updated, losses, 0.0)) / num_updates, jnp.nan
             ),
             "updates": runner.updates,
-            "epsilon": self.epsilon(runner.step, runner.hyperparams),
+            "epsilon": self.epsilon(runner.step * n, runner.hyperparams),
             "nonfinite_loss": jnp.any(bad),
             "first_nonfinite_step": jnp.where(
                 jnp.any(bad), jnp.min(jnp.where(bad, steps, t_max)), -1
@@ -743,13 +876,16 @@ def learning_rate(
     """The constant rate, or (``anneal_lr``) a linear decay to 0 at the run's last update.
 
     ``rate`` (default ``config.learning_rate``) may be traced; the decay's length is set
-    by static fields only.
+    by static fields only: the scan steps from the first that learns to the last, times
+    the updates each makes (every scan step updates once ``train_every <= num_envs``).
     """
     rate = config.learning_rate if rate is None else rate
     if not config.anneal_lr:
         return rate
-    updates = max(1, (config.max_steps - config.learning_starts + 1) // config.train_every)
-    return optax.linear_schedule(rate, 0.0, updates)
+    n = config.num_envs
+    first = -(-config.learning_starts // n)  # the first scan step that learns (a ceiling)
+    due = (config.max_steps // n - first + 1) * n // max(config.train_every, n)
+    return optax.linear_schedule(rate, 0.0, max(1, due * config.updates_per_step))
 
 
 def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | None = None) -> DQN:
@@ -779,5 +915,6 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet] | N
         num_actions=actions.pop(),
         num_heads=len(task_envs) if switches.option_heads else 1,
         hidden_size=config.hidden_size,
+        dueling=config.dueling,
     )
     return DQN(config, task_envs, sets, network)

@@ -5,7 +5,8 @@ The single-head *DQN* (the misspecified agent) maps every task's observation thr
 same three layers and one output layer. *Option-DQN* duplicates the last hidden layer
 and the output layer, one copy ("option head") per task; the first two hidden layers
 stay shared. A head is chosen by a static Python ``int``, so a forward pass computes only
-the head it uses and the other heads' parameters get exactly zero gradient.
+the head it uses and the other heads' parameters get exactly zero gradient. Either network
+may end each head in a dueling output layer (``dueling``: a value and advantages).
 
 Input layout: one observation vector of ``input_size = max`` over the tasks (6: Acrobot's
 ``[cos th1, sin th1, cos th2, sin th2, dth1, dth2]``); a shorter observation (CartPole's
@@ -32,16 +33,33 @@ def pad_observation(obs: jax.Array, size: int) -> jax.Array:
     return jnp.pad(obs, [(0, 0)] * (obs.ndim - 1) + [(0, pad)])
 
 
+def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
+    """``Q = V + A - mean_a A`` (Wang et al. 2016, eq. 9).
+
+    ``value`` is ``(..., 1)``, ``advantage`` ``(..., num_actions)``. Subtracting the mean
+    advantage makes ``V`` and ``A`` identifiable without changing the greedy action.
+    """
+    return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
+
+
 class Head(nn.Module):
-    """An option head: the last hidden layer (ReLU) and the linear output layer."""
+    """An option head: the last hidden layer (ReLU) and the linear output layer.
+
+    With ``dueling`` the output layer is a state value and one advantage per action,
+    combined by :func:`dueling_q`; without it, one linear layer ``q``.
+    """
 
     hidden_size: int
     num_actions: int
+    dueling: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         x = nn.relu(nn.Dense(self.hidden_size, name="hidden")(x))
-        return nn.Dense(self.num_actions, name="q")(x)
+        if not self.dueling:
+            return nn.Dense(self.num_actions, name="q")(x)
+        value = nn.Dense(1, name="value")(x)
+        return dueling_q(value, nn.Dense(self.num_actions, name="advantage")(x))
 
 
 class QNetwork(nn.Module):
@@ -51,15 +69,19 @@ class QNetwork(nn.Module):
       num_actions: outputs of each head.
       num_heads: 1 for the single-head DQN, one per task for Option-DQN.
       hidden_size: width of the three hidden layers (the paper: 128).
+      dueling: every head outputs a value and advantages (:func:`dueling_q`).
     """
 
     num_actions: int
     num_heads: int = 1
     hidden_size: int = 128
+    dueling: bool = False
 
     def setup(self) -> None:
         self.trunk = [nn.Dense(self.hidden_size) for _ in range(2)]
-        self.heads = [Head(self.hidden_size, self.num_actions) for _ in range(self.num_heads)]
+        self.heads = [
+            Head(self.hidden_size, self.num_actions, self.dueling) for _ in range(self.num_heads)
+        ]
 
     def features(self, obs: jax.Array) -> jax.Array:
         """The shared trunk: the first two hidden layers."""

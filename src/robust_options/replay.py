@@ -3,8 +3,8 @@
 Every leaf of :attr:`ReplayBuffer.data` has shape ``(num_tasks, capacity, ...)``; each
 task has its own write position and fill level, so a task that has spent its episode
 budget stops writing while the others go on. Inserting writes one row per task in place
-(``.at[].set``: O(1)); sampling draws ``batch`` indices per task uniformly from the
-filled rows with an explicit key.
+(``.at[].set``: O(1)), extending one row per parallel environment of the task; sampling
+draws ``batch`` indices per task uniformly from the filled rows with an explicit key.
 
 Why not brax's ``UniformSamplingQueue``: it flattens a transition into one float row
 (the action and the termination flag become floats), and once full it ``jnp.roll``\\ s the
@@ -56,14 +56,26 @@ def insert(buffer: ReplayBuffer, items: Any, mask: jax.Array) -> ReplayBuffer:
     A masked-out task's row is rewritten with its old content and its position and size
     do not move, so the buffer of a task that stopped acting is left exactly as it was.
     """
-    tasks = jnp.arange(buffer.position.shape[0])
+    return extend(buffer, jax.tree.map(lambda x: x[:, None], items), mask)
+
+
+def extend(buffer: ReplayBuffer, items: Any, mask: jax.Array) -> ReplayBuffer:
+    """Writes ``n`` items per task (leaves ``(num_tasks, n, ...)``) where ``mask`` holds.
+
+    The ``n`` items (one per parallel environment) go to consecutive rows from the task's
+    write position, wrapping around; ``n`` must be at most the capacity, so that they land
+    in distinct rows. Masked-out tasks are left as :func:`insert` leaves them.
+    """
+    n = jax.tree.leaves(items)[0].shape[1]
+    tasks = jnp.arange(buffer.position.shape[0])[:, None]
+    rows = (buffer.position[:, None] + jnp.arange(n)) % buffer.capacity
 
     def write(stored: jax.Array, item: jax.Array) -> jax.Array:
-        old = stored[tasks, buffer.position]
+        old = stored[tasks, rows]
         keep = mask.reshape(mask.shape + (1,) * (item.ndim - 1))
-        return stored.at[tasks, buffer.position].set(jnp.where(keep, item, old))
+        return stored.at[tasks, rows].set(jnp.where(keep, item, old))
 
-    step = mask.astype(jnp.int32)
+    step = mask.astype(jnp.int32) * n
     return ReplayBuffer(
         data=jax.tree.map(write, buffer.data, items),
         position=(buffer.position + step) % buffer.capacity,
