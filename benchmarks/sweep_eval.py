@@ -67,13 +67,15 @@ def episode_steps(task: str, returns: np.ndarray) -> np.ndarray:
     return np.where(returns <= -500, 500, 1 - returns)
 
 
-def ours(agents: dict[str, tuple[Any, Any]], episodes: int) -> dict[str, np.ndarray]:
+def ours(
+    agents: dict[str, tuple[Any, Any]], episodes: int, max_batch: int
+) -> dict[str, np.ndarray]:
     """``eval_sweep.py``'s computation; ``(agent, task) -> returns (seeds, settings, episodes)``."""
     out = {}
     for agent, (built, state) in agents.items():
         for task in TASKS:
             s = sweep.evaluate_run(built, state, task, sweep.PAPER_GRIDS[task],
-                                   episodes=episodes, seed=0)  # fmt: skip
+                                   episodes=episodes, seed=0, max_batch=max_batch)  # fmt: skip
             out[f"{agent}/{task}"] = np.concatenate([s.nominal[:, None], s.returns], axis=1)
     return out
 
@@ -170,6 +172,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per setting")
     parser.add_argument("--repeats", type=int, default=1, help="timed runs of each; medians")
     parser.add_argument("--gym-episodes", type=int, default=3, help="per setting, gymnasium")
+    parser.add_argument(
+        "--max-batch", type=int, default=1 << 18, help="eval_sweep.py's --max-batch for ours"
+    )
     parser.add_argument("--skip-per-setting", action="store_true", help="skip that reference")
     args = parser.parse_args()
     print(machine())
@@ -177,7 +182,7 @@ def main() -> None:
     agents = load_agents(args.runs, args.seeds)
     times: dict[str, list[float]] = {"ours": [], "per-setting jit": []}
     for _ in range(args.repeats):
-        seconds, returns = timed(ours, agents, args.episodes)
+        seconds, returns = timed(ours, agents, args.episodes, args.max_batch)
         times["ours"].append(seconds)
         if not args.skip_per_setting:
             seconds, reference = timed(per_setting, agents, args.episodes)
@@ -194,7 +199,9 @@ def main() -> None:
               f"{r.mean():7.1f}, mean episode {steps.mean():5.1f} steps")  # fmt: skip
     print(f"  episode steps in the whole sweep: {total_steps:,}")
     median = statistics.median(times["ours"])
-    print(f"\nours (compile included): {median:.1f} s, {total_steps / median / 1e6:.2f}M steps/s")
+    rate = total_steps / median / 1e6
+    label = f"ours (--max-batch {args.max_batch}, compile included)"
+    print(f"\n{label}: {median:.1f} s, {rate:.2f}M steps/s")
     if times["per-setting jit"]:
         ref = statistics.median(times["per-setting jit"])
         print(f"per-setting jit: {ref:.1f} s (same returns); ours is {ref / median:.1f}x faster")
