@@ -43,8 +43,8 @@ LINEAR = ("misspecified", "asap", "robust-asap", "ropi")
 DEEP = ("dqn", "odqn", "rodqn", "dr", "soft-robust")
 PARTITION_AGENTS = ("asap", "robust-asap")
 
-# Budgets. Linear: train.py's defaults. Deep: 150k env steps per task (the paper's 3000
-# episodes are not reached on this budget; see REPRODUCTION.md).
+# Budgets. Linear: train.py's defaults. Deep: 150k env steps per task, not the paper's
+# 3000 episodes (which do not fit the 2-core machine; see REPRODUCTION.md).
 FULL = {
     "seeds": 5,
     "episodes": 100,
