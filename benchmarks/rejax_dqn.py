@@ -19,6 +19,9 @@ What stays different, by design of each library:
 - before the buffer is filled rejax acts uniformly; we act epsilon-greedily (epsilon is
   about 0.9 by then).
 
+``--variants`` adds rows of ours that leave rejax's config in one or two fields
+(:data:`VARIANTS`), such as the project's own defaults for the rate and the loss.
+
 Timing: each run is ``jit(train).lower(key)``, ``.compile()`` and one call, so ``compile
 s`` (trace + lower + compile) and ``run s`` (training only) are separate; env steps/s are
 100k / ``run s`` (and / ``total s`` with the compile). rejax's in-training evaluation
@@ -30,12 +33,14 @@ network, greedy, on each library's own CartPole-v1 (500 steps).
 
     python benchmarks/rejax_dqn.py                     # 3 seeds, hidden 64, about 5 minutes
     python benchmarks/rejax_dqn.py --seeds 5 --hidden 64 128
+    python benchmarks/rejax_dqn.py --variants rejax anneal anneal+huber
     python benchmarks/rejax_dqn.py --out results/rejax_dqn.json
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -70,6 +75,12 @@ REJAX_CONFIG: dict[str, Any] = {
     "normalize_observations": False,
 }
 DEFAULT_REJAX_PYTHON = "/work/rejax-venv/bin/python"
+# Our rows: rejax's config, or it with the project's defaults in one or two fields.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "rejax": {},
+    "anneal": {"anneal_lr": True},  # the rate decays linearly to 0 over the run
+    "anneal+huber": {"anneal_lr": True, "huber_delta": 10.0},  # and the project's Huber loss
+}
 
 
 def timed_train(train: Any, key: Any) -> tuple[Any, float, float]:
@@ -126,11 +137,12 @@ def run_rejax(python: str, seed: int, own_eval: bool, eval_episodes: int) -> dic
     return result
 
 
-def our_config(hidden: int) -> Any:
-    """rejax's config in our :class:`robust_options.dqn.DQNConfig` (single task)."""
+def our_config(hidden: int, variant: str = "rejax") -> Any:
+    """rejax's config in our :class:`robust_options.dqn.DQNConfig` (single task), with the
+    changes of ``variant`` (:data:`VARIANTS`)."""
     from robust_options.dqn import DQNConfig
 
-    return DQNConfig(
+    config = DQNConfig(
         algo="dqn",
         tasks=("CartPole",),
         total_episodes=None,
@@ -152,14 +164,15 @@ def our_config(hidden: int) -> Any:
         learning_starts=REJAX_CONFIG["fill_buffer"],
         train_every=1,
         target_update_every=1,
-        target_tau=1.0 - REJAX_CONFIG["polyak"],
+        target_tau=round(1.0 - REJAX_CONFIG["polyak"], 6),
         epsilon_start=REJAX_CONFIG["eps_start"],
         epsilon_end=REJAX_CONFIG["eps_end"],
         exploration_steps=int(REJAX_CONFIG["exploration_fraction"] * TOTAL_STEPS),
     )
+    return dataclasses.replace(config, **VARIANTS[variant])
 
 
-def run_ours(seed: int, hidden: int, eval_episodes: int) -> dict[str, Any]:
+def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[str, Any]:
     """One robust-options run on CartPole-v1: timings and final greedy return."""
     import jax
     import jax.numpy as jnp
@@ -168,7 +181,7 @@ def run_ours(seed: int, hidden: int, eval_episodes: int) -> dict[str, Any]:
     from robust_options.envs.uncertainty import paper_set
     from robust_options.evaluate import evaluate_grid
 
-    config = our_config(hidden)
+    config = our_config(hidden, variant)
     nominal = envs.cartpole.GYMNASIUM_V1
     agent = dqn.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
     (runner, metrics), compile_s, run_s = timed_train(jax.jit(agent.train), jax.random.key(seed))
@@ -240,6 +253,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per implementation")
     parser.add_argument("--hidden", type=int, nargs="+", default=[64], help="our hidden sizes")
+    parser.add_argument(
+        "--variants", nargs="+", default=["rejax"], choices=sorted(VARIANTS), help="our configs"
+    )
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--rejax-python", default=DEFAULT_REJAX_PYTHON)
     parser.add_argument("--rejax-own-eval", action="store_true", help="keep rejax's evaluation")
@@ -256,15 +272,16 @@ def main() -> None:
         raise SystemExit(f"error: no rejax venv at {args.rejax_python} (see benchmarks/README.md)")
 
     runs: dict[str, list[dict[str, Any]]] = {"rejax": []}
-    runs.update({f"ours hidden {h}": [] for h in args.hidden})
+    ours = [(h, v) for h in args.hidden for v in args.variants]
+    runs.update({f"ours hidden {h}, {v}": [] for h, v in ours})
     for seed in range(args.seeds):
         result = run_rejax(args.rejax_python, seed, args.rejax_own_eval, args.eval_episodes)
         runs["rejax"].append(result)
         print(f"seed {seed} rejax: {json.dumps(result)}", flush=True)
-        for h in args.hidden:
-            result = run_ours(seed, h, args.eval_episodes)
-            runs[f"ours hidden {h}"].append(result)
-            print(f"seed {seed} ours hidden {h}: {json.dumps(result)}", flush=True)
+        for h, v in ours:
+            result = run_ours(seed, h, v, args.eval_episodes)
+            runs[f"ours hidden {h}, {v}"].append(result)
+            print(f"seed {seed} ours hidden {h}, {v}: {json.dumps(result)}", flush=True)
 
     summaries = [summarise(name, rs) for name, rs in runs.items()]
     rejax_name = "rejax (own evaluation)" if args.rejax_own_eval else "rejax (no evaluation)"
