@@ -1,12 +1,13 @@
-"""Cost of one jitted DQN update: Option-DQN vs RO-DQN (5 models), and their ratio.
+"""Cost of one jitted DQN update: Option-DQN vs RO-DQN, and their ratio.
 
 The update is :meth:`robust_options.dqn.DQN.update`, the function training runs: the
 Huber TD loss of both tasks' heads, its gradient, global-norm clipping and Adam. The
 batch is ``--batch`` transitions in total (half CartPole, half Acrobot, physical states
 drawn from each task's reset distribution widened by 20x, random actions). RO-DQN's
-target steps every transition through each of the 5 models of its task's uncertainty set
-and evaluates the target network on every outcome, about twice the FLOPs of the nominal
-target; the issue's target is a ratio of at most 1.7.
+target steps every transition through each model of its task's uncertainty set (the
+nominal model and ``--num-models`` samples: 6 by default, 5 with ``--num-models 4``) and
+evaluates the target network on every outcome, about twice the FLOPs of the nominal
+target; the issue's target is a ratio of at most 1.7 with 5 models.
 
 Each timing is a jitted ``lax.fori_loop`` of ``--inner`` updates (the training loop's
 pattern: no per-update dispatch) cycling through 16 distinct batches, repeated
@@ -15,6 +16,7 @@ hits both); the median and minimum per update and the median ratio of the interl
 pairs are reported. Compilation is excluded.
 
     python benchmarks/dqn_update.py
+    python benchmarks/dqn_update.py --num-models 4      # 5 models: the issue's target
     python benchmarks/dqn_update.py --batch 128 --repeats 5
 """
 
@@ -49,9 +51,12 @@ def random_batch(trainer: dqn.DQN, key: jax.Array, per_task: int) -> dqn.Transit
     return jax.tree.map(lambda *xs: jnp.stack(xs), *items)
 
 
-def compiled_updates(algo: str, batch_size: int, inner: int) -> Callable[[], float]:
+def compiled_updates(
+    algo: str, batch_size: int, inner: int, num_models: int
+) -> Callable[[], float]:
     """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
-    trainer = dqn.make_train(dqn.DQNConfig(algo=algo, batch_size=batch_size))
+    config = dqn.DQNConfig(algo=algo, batch_size=batch_size, num_models=num_models)
+    trainer = dqn.make_train(config)
     runner = trainer.init(jax.random.key(0))
     keys = jax.random.split(jax.random.key(1), BANK)
     bank = jax.vmap(lambda k: random_batch(trainer, k, batch_size // trainer.num_tasks))(keys)
@@ -80,9 +85,15 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64, help="transitions per update, total")
     parser.add_argument("--inner", type=int, default=200, help="updates per timed call")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument(
+        "--num-models", type=int, default=5, help="sampled models per set (+ the nominal)"
+    )
     args = parser.parse_args()
-    print(f"jax {jax.__version__} on {jax.devices()[0].platform}; batch {args.batch}")
-    runs = {algo: compiled_updates(algo, args.batch, args.inner) for algo in ALGOS}
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].platform}; batch {args.batch}; "
+        f"{args.num_models + 1} models per set"
+    )
+    runs = {algo: compiled_updates(algo, args.batch, args.inner, args.num_models) for algo in ALGOS}
     times: dict[str, list[float]] = {algo: [] for algo in ALGOS}
     for _ in range(args.repeats):  # interleaved, so load from other processes hits both
         for algo, run in runs.items():
