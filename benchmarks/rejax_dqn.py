@@ -124,8 +124,8 @@ def rejax_worker(seed: int, own_eval: bool, eval_episodes: int) -> dict[str, Any
 
 def run_rejax(python: str, seed: int, own_eval: bool, eval_episodes: int) -> dict[str, Any]:
     """:func:`rejax_worker` in a subprocess of the rejax venv; its JSON result."""
-    command = [python, __file__, "--worker", "--seeds", str(seed + 1)]
-    command += ["--worker-seed", str(seed), "--eval-episodes", str(eval_episodes)]
+    command = [python, __file__, "--worker", "--worker-seed", str(seed)]
+    command += ["--eval-episodes", str(eval_episodes)]
     if own_eval:
         command.append("--rejax-own-eval")
     start = time.perf_counter()
@@ -251,7 +251,8 @@ def table(rows: list[dict[str, Any]], reference: dict[str, Any]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per implementation")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per implementation")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+N-1")
     parser.add_argument("--hidden", type=int, nargs="+", default=[64], help="our hidden sizes")
     parser.add_argument(
         "--variants", nargs="+", default=["rejax"], choices=sorted(VARIANTS), help="our configs"
@@ -274,7 +275,7 @@ def main() -> None:
     runs: dict[str, list[dict[str, Any]]] = {"rejax": []}
     ours = [(h, v) for h in args.hidden for v in args.variants]
     runs.update({f"ours hidden {h}, {v}": [] for h, v in ours})
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         result = run_rejax(args.rejax_python, seed, args.rejax_own_eval, args.eval_episodes)
         runs["rejax"].append(result)
         print(f"seed {seed} rejax: {json.dumps(result)}", flush=True)
