@@ -31,9 +31,9 @@ rejax seed 1, ...), so both sides see the same load; medians over seeds are repo
 The final greedy return is the mean over ``--eval-episodes`` episodes of the final
 network, greedy, on each library's own CartPole-v1 (500 steps).
 
-    python benchmarks/rejax_dqn.py                     # 3 seeds, hidden 64, about 5 minutes
-    python benchmarks/rejax_dqn.py --seeds 5 --hidden 64 128
-    python benchmarks/rejax_dqn.py --variants rejax anneal anneal+huber
+    python benchmarks/rejax_dqn.py          # seeds 0-4, hidden 64, rejax + anneal: ~10 minutes
+    python benchmarks/rejax_dqn.py --seeds 3 --hidden 64 128 --variants rejax
+    python benchmarks/rejax_dqn.py --seeds 2 --first-seed 3 --variants rejax anneal anneal+huber
     python benchmarks/rejax_dqn.py --out results/rejax_dqn.json
 """
 
@@ -204,6 +204,7 @@ def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[s
 
 
 def versions(packages: tuple[str, ...]) -> dict[str, str]:
+    """Installed versions of ``packages`` (recorded with rejax's runs: its venv differs)."""
     from importlib import metadata
 
     return {p: metadata.version(p) for p in packages}
@@ -251,11 +252,15 @@ def table(rows: list[dict[str, Any]], reference: dict[str, Any]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3, help="seeds per implementation")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per implementation")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+N-1")
     parser.add_argument("--hidden", type=int, nargs="+", default=[64], help="our hidden sizes")
     parser.add_argument(
-        "--variants", nargs="+", default=["rejax"], choices=sorted(VARIANTS), help="our configs"
+        "--variants",
+        nargs="+",
+        default=["rejax", "anneal"],
+        choices=sorted(VARIANTS),
+        help="our configs",
     )
     parser.add_argument("--eval-episodes", type=int, default=100)
     parser.add_argument("--rejax-python", default=DEFAULT_REJAX_PYTHON)
