@@ -1,0 +1,99 @@
+"""RO-DQN against different uncertainty sets: greedy returns over a few models per task.
+
+The experiment behind REPRODUCTION.md's "What we tried for RO-DQN": the same RO-DQN
+config trained against each of several sets (the paper's samples with or without the
+nominal model, samples from a normal centred on the nominal instead of the range), then
+every seed's greedy policy evaluated on 5 pole half-lengths and 5 link-1 masses.
+
+    python experiments/rodqn_sets.py --set paper+nominal                 # 2 seeds, ~4 min
+    python experiments/rodqn_sets.py --set paper --seeds 3
+    python experiments/rodqn_sets.py --set paper+nominal --flag nominal_reward_termination=true
+    python experiments/rodqn_sets.py --set paper+nominal --flag exploration_steps=50000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from robust_options import dqn, envs
+from robust_options.envs import uncertainty
+from robust_options.envs.uncertainty import TruncatedNormal, UncertaintySet
+from robust_options.evaluate import evaluate_grid
+
+# A normal centred on the nominal model (0.5 m, 1 kg), a quarter range wide.
+CENTRED = {
+    "CartPole": TruncatedNormal(0.5, 1.125, 0.5, 5.0),
+    "Acrobot": TruncatedNormal(1.0, 1.0, 1.0, 5.0),
+}
+FIELDS = {"CartPole": "length", "Acrobot": "link_mass_1"}
+EVALUATION = {"CartPole": [0.5, 1.0, 2.0, 3.0, 5.0], "Acrobot": [1.0, 2.0, 3.0, 4.0, 5.5]}
+
+
+def centred(task: str, num_models: int, nominal_first: bool) -> UncertaintySet:
+    """Samples from :data:`CENTRED`, optionally after the nominal model."""
+    nominal = envs.make(task).default_params
+    field = FIELDS[task]
+    if not nominal_first:
+        return uncertainty.sample(nominal, {field: CENTRED[task]}, num_models, 0)
+    sampled = uncertainty.sample(nominal, {field: CENTRED[task]}, num_models - 1, 0)
+    values = [float(getattr(nominal, field)), *sampled.values[field]]
+    return uncertainty.from_values(nominal, **{field: values})
+
+
+SETS: dict[str, Callable[[str], UncertaintySet]] = {
+    "paper": lambda t: uncertainty.paper_set(t, include_nominal=False),
+    "paper+nominal": lambda t: uncertainty.paper_set(t),
+    "centred": lambda t: centred(t, 5, nominal_first=False),
+    "centred+nominal": lambda t: centred(t, 5, nominal_first=True),
+}
+
+
+def parse_flag(text: str) -> tuple[str, object]:
+    """``name=value`` with ``value`` read as JSON (``true``, ``5e-4``, ``50000``)."""
+    name, _, value = text.partition("=")
+    if not value:
+        raise SystemExit(f"error: --flag wants name=value, got {text!r}")
+    return name, json.loads(value)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--set", choices=sorted(SETS), default="paper+nominal")
+    parser.add_argument("--seeds", type=int, default=2)
+    parser.add_argument("--max-steps", type=int, default=150_000, help="env steps per task")
+    parser.add_argument("--episodes", type=int, default=20, help="per evaluated model")
+    parser.add_argument("--flag", action="append", default=[], help="DQNConfig field=value")
+    args = parser.parse_args()
+    overrides = dict(parse_flag(f) for f in args.flag)
+    config = dqn.DQNConfig(
+        algo="rodqn", max_steps=args.max_steps, chunk_steps=args.max_steps // 10, **overrides
+    )
+    sets = tuple(SETS[args.set](task) for task in config.tasks)
+    for u in sets:
+        print(u)
+    trainer = dqn.make_train(config, sets)
+    start = time.perf_counter()
+    keys = jax.random.split(jax.random.key(0), args.seeds)
+    runner, _ = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys))
+    print(f"trained {args.seeds} seeds in {time.perf_counter() - start:.0f} s")
+    for k, env in enumerate(trainer.envs):
+        field, values = FIELDS[env.name], EVALUATION[env.name]
+        grid = uncertainty.from_values(trainer.nominal(k), **{field: values}).params
+
+        def returns(r: dqn.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
+            policy = trainer.greedy_policy(r, k)
+            return evaluate_grid(env, policy, grid, jax.random.key(1), args.episodes)[0].mean(-1)
+
+        table = np.asarray(jax.jit(jax.vmap(returns))(runner))
+        print(f"{env.name}, greedy return per seed at {field} = {values}:")
+        print(np.round(table, 1))
+
+
+if __name__ == "__main__":
+    main()
