@@ -1,0 +1,55 @@
+"""Q-values of a saved deep run on its own replay data: level, range and action gap.
+
+Why RO-DQN does not learn Acrobot (REPRODUCTION.md): if the robust value is flat at
+``-1 / (1 - gamma)`` (the goal never reached under the worst model), greedy actions have
+nothing to choose between. This prints, per seed and task, the online network's Q-values
+on ``--samples`` transitions drawn from the run's replay buffer, the mean gap between the
+two actions' values, and the mean TD target.
+
+    python experiments/q_diagnostics.py reproduction/runs/rodqn reproduction/runs/odqn
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import jax
+import numpy as np
+
+from robust_options import algorithms, dqn, replay
+
+
+def describe(run_dir: str, samples: int) -> None:
+    """One line per (seed, task) of a saved deep run."""
+    built, state, record = algorithms.restore(run_dir)
+    if not isinstance(built.config, dqn.DQNConfig):
+        raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
+    agent = dqn.make_train(built.config)
+    print(f"{run_dir} ({record['algo']}, gamma {built.config.gamma})")
+    for seed in range(record["seeds"]):
+        one = jax.tree.map(lambda x, seed=seed: x[seed], state)
+        batch = replay.sample(one.buffer, jax.random.key(0), samples)
+        for k, env in enumerate(agent.envs):
+            b = jax.tree.map(lambda x, k=k: x[k], batch)
+            q = np.asarray(
+                agent.q_values(one.params, k, agent.observe(k, b.state, agent.nominal(k)))
+            )
+            target = float(agent.td_target(one.target_params, k, b).mean())
+            gap = np.abs(q.max(axis=-1) - q.min(axis=-1)).mean()
+            print(
+                f"  seed {seed} {env.name:8s} Q mean {q.mean():8.2f} range [{q.min():8.2f}, "
+                f"{q.max():8.2f}]  action gap {gap:6.3f}  TD target mean {target:8.2f}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="deep run directories written by train.py")
+    parser.add_argument("--samples", type=int, default=2000, help="transitions per task")
+    args = parser.parse_args()
+    for run_dir in args.runs:
+        describe(run_dir, args.samples)
+
+
+if __name__ == "__main__":
+    main()
