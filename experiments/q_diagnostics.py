@@ -4,7 +4,8 @@ Why RO-DQN does not learn Acrobot (REPRODUCTION.md): if the robust value is flat
 ``-1 / (1 - gamma)`` (the goal never reached under the worst model), greedy actions have
 nothing to choose between. This prints, per seed and task, the online network's Q-values
 on ``--samples`` transitions drawn from the run's replay buffer, the mean gap between the
-two actions' values, and the mean TD target.
+two actions' values, the mean TD target, and how often each model of the task's set gives
+the lowest backup (the model the robust min picks).
 
     python experiments/q_diagnostics.py reproduction/runs/rodqn reproduction/runs/odqn
 """
@@ -14,9 +15,26 @@ from __future__ import annotations
 import argparse
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from robust_options import algorithms, dqn, replay
+from robust_options.robust import per_model_backups
+
+
+def worst_model_shares(agent: dqn.DQN, target_params, task: int, batch) -> np.ndarray:
+    """Fraction of ``batch``'s transitions for which each model's backup is the lowest."""
+    env, models = agent.envs[task], agent.uncertainty[task].params
+
+    def next_value(s_next: jax.Array, params) -> jax.Array:
+        q = agent.q_values(target_params, task, agent.observe(task, s_next, params))
+        return jnp.max(q, axis=-1)
+
+    def backups(s: jax.Array, a: jax.Array) -> jax.Array:
+        return per_model_backups(env, s, a, models, next_value, agent.config.gamma)
+
+    worst = np.asarray(jnp.argmin(jax.vmap(backups)(batch.state, batch.action), axis=1))
+    return np.bincount(worst, minlength=len(agent.uncertainty[task])) / len(worst)
 
 
 def describe(run_dir: str, samples: int) -> None:
@@ -26,6 +44,8 @@ def describe(run_dir: str, samples: int) -> None:
         raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
     agent = dqn.make_train(built.config)
     print(f"{run_dir} ({record['algo']}, gamma {built.config.gamma})")
+    for task, model_set in zip(agent.config.tasks, agent.uncertainty, strict=True):
+        print(f"  {task} models: {model_set}")
     for seed in range(record["seeds"]):
         one = jax.tree.map(lambda x, seed=seed: x[seed], state)
         batch = replay.sample(one.buffer, jax.random.key(0), samples)
@@ -36,9 +56,11 @@ def describe(run_dir: str, samples: int) -> None:
             )
             target = float(agent.td_target(one.target_params, k, b).mean())
             gap = np.abs(q.max(axis=-1) - q.min(axis=-1)).mean()
+            shares = worst_model_shares(agent, one.target_params, k, b)
             print(
                 f"  seed {seed} {env.name:8s} Q mean {q.mean():8.2f} range [{q.min():8.2f}, "
-                f"{q.max():8.2f}]  action gap {gap:6.3f}  TD target mean {target:8.2f}"
+                f"{q.max():8.2f}]  action gap {gap:6.3f}  TD target mean {target:8.2f}  "
+                f"worst model shares {np.round(shares, 2).tolist()}"
             )
 
 
