@@ -27,8 +27,7 @@ def worst_model_shares(agent: dqn.DQN, target_params, task: int, batch) -> np.nd
     env, models = agent.envs[task], agent.uncertainty[task].params
 
     def next_value(s_next: jax.Array, params) -> jax.Array:
-        q = agent.q_values(target_params, task, agent.observe(task, s_next, params))
-        return jnp.max(q, axis=-1)
+        return agent.next_value(target_params, task, agent.observe(task, s_next, params))
 
     def backups(s: jax.Array, a: jax.Array) -> jax.Array:
         return per_model_backups(env, s, a, models, next_value, agent.config.gamma)

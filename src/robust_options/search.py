@@ -34,7 +34,7 @@ import numpy as np
 import tomllib
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from robust_options import dqn, runner, stats
+from robust_options import dqn, runner, sweep
 from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 
@@ -319,21 +319,24 @@ def return_range(task: str, max_steps: int) -> tuple[float, float]:
     return ends[0], ends[1]
 
 
-def task_summary(returns: np.ndarray, span: tuple[float, float]) -> dict[str, float]:
-    """Robustness of one config on one task; ``returns`` is ``(seeds, 1 + settings, eps)``."""
+def task_summary(task: str, returns: np.ndarray, span: tuple[float, float]) -> dict[str, float]:
+    """Robustness of one config on one task; ``returns`` is ``(seeds, 1 + settings, eps)``.
+
+    The statistics are :func:`robust_options.sweep.summary`'s (the ones ``eval_sweep.py``
+    reports), plus the seed spread of the grid mean and both scaled to [0, 1] by ``span``.
+    """
     grid = returns[:, 1:]
-    curve = grid.mean(axis=(0, 2))
-    per_seed = grid.mean(axis=(1, 2))
+    robust = sweep.summary(sweep.TaskSweep(task, {}, {}, grid, returns[:, 0]))
     lo, hi = span
     return {
-        "nominal": float(returns[:, 0].mean()),
-        "grid_mean": float(grid.mean()),
-        "grid_mean_seed_std": float(per_seed.std()),
-        "worst_case": float(curve.min()),
-        "cvar_10": stats.cvar(grid, 0.1),
-        "iqm": stats.iqm(per_seed),
-        "score": (float(grid.mean()) - lo) / (hi - lo),
-        "worst_score": (float(curve.min()) - lo) / (hi - lo),
+        "nominal": robust["nominal_return"],
+        "grid_mean": robust["grid_mean"],
+        "grid_mean_seed_std": float(grid.mean(axis=(1, 2)).std()),
+        "worst_case": robust["worst_case"],
+        "cvar_10": robust["cvar_10"],
+        "iqm": robust["iqm"],
+        "score": (robust["grid_mean"] - lo) / (hi - lo),
+        "worst_score": (robust["worst_case"] - lo) / (hi - lo),
     }
 
 
@@ -351,7 +354,7 @@ def summarise(
     """
     rows = []
     for i, v in enumerate(values):
-        per_task = {t: task_summary(results[t][i], span) for t, span in spans.items()}
+        per_task = {t: task_summary(t, results[t][i], span) for t, span in spans.items()}
         row: dict[str, Any] = {"config": i, "is_base": i == 0, **v}
         row["objective"] = float(np.mean([s["score"] for s in per_task.values()]))
         row["worst_score"] = float(np.mean([s["worst_score"] for s in per_task.values()]))
