@@ -2,7 +2,7 @@
 
     python train.py                          # the main job: RO-DQN, CartPole + Acrobot, 3 seeds
     python train.py --algo odqn --seeds 5 --out runs/odqn
-    python train.py --algo rodqn --total-episodes 3000 --max-steps 500000   # the paper's budget
+    python train.py --algo rodqn --total-episodes 3000 --max-steps 750000   # the paper's budget
     python train.py --out runs/rodqn --resume                                # continue a killed run
     python train.py --algo rodqn --help                                      # every flag of an algo
 

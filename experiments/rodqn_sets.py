@@ -9,6 +9,7 @@ every seed's greedy policy evaluated on 5 pole half-lengths and 5 link-1 masses.
     python experiments/rodqn_sets.py --set paper --seeds 3
     python experiments/rodqn_sets.py --set paper+nominal --flag nominal_reward_termination=true
     python experiments/rodqn_sets.py --set paper+nominal --flag exploration_steps=50000
+    python experiments/rodqn_sets.py --set upto:0.25    # nominal to a quarter of the range
 """
 
 from __future__ import annotations
@@ -46,12 +47,38 @@ def centred(task: str, num_models: int, nominal_first: bool) -> UncertaintySet:
     return uncertainty.from_values(nominal, **{field: values})
 
 
+PAPER_RANGE = {"CartPole": (0.5, 5.0), "Acrobot": (1.0, 5.0)}
+
+
+def up_to(task: str, fraction: float, num_models: int = 6) -> UncertaintySet:
+    """``num_models`` evenly spaced values from the nominal to ``fraction`` of the range.
+
+    ``fraction=1`` spans the paper's whole range (0.5-5 m, 1-5 kg); smaller fractions
+    give narrower sets, to see how wide a set RO-DQN still learns against.
+    """
+    low, high = PAPER_RANGE[task]
+    values = np.linspace(low, low + fraction * (high - low), num_models).tolist()
+    return uncertainty.from_values(envs.make(task).default_params, **{FIELDS[task]: values})
+
+
 SETS: dict[str, Callable[[str], UncertaintySet]] = {
     "paper": lambda t: uncertainty.paper_set(t, include_nominal=False),
     "paper+nominal": lambda t: uncertainty.paper_set(t),
     "centred": lambda t: centred(t, 5, nominal_first=False),
     "centred+nominal": lambda t: centred(t, 5, nominal_first=True),
 }
+
+
+def make_set(name: str, task: str) -> UncertaintySet:
+    """The set called ``name`` (a key of :data:`SETS`, or ``upto:FRACTION``) for ``task``."""
+    if name.startswith("upto:"):
+        fraction = float(name.removeprefix("upto:"))
+        if not 0 < fraction <= 1:
+            raise SystemExit(f"error: upto:FRACTION wants 0 < FRACTION <= 1, got {fraction}")
+        return up_to(task, fraction)
+    if name not in SETS:
+        raise SystemExit(f"error: --set {name!r} is not one of {sorted(SETS)} or upto:FRACTION")
+    return SETS[name](task)
 
 
 def parse_flag(text: str) -> tuple[str, object]:
@@ -64,7 +91,9 @@ def parse_flag(text: str) -> tuple[str, object]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--set", choices=sorted(SETS), default="paper+nominal")
+    parser.add_argument(
+        "--set", default="paper+nominal", help=f"one of {sorted(SETS)} or upto:FRACTION"
+    )
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--max-steps", type=int, default=150_000, help="env steps per task")
     parser.add_argument("--episodes", type=int, default=20, help="per evaluated model")
@@ -74,7 +103,7 @@ def main() -> None:
     config = dqn.DQNConfig(
         algo="rodqn", max_steps=args.max_steps, chunk_steps=args.max_steps // 10, **overrides
     )
-    sets = tuple(SETS[args.set](task) for task in config.tasks)
+    sets = tuple(make_set(args.set, task) for task in config.tasks)
     for u in sets:
         print(u)
     trainer = dqn.make_train(config, sets)

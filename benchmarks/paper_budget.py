@@ -1,0 +1,105 @@
+"""Wall time and peak memory of each deep algorithm at the paper's budget, 5 seeds.
+
+The paper trains for at most 3000 episodes in total (1500 per task here, the tasks step
+in lockstep). Each algorithm runs as ``python train.py --algo A --seeds 5
+--total-episodes 3000 --max-steps CAP`` in a child process; this prints its wall time
+(compilation included), its peak resident memory (``wait4``'s ``ru_maxrss``), the env
+steps and episodes per task it reached (mean over seeds; a run stops once every seed has
+spent its episodes, or at the step cap) and the mean greedy nominal return over seeds
+(train.py's evaluation.json, 100 episodes per seed); it writes the table to
+``OUT/paper_budget.json``.
+
+A seed that never reaches Acrobot's goal plays 500-step episodes, so its 1500 episodes
+take 750k steps; ``--max-steps 750000`` guarantees that the episode budget, never the
+cap, ends the run. A smaller cap bounds the time of the algorithms that do not learn
+Acrobot (the table says which runs the cap stopped).
+
+    python benchmarks/paper_budget.py --out results/paper_budget            # cap 750k
+    python benchmarks/paper_budget.py --max-steps 300000 --algos dqn odqn
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+
+ALGOS = ("dqn", "odqn", "dr", "rodqn", "soft-robust")
+TASKS = ("CartPole", "Acrobot")
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_train(algo: str, out: str, seeds: int, max_steps: int) -> tuple[float, float]:
+    """Train ``algo`` into ``out``; ``(wall seconds, peak RSS in MB)`` of the child."""
+    command = [
+        sys.executable,
+        os.path.join(ROOT, "train.py"),
+        f"--algo={algo}",
+        f"--seeds={seeds}",
+        "--total-episodes=3000",
+        f"--max-steps={max_steps}",
+        f"--out={out}",
+    ]
+    start = time.perf_counter()
+    child = subprocess.Popen(command, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    wall = time.perf_counter() - start
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"error: {' '.join(command)} failed (status {status})")
+    return wall, usage.ru_maxrss / 1024
+
+
+def reached(out: str) -> dict[str, float]:
+    """Mean over seeds of the last chunk's env steps and episodes per task."""
+    with open(os.path.join(out, "metrics.csv")) as f:
+        rows = list(csv.DictReader(f))
+    last = max(int(r["chunk"]) for r in rows)
+    final = [r for r in rows if int(r["chunk"]) == last]
+    means = {"chunks": float(last)}
+    for task in TASKS:
+        for kind in ("env_steps", "episodes"):
+            values = [float(r[f"{kind}/{task}"]) for r in final]
+            means[f"{kind}/{task}"] = sum(values) / len(values)
+    return means
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--max-steps", type=int, default=750_000, help="cap, steps per task")
+    parser.add_argument("--out", default="results/paper_budget", help="parent of the run dirs")
+    args = parser.parse_args()
+    for algo in args.algos:  # refuse before spending any time
+        if os.path.exists(os.path.join(args.out, algo)):
+            raise SystemExit(f"error: {os.path.join(args.out, algo)} exists; choose another --out")
+    rows = {}
+    print(
+        f"{'algo':12s} {'wall s':>8s} {'peak MB':>8s} {'capped':>6s} "
+        + " ".join(f"{t + ' steps':>15s} {t + ' eps':>13s} {t + ' return':>16s}" for t in TASKS)
+    )
+    for algo in args.algos:
+        out = os.path.join(args.out, algo)
+        wall, peak = run_train(algo, out, args.seeds, args.max_steps)
+        with open(os.path.join(out, "evaluation.json")) as f:
+            evaluation = json.load(f)
+        row = {"wall_s": wall, "peak_mb": peak, **reached(out), "evaluation": evaluation}
+        capped = any(row[f"env_steps/{t}"] >= args.max_steps for t in TASKS)
+        row["capped"] = capped
+        rows[algo] = row
+        cells = " ".join(
+            f"{row[f'env_steps/{t}']:15.0f} {row[f'episodes/{t}']:13.0f} "
+            f"{evaluation[t]['mean']:16.1f}"
+            for t in TASKS
+        )
+        print(f"{algo:12s} {wall:8.0f} {peak:8.0f} {capped!s:>6s} {cells}", flush=True)
+    with open(os.path.join(args.out, "paper_budget.json"), "x") as f:
+        json.dump({"max_steps": args.max_steps, "seeds": args.seeds, "runs": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

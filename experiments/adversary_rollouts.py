@@ -1,0 +1,115 @@
+"""How a saved deep policy fares when nature switches model at every step.
+
+RO-DQN's robust target lets nature pick, for every ``(s, a)``, the model of the set with
+the lowest backup (a per-step, rectangular adversary). This rolls out a saved run's
+greedy policy in each task while nature, at every step, uses:
+
+- ``nominal``: the nominal model (what training acts in);
+- ``fixed <m>``: model ``m`` of the set for the whole episode (the worst of these is the
+  non-rectangular, episode-fixed worst case);
+- ``random``: a model drawn uniformly at every step;
+- ``value``: the model minimising ``r_p + gamma (1 - terminated_p) max_a Q(s'_p, a)``
+  under the run's own online network: the adversary the robust min models.
+
+If a policy still reaches Acrobot's goal under ``value``, the per-step robust value is not
+``-1 / (1 - gamma)`` everywhere, and RO-DQN's flat Q (experiments/q_diagnostics.py) is a
+learning artefact rather than the true robust value.
+
+    python experiments/adversary_rollouts.py reproduction/runs/odqn [--episodes 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options import algorithms, dqn
+from robust_options.robust import per_model_backups
+
+# chooser(key, state, action) -> index of the model nature uses for this step
+Chooser = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+def rollout(agent: dqn.DQN, params, task: int, choose: Chooser, key: jax.Array) -> jax.Array:
+    """Undiscounted return of one greedy episode with nature's model chosen by ``choose``."""
+    env, models = agent.envs[task], agent.uncertainty[task].params
+    nominal = agent.nominal(task)
+    reset_key, nature_key = jax.random.split(key)
+    s = env.sample_initial(reset_key, nominal)
+    horizon = int(nominal.max_steps_in_episode)
+
+    def body(t, carry):
+        s, ret, done = carry
+        obs = agent.observe(task, s, nominal)
+        a = jnp.argmax(agent.q_values(params, task, obs))
+        m = choose(jax.random.fold_in(nature_key, t), s, a)
+        p = jax.tree.map(lambda x: x[m], models)
+        s_next = env.transition(s, a, p)
+        terminated = env.is_terminal(s_next, p)
+        ret = ret + jnp.where(done, 0.0, env.reward(s_next, terminated, p))
+        return jnp.where(done, s, s_next), ret, done | terminated
+
+    _, ret, _ = jax.lax.fori_loop(0, horizon, body, (s, jnp.zeros(()), jnp.zeros((), bool)))
+    return ret
+
+
+def mean_return(agent: dqn.DQN, params, task: int, choose: Chooser, keys: jax.Array) -> float:
+    """Mean of :func:`rollout` over episodes with keys ``keys``."""
+    returns = jax.jit(jax.vmap(lambda key: rollout(agent, params, task, choose, key)))(keys)
+    return float(np.mean(returns))
+
+
+def choosers(agent: dqn.DQN, params, task: int) -> dict[str, Chooser]:
+    """Nature's strategies (see the module docstring)."""
+    env, model_set = agent.envs[task], agent.uncertainty[task]
+    n = len(model_set)
+
+    def next_value(s_next, p):
+        return agent.next_value(params, task, agent.observe(task, s_next, p))
+
+    def value(key, s, a):
+        backups = per_model_backups(env, s, a, model_set.params, next_value, agent.config.gamma)
+        return jnp.argmin(backups)
+
+    out: dict[str, Chooser] = {f"fixed {m}": (lambda k, s, a, m=m: jnp.int32(m)) for m in range(n)}
+    out["random"] = lambda k, s, a: jax.random.randint(k, (), 0, n)
+    out["value"] = value
+    return out
+
+
+def describe(run_dir: str, episodes: int) -> None:
+    built, state, record = algorithms.restore(run_dir)
+    if not isinstance(built.config, dqn.DQNConfig):
+        raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
+    agent = dqn.make_train(built.config)
+    print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
+    keys = jax.random.split(jax.random.key(1), episodes)
+    for k, model_set in enumerate(agent.uncertainty):
+        print(f"  {agent.envs[k].name}: models {model_set}")
+        rows: dict[str, list[float]] = {}
+        for seed in range(record["seeds"]):
+            params = jax.tree.map(lambda x, seed=seed: x[seed], state.params)
+            for name, choose in choosers(agent, params, k).items():
+                rows.setdefault(name, []).append(mean_return(agent, params, k, choose, keys))
+        for name, per_seed in rows.items():
+            print(
+                f"    {name:8s} mean over seeds {np.mean(per_seed):8.1f}  per seed "
+                f"{np.round(per_seed, 1).tolist()}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", help="deep run directories written by train.py")
+    parser.add_argument("--episodes", type=int, default=50, help="episodes per row and seed")
+    args = parser.parse_args()
+    for run_dir in args.runs:
+        describe(run_dir, args.episodes)
+
+
+if __name__ == "__main__":
+    main()
