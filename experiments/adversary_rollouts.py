@@ -16,6 +16,10 @@ If a policy still reaches Acrobot's goal under ``value``, the per-step robust va
 learning artefact rather than the true robust value.
 
     python experiments/adversary_rollouts.py reproduction/runs/odqn [--episodes 50]
+    python experiments/adversary_rollouts.py reproduction/runs/odqn --set upto:0.1
+
+``--set`` gives nature another set than the run's own (any set of
+experiments/rodqn_sets.py), to see how wide a set the per-step adversary needs.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from rodqn_sets import make_set
 
 from robust_options import algorithms, dqn
 from robust_options.robust import per_model_backups
@@ -81,11 +86,12 @@ def choosers(agent: dqn.DQN, params, task: int) -> dict[str, Chooser]:
     return out
 
 
-def describe(run_dir: str, episodes: int) -> None:
+def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
     built, state, record = algorithms.restore(run_dir)
     if not isinstance(built.config, dqn.DQNConfig):
         raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
-    agent = dqn.make_train(built.config)
+    sets = None if set_name is None else [make_set(set_name, t) for t in built.config.tasks]
+    agent = dqn.make_train(built.config, sets)
     print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
     keys = jax.random.split(jax.random.key(1), episodes)
     for k, model_set in enumerate(agent.uncertainty):
@@ -106,9 +112,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", help="deep run directories written by train.py")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per row and seed")
+    parser.add_argument("--set", default=None, help="nature's set (default: the run's own)")
     args = parser.parse_args()
     for run_dir in args.runs:
-        describe(run_dir, args.episodes)
+        describe(run_dir, args.episodes, args.set)
 
 
 if __name__ == "__main__":
