@@ -3,9 +3,10 @@
 The paper trains for at most 3000 episodes in total (1500 per task here, the tasks step
 in lockstep). Each algorithm runs as ``python train.py --algo A --seeds 5
 --total-episodes 3000 --max-steps CAP`` in a child process; this prints its wall time
-(compilation included), its peak resident memory (``wait4``'s ``ru_maxrss``), the env
-steps and episodes per task it reached (mean over seeds; a run stops once every seed has
-spent its episodes, or at the step cap) and the mean greedy nominal return over seeds
+(compilation included), its peak resident memory (``wait4``'s ``ru_maxrss``), how many
+seeds the step cap stopped short of their episodes ("capped"), the env steps and
+episodes per task reached (mean over seeds; a run stops once every seed has spent its
+episodes, or at the cap) and the mean greedy nominal return over seeds
 (train.py's evaluation.json, 100 episodes per seed); it writes the table to
 ``OUT/paper_budget.json``.
 
@@ -30,6 +31,8 @@ import time
 
 ALGOS = ("dqn", "odqn", "dr", "rodqn", "soft-robust")
 TASKS = ("CartPole", "Acrobot")
+EPISODES_PER_TASK = 3000 // len(TASKS)
+CHUNK_STEPS = 15_000  # train.py's default chunk: the cap must be a multiple of it
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -54,12 +57,14 @@ def run_train(algo: str, out: str, seeds: int, max_steps: int) -> tuple[float, f
 
 
 def reached(out: str) -> dict[str, float]:
-    """Mean over seeds of the last chunk's env steps and episodes per task."""
+    """Mean over seeds of the last chunk's env steps and episodes per task, and how many
+    seeds the cap stopped (a task short of its episodes)."""
     with open(os.path.join(out, "metrics.csv")) as f:
         rows = list(csv.DictReader(f))
     last = max(int(r["chunk"]) for r in rows)
     final = [r for r in rows if int(r["chunk"]) == last]
-    means = {"chunks": float(last)}
+    short = [any(float(r[f"episodes/{t}"]) < EPISODES_PER_TASK for t in TASKS) for r in final]
+    means = {"chunks": float(last), "capped_seeds": float(sum(short))}
     for task in TASKS:
         for kind in ("env_steps", "episodes"):
             values = [float(r[f"{kind}/{task}"]) for r in final]
@@ -74,9 +79,15 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=750_000, help="cap, steps per task")
     parser.add_argument("--out", default="results/paper_budget", help="parent of the run dirs")
     args = parser.parse_args()
-    for algo in args.algos:  # refuse before spending any time
-        if os.path.exists(os.path.join(args.out, algo)):
-            raise SystemExit(f"error: {os.path.join(args.out, algo)} exists; choose another --out")
+    if args.max_steps <= 0 or args.max_steps % CHUNK_STEPS:
+        raise SystemExit(
+            f"error: --max-steps {args.max_steps} is not a positive multiple of "
+            f"{CHUNK_STEPS} (train.py's chunk)"
+        )
+    summary = os.path.join(args.out, "paper_budget.json")
+    for path in [summary] + [os.path.join(args.out, a) for a in args.algos]:
+        if os.path.exists(path):  # refuse before spending any time
+            raise SystemExit(f"error: {path} exists; choose another --out")
     rows = {}
     print(
         f"{'algo':12s} {'wall s':>8s} {'peak MB':>8s} {'capped':>6s} "
@@ -88,17 +99,17 @@ def main() -> None:
         with open(os.path.join(out, "evaluation.json")) as f:
             evaluation = json.load(f)
         row = {"wall_s": wall, "peak_mb": peak, **reached(out), "evaluation": evaluation}
-        capped = any(row[f"env_steps/{t}"] >= args.max_steps for t in TASKS)
-        row["capped"] = capped
         rows[algo] = row
+        capped = f"{row['capped_seeds']:.0f}/{args.seeds}"
         cells = " ".join(
             f"{row[f'env_steps/{t}']:15.0f} {row[f'episodes/{t}']:13.0f} "
             f"{evaluation[t]['mean']:16.1f}"
             for t in TASKS
         )
-        print(f"{algo:12s} {wall:8.0f} {peak:8.0f} {capped!s:>6s} {cells}", flush=True)
-    with open(os.path.join(args.out, "paper_budget.json"), "x") as f:
-        json.dump({"max_steps": args.max_steps, "seeds": args.seeds, "runs": rows}, f, indent=1)
+        print(f"{algo:12s} {wall:8.0f} {peak:8.0f} {capped:>6s} {cells}", flush=True)
+        with open(summary, "w") as f:  # after each algorithm, so a stopped run keeps its rows
+            record = {"max_steps": args.max_steps, "seeds": args.seeds, "runs": rows}
+            json.dump(record, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Validated, frozen parameter dataclasses that are JAX pytrees.
 
-A transition model is a pytree of physical parameters (``../DESIGN.md``). This module
+A transition model is a pytree of physical parameters (the project's DESIGN.md). This module
 gives the decorator the environments use to declare one:
 
 * every non-static field is a pytree leaf, so params can be passed to ``jit`` and

@@ -2,7 +2,7 @@
 
 gymnax-style: the environment object holds no state and no parameters. Every method is
 a pure function of explicit arguments, so each one jits and vmaps over keys, states,
-actions *and params* (``../DESIGN.md``). An environment is defined by five pure pieces
+actions *and params* (the project's DESIGN.md). An environment is defined by five pure pieces
 of physics, given by each subclass:
 
 * ``transition(s, a, params) -> s'``: deterministic dynamics of the physical state;
@@ -46,7 +46,8 @@ def threefry_2x32_block(
     Bit-identical to ``jax.extend.random.threefry_2x32`` on the same key and counter
     (tested), but written as plain uint32 arithmetic: on CPU, JAX lowers its own
     threefry to a rolled loop that XLA cannot fuse into the surrounding step, while this
-    fuses, which makes CartPole's auto-reset step about 1.2-1.4x faster (BENCHMARKS.md).
+    fuses. In BENCHMARKS.md's before / after runs CartPole's auto-reset step got 1.02x
+    faster at batch 4096 and 1.08x at 65536: little, but never slower.
     """
     k0, k1 = key_data[0], key_data[1]
     ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))

@@ -4,12 +4,14 @@ RO-DQN's robust target lets nature pick, for every ``(s, a)``, the model of the 
 the lowest backup (a per-step, rectangular adversary). This rolls out a saved run's
 greedy policy in each task while nature, at every step, uses:
 
-- ``nominal``: the nominal model (what training acts in);
-- ``fixed <m>``: model ``m`` of the set for the whole episode (the worst of these is the
-  non-rectangular, episode-fixed worst case);
+- ``fixed <m>``: model ``m`` of the set for the whole episode (model 0 is the nominal
+  model, which training acts in, for ``paper_set`` and the ``upto`` sets; the worst of
+  these rows is the non-rectangular, episode-fixed worst case);
 - ``random``: a model drawn uniformly at every step;
 - ``value``: the model minimising ``r_p + gamma (1 - terminated_p) max_a Q(s'_p, a)``
-  under the run's own online network: the adversary the robust min models.
+  under the run's own online network: the robust min's choice (which uses the target
+  network, a Polyak average that trails the online one, and each model's own reward and
+  termination).
 
 If a policy still reaches Acrobot's goal under ``value``, the per-step robust value is not
 ``-1 / (1 - gamma)`` everywhere, and RO-DQN's flat Q (experiments/q_diagnostics.py) is a
@@ -74,7 +76,7 @@ def choosers(agent: dqn.DQN, params, task: int) -> dict[str, Chooser]:
     n = len(model_set)
 
     def next_value(s_next, p):
-        return agent.next_value(params, task, agent.observe(task, s_next, p))
+        return agent.next_value(params, task, agent.observe(task, s_next, p), params)
 
     def value(key, s, a):
         backups = per_model_backups(env, s, a, model_set.params, next_value, agent.config.gamma)

@@ -36,13 +36,13 @@ FIELDS = {"CartPole": "length", "Acrobot": "link_mass_1"}
 EVALUATION = {"CartPole": [0.5, 1.0, 2.0, 3.0, 5.0], "Acrobot": [1.0, 2.0, 3.0, 4.0, 5.5]}
 
 
-def centred(task: str, num_models: int, nominal_first: bool) -> UncertaintySet:
-    """Samples from :data:`CENTRED`, optionally after the nominal model."""
+def centred(task: str, num_models: int, seed: int, nominal_first: bool) -> UncertaintySet:
+    """``num_models`` samples from :data:`CENTRED`, or the nominal model and one fewer."""
     nominal = envs.make(task).default_params
     field = FIELDS[task]
     if not nominal_first:
-        return uncertainty.sample(nominal, {field: CENTRED[task]}, num_models, 0)
-    sampled = uncertainty.sample(nominal, {field: CENTRED[task]}, num_models - 1, 0)
+        return uncertainty.sample(nominal, {field: CENTRED[task]}, num_models, seed)
+    sampled = uncertainty.sample(nominal, {field: CENTRED[task]}, num_models - 1, seed)
     values = [float(getattr(nominal, field)), *sampled.values[field]]
     return uncertainty.from_values(nominal, **{field: values})
 
@@ -61,32 +61,39 @@ def up_to(task: str, fraction: float, num_models: int = 6) -> UncertaintySet:
     return uncertainty.from_values(envs.make(task).default_params, **{FIELDS[task]: values})
 
 
-SETS: dict[str, Callable[[str], UncertaintySet]] = {
-    "paper": lambda t: uncertainty.paper_set(t, include_nominal=False),
-    "paper+nominal": lambda t: uncertainty.paper_set(t),
-    "centred": lambda t: centred(t, 5, nominal_first=False),
-    "centred+nominal": lambda t: centred(t, 5, nominal_first=True),
+# name -> (task, num_models, seed) -> set; num_models and seed are the config's
+SETS: dict[str, Callable[[str, int, int], UncertaintySet]] = {
+    "paper": lambda t, n, seed: uncertainty.paper_set(t, seed, n, include_nominal=False),
+    "paper+nominal": lambda t, n, seed: uncertainty.paper_set(t, seed, n),
+    "centred": lambda t, n, seed: centred(t, n, seed, nominal_first=False),
+    "centred+nominal": lambda t, n, seed: centred(t, n, seed, nominal_first=True),
 }
 
 
-def make_set(name: str, task: str) -> UncertaintySet:
-    """The set called ``name`` (a key of :data:`SETS`, or ``upto:FRACTION``) for ``task``."""
+def make_set(name: str, task: str, num_models: int = 5, seed: int = 0) -> UncertaintySet:
+    """The set called ``name`` (a key of :data:`SETS`, or ``upto:FRACTION``) for ``task``.
+
+    ``num_models`` and ``seed`` are those of the sampled sets; ``upto`` sets hold
+    ``num_models + 1`` evenly spaced values, as many as ``paper+nominal``.
+    """
     if name.startswith("upto:"):
         fraction = float(name.removeprefix("upto:"))
         if not 0 < fraction <= 1:
             raise SystemExit(f"error: upto:FRACTION wants 0 < FRACTION <= 1, got {fraction}")
-        return up_to(task, fraction)
+        return up_to(task, fraction, num_models + 1)
     if name not in SETS:
         raise SystemExit(f"error: --set {name!r} is not one of {sorted(SETS)} or upto:FRACTION")
-    return SETS[name](task)
+    return SETS[name](task, num_models, seed)
 
 
 def parse_flag(text: str) -> tuple[str, object]:
-    """``name=value`` with ``value`` read as JSON (``true``, ``5e-4``, ``50000``)."""
+    """``name=value`` with ``value`` read as JSON (``true``, ``5e-4``, ``50000``, a list
+    for a tuple field such as ``tasks``)."""
     name, _, value = text.partition("=")
     if not value:
         raise SystemExit(f"error: --flag wants name=value, got {text!r}")
-    return name, json.loads(value)
+    parsed = json.loads(value)
+    return name, tuple(parsed) if isinstance(parsed, list) else parsed
 
 
 def main() -> None:
@@ -99,11 +106,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="per evaluated model")
     parser.add_argument("--flag", action="append", default=[], help="DQNConfig field=value")
     args = parser.parse_args()
-    overrides = dict(parse_flag(f) for f in args.flag)
-    config = dqn.DQNConfig(
-        algo="rodqn", max_steps=args.max_steps, chunk_steps=args.max_steps // 10, **overrides
+    fields = {"algo": "rodqn", "max_steps": args.max_steps, "chunk_steps": args.max_steps // 10}
+    fields.update(parse_flag(f) for f in args.flag)
+    config = dqn.DQNConfig(**fields)
+    sets = tuple(
+        make_set(args.set, task, config.num_models, config.uncertainty_seed)
+        for task in config.tasks
     )
-    sets = tuple(make_set(args.set, task) for task in config.tasks)
     for u in sets:
         print(u)
     trainer = dqn.make_train(config, sets)

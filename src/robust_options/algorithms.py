@@ -20,9 +20,8 @@ import jax.numpy as jnp
 
 from robust_options import dqn, envs, runner
 from robust_options.checkpoint import Checkpoints
+from robust_options.evaluate import Policy
 from robust_options.linear import actor_critic, ropi
-
-Policy = Callable[[jax.Array, jax.Array], jax.Array]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -65,8 +65,7 @@ axis_name="runs")`` the run's ``lax.cond``s stay conds under the ``vmap``
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -75,8 +74,15 @@ import optax
 from flax import struct
 
 from robust_options import envs, replay
-from robust_options.config import require
+from robust_options.config import (
+    is_int,
+    is_real,
+    require,
+    require_positive_int,
+    require_positive_real,
+)
 from robust_options.envs.uncertainty import UncertaintySet, paper_set
+from robust_options.evaluate import Policy
 from robust_options.networks import QNetwork, pad_observation
 from robust_options.robust import robust_target
 
@@ -131,8 +137,9 @@ class DQNConfig:
     algo: str = "rodqn"
     tasks: tuple[str, ...] = ("CartPole", "Acrobot")
     # The paper's budget is 3000 episodes in total (``--total-episodes 3000``), but early
-    # CartPole episodes last ~20 steps, so 1500 of them end training after ~40k steps:
-    # by default the budget is ``max_steps`` alone (150k: Option-DQN solves both tasks).
+    # CartPole episodes last ~20 steps, so CartPole spends its 1500 after ~40k steps and
+    # stops acting while Acrobot goes on: by default the budget is ``max_steps`` alone
+    # (150k: Option-DQN solves both tasks).
     total_episodes: int | None = None  # episodes over all tasks, split equally; None: no cap
     max_steps: int = 150_000  # cap on env steps per task: the length of train()
     chunk_steps: int = 15_000  # env steps per task in one run_chunk
@@ -171,7 +178,7 @@ class DQNConfig:
         n = len(tasks)
         if self.total_episodes is not None:
             require(
-                _is_int(self.total_episodes) and self.total_episodes >= n,
+                is_int(self.total_episodes) and self.total_episodes >= n,
                 "total_episodes",
                 self.total_episodes,
                 f"None or an integer >= the number of tasks ({n})",
@@ -182,17 +189,15 @@ class DQNConfig:
                 self.total_episodes,
                 f"divisible by the number of tasks ({n})",
             )
-        for name in ("max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"):
-            _require_positive_int(self, name)
-        for name in ("learning_starts", "train_every", "target_update_every"):
-            _require_positive_int(self, name)
-        for name in ("num_envs", "updates_per_step"):
-            _require_positive_int(self, name)
+        require_positive_int(
+            self, "max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"
+        )
+        require_positive_int(self, "learning_starts", "train_every", "target_update_every")
+        require_positive_int(self, "num_envs", "updates_per_step")
         for name in ("dueling", "double_dqn"):
             value = getattr(self, name)
             require(isinstance(value, bool), name, value, "a bool")
-        _require_positive_int(self, "exploration_steps")
-        _require_positive_int(self, "return_window")
+        require_positive_int(self, "exploration_steps", "return_window")
         require(
             self.max_steps % self.chunk_steps == 0,
             "max_steps",
@@ -213,16 +218,14 @@ class DQNConfig:
             f"({self.return_window}): one step's transitions and finished episodes go to "
             "distinct rows",
         )
-        for name in ("learning_rate", "adam_eps", "max_grad_norm", "huber_delta"):
-            value = getattr(self, name)
-            require(_is_real(value) and value > 0, name, value, "a finite number > 0")
-        require(_is_real(self.gamma) and 0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")
+        require_positive_real(self, "learning_rate", "adam_eps", "max_grad_norm", "huber_delta")
+        require(is_real(self.gamma) and 0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")
         tau = self.target_tau
-        require(_is_real(tau) and 0 < tau <= 1, "target_tau", tau, "in (0, 1]")
+        require(is_real(tau) and 0 < tau <= 1, "target_tau", tau, "in (0, 1]")
         for name in ("epsilon_start", "epsilon_end"):
             value = getattr(self, name)
-            require(_is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
-        _require_positive_int(self, "batch_size")
+            require(is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
+        require_positive_int(self, "batch_size")
         require(self.batch_size % n == 0, "batch_size", self.batch_size, f"divisible by {n}")
         require(
             self.batch_size // n <= self.buffer_size,
@@ -234,10 +237,12 @@ class DQNConfig:
 
     @property
     def switches(self) -> Switches:
+        """What ``algo`` switches on (heads, target, randomised acting)."""
         return ALGORITHMS[self.algo]
 
     @property
     def num_chunks(self) -> int:
+        """Chunks in a run (``max_steps / chunk_steps``; a checkpoint after each)."""
         return self.max_steps // self.chunk_steps
 
     @property
@@ -295,19 +300,6 @@ def stack_hyperparams(configs: Sequence[DQNConfig]) -> Hyperparams:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *(c.hyperparams() for c in configs))
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _require_positive_int(config: DQNConfig, name: str) -> None:
-    value = getattr(config, name)
-    require(_is_int(value) and value > 0, name, value, "an integer > 0")
-
-
 @struct.dataclass
 class Transition:
     """One step of one task as the replay buffer stores it.
@@ -348,9 +340,6 @@ class RunnerState:
     updates: jax.Array  # gradient updates taken
     key: jax.Array
     hyperparams: Hyperparams  # the traced hyperparameters this run trains with
-
-
-Policy = Callable[[jax.Array, jax.Array], jax.Array]
 
 
 def _task(tree: Any, task: int) -> Any:
@@ -440,6 +429,7 @@ class DQN:
     # ---- static layout ----------------------------------------------------------------
     @property
     def num_tasks(self) -> int:
+        """Tasks learnt in the one network."""
         return len(self.envs)
 
     @property
@@ -452,6 +442,7 @@ class DQN:
         return task if self.config.switches.option_heads else 0
 
     def nominal(self, task: int) -> Any:
+        """The params of ``task``'s nominal model (the one the agent acts in)."""
         return self.uncertainty[task].nominal
 
     def observe(self, task: int, s: jax.Array, params: Any) -> jax.Array:
@@ -633,6 +624,7 @@ class DQN:
     # ---- the run ----------------------------------------------------------------------
     @property
     def episodes_per_task(self) -> int | None:
+        """Each task's share of ``total_episodes``; ``None``: no episode cap."""
         total = self.config.total_episodes
         return None if total is None else total // self.num_tasks
 

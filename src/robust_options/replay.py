@@ -38,6 +38,7 @@ class ReplayBuffer:
 
     @property
     def capacity(self) -> int:
+        """Transitions each task's ring holds."""
         return jax.tree.leaves(self.data)[0].shape[1]
 
 

@@ -38,7 +38,6 @@ from robust_options import dqn, runner, sweep
 from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 
-KINDS = ("values", "log", "linear")
 AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 REWARD_PER_STEP = {"CartPole": 1.0, "Acrobot": -1.0}  # returns span [0, T] or [-T, 0]
 
@@ -439,9 +438,11 @@ class Search:
     evaluation: Evaluation
 
     def candidates(self) -> list[dict[str, Any]]:
+        """The configs this search evaluates (:func:`candidates` of its space)."""
         return candidates(self.space, self.method, self.num_configs, self.search_seed, self.base)
 
     def record(self, values: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+        """The JSON-ready description of this search over the configs ``values``."""
         e = self.evaluation
         return {
             "algo": self.base.algo,

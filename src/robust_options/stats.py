@@ -6,6 +6,8 @@ Agarwal et al. (2021), "Deep RL at the edge of the statistical precipice" (rliab
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 
@@ -20,7 +22,12 @@ def iqm(x: np.ndarray) -> float:
 
 
 def bootstrap_ci(
-    x: np.ndarray, statistic=iqm, *, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+    x: np.ndarray,
+    statistic: Callable[[np.ndarray], float] = iqm,
+    *,
+    confidence: float = 0.95,
+    resamples: int = 2000,
+    seed: int = 0,
 ) -> tuple[float, float]:
     """Percentile-bootstrap confidence interval of ``statistic`` over the entries of ``x``."""
     x = np.asarray(x, np.float64).ravel()

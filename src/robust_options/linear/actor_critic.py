@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from robust_options import envs
-from robust_options.config import require
+from robust_options.config import is_int, is_real, require
 from robust_options.envs import uncertainty
 from robust_options.evaluate import Policy
 from robust_options.linear import policies
@@ -53,7 +53,7 @@ from robust_options.linear.rollout import (
     episode_metrics,
     reset_actor,
 )
-from robust_options.linear.validation import is_int, is_real, validate_common
+from robust_options.linear.validation import validate_common
 from robust_options.robust import robust_target
 
 

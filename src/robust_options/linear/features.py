@@ -20,8 +20,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-from robust_options.config import require
-from robust_options.linear.validation import is_int, is_real
+from robust_options.config import is_int, is_real, require
 
 # CartPole's termination thresholds bound x and theta; the velocity ranges cover what a
 # 200-step episode visits. With one bin, a dimension's range is irrelevant.

@@ -2,20 +2,9 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
-from robust_options.config import require
-
-
-def is_int(value: Any) -> bool:
-    """An ``int`` that is not a ``bool``."""
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def is_real(value: Any) -> bool:
-    """A finite ``int`` or ``float`` that is not a ``bool``."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+from robust_options.config import is_int, is_real, require
 
 
 def validate_common(config: Any) -> None:
