@@ -58,7 +58,7 @@ threshold, Polyak rate, epsilon schedule) are float32 arrays in :class:`Hyperpar
 carried in the runner state: ``jax.vmap(agent.train)(keys, hyperparams)`` runs many
 configs x seeds in one compiled call, and a checkpoint holds its own hyperparameters.
 With ``dataclasses.replace(agent, axis_name="runs")`` and ``jax.vmap(...,
-axis_name="runs")`` the run's ``lax.cond``s stay conds under the ``vmap``
+axis_name="runs")`` the update's ``lax.cond`` stays a cond under the ``vmap``
 (:meth:`DQN.shared`), as ``robust_options.search`` runs them.
 """
 
@@ -401,7 +401,7 @@ class DQN:
         A ``lax.cond`` whose predicate is batched becomes a ``select`` that runs both
         branches and copies the whole state (replay buffer included) every step; with a
         predicate shared over the runs it stays a ``cond``, and each run masks its own
-        outcome (:meth:`learn_if`, :meth:`step`).
+        outcome (:meth:`learn_if`).
         """
         return pred if self.axis_name is None else jax.lax.pmax(pred, self.axis_name)
 
@@ -778,9 +778,11 @@ class DQN:
     def step(self, runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
         """One scan step: collect, then maybe update and refresh the target network.
 
-        Returns the new state and ``(loss, updated)``; once every task has spent its
-        episode budget the state is returned unchanged (``live`` is then a no-op too, so
-        runs vmapped with a shared predicate may finish at different steps).
+        Returns the new state and ``(loss, updated)``. Once every task has spent its episode
+        budget the step leaves the state unchanged by masking, not by a ``lax.cond``
+        around it: a cond whose branches are given the replay buffers, one writing them
+        and one not, copies them every step (2.5x slower with an episode budget, measured
+        in BENCHMARKS.md); the runner stops after the chunk in which every seed is done.
         """
         c = self.config
         active = self.active(runner)
@@ -788,29 +790,20 @@ class DQN:
         key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
         t = runner.step + 1
         steps, before = t * c.num_envs, runner.step * c.num_envs  # env steps per task
-
-        def live(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
-            runner = self.collect(runner, collect_key, active)
-            learning = alive & (steps >= c.learning_starts)
-            updated = learning & crossed(steps, before, c.train_every)
-            runner, loss = self.learn_if(runner, sample_key, updated)
-            refresh = learning & crossed(steps, before, c.target_update_every)
-            tau = runner.hyperparams.target_tau
-            target = optax.incremental_update(runner.params, runner.target_params, tau)
-            target = jax.tree.map(
-                lambda n, o: jnp.where(refresh, n, o), target, runner.target_params
-            )
-            runner = runner.replace(
-                target_params=target,
-                step=jnp.where(alive, t, runner.step),
-                key=jnp.where(alive, jax.random.key_data(key), runner.key),
-            )
-            return runner, (loss, updated)
-
-        def frozen(runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
-            return runner, (jnp.float32(0.0), jnp.bool_(False))
-
-        return jax.lax.cond(self.shared(alive), live, frozen, runner)
+        runner = self.collect(runner, collect_key, active)
+        learning = alive & (steps >= c.learning_starts)
+        updated = learning & crossed(steps, before, c.train_every)
+        runner, loss = self.learn_if(runner, sample_key, updated)
+        refresh = learning & crossed(steps, before, c.target_update_every)
+        tau = runner.hyperparams.target_tau
+        target = optax.incremental_update(runner.params, runner.target_params, tau)
+        target = jax.tree.map(lambda n, o: jnp.where(refresh, n, o), target, runner.target_params)
+        runner = runner.replace(
+            target_params=target,
+            step=jnp.where(alive, t, runner.step),
+            key=jnp.where(alive, jax.random.key_data(key), runner.key),
+        )
+        return runner, (loss, updated)
 
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
         """``chunk_steps`` env steps per task; metrics of the chunk (per-task entries have a
