@@ -1,5 +1,6 @@
 """DQN / Option-DQN / RO-DQN: targets against brute force, heads, truncation, seeds, runs."""
 
+import dataclasses
 import functools
 
 import jax
@@ -260,6 +261,29 @@ def test_the_episode_budget_stops_acting_and_then_freezes_the_run():
     assert int(np.asarray(runner.buffer.size)[0]) == int(metrics["env_steps"][0])
     later, _ = run_chunk(runner)
     assert_trees_equal(runner, later)
+
+
+def test_an_episode_budget_not_yet_spent_changes_nothing():
+    """The budget masks finished seeds; until then a run is the run without a budget.
+
+    Equal up to float32 rounding (the two compile to different programs), and exactly in
+    every count: the same episodes, steps and updates.
+    """
+    config = small(chunk_steps=200, max_steps=400, buffer_size=256)
+    runs = []
+    for total in (None, 10_000):
+        trainer = dqn.make_train(dataclasses.replace(config, total_episodes=total))
+        runs.append(jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.key(3), 2)))
+    (unbudgeted, _), (budgeted, _) = runs
+    assert int(np.asarray(budgeted.episodes).min()) > 0  # episodes ended, under the budget
+
+    def close(a, b):
+        if jnp.issubdtype(a.dtype, jnp.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(a, b)
+
+    jax.tree.map(close, unbudgeted, budgeted)
 
 
 def test_domain_randomisation_acts_in_models_of_the_set():
