@@ -27,21 +27,24 @@ experiments/rodqn_sets.py), to see how wide a set the per-step adversary needs.
 from __future__ import annotations
 
 import argparse
+import functools
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from deep_runs import restore_deep
 from rodqn_sets import make_set
 
-from robust_options import algorithms, dqn
+from robust_options import dqn
 from robust_options.robust import per_model_backups
 
-# chooser(key, state, action) -> index of the model nature uses for this step
-Chooser = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+# chooser(params, key, state, action) -> index of the model nature uses for this step
+Chooser = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
-def rollout(agent: dqn.DQN, params, task: int, choose: Chooser, key: jax.Array) -> jax.Array:
+def rollout(agent: dqn.DQN, task: int, choose: Chooser, params, key: jax.Array) -> jax.Array:
     """Undiscounted return of one greedy episode with nature's model chosen by ``choose``."""
     env, models = agent.envs[task], agent.uncertainty[task].params
     nominal = agent.nominal(task)
@@ -53,7 +56,7 @@ def rollout(agent: dqn.DQN, params, task: int, choose: Chooser, key: jax.Array) 
         s, ret, done = carry
         obs = agent.observe(task, s, nominal)
         a = jnp.argmax(agent.q_values(params, task, obs))
-        m = choose(jax.random.fold_in(nature_key, t), s, a)
+        m = choose(params, jax.random.fold_in(nature_key, t), s, a)
         p = jax.tree.map(lambda x: x[m], models)
         s_next = env.transition(s, a, p)
         terminated = env.is_terminal(s_next, p)
@@ -64,46 +67,44 @@ def rollout(agent: dqn.DQN, params, task: int, choose: Chooser, key: jax.Array) 
     return ret
 
 
-def mean_return(agent: dqn.DQN, params, task: int, choose: Chooser, keys: jax.Array) -> float:
-    """Mean of :func:`rollout` over episodes with keys ``keys``."""
-    returns = jax.jit(jax.vmap(lambda key: rollout(agent, params, task, choose, key)))(keys)
-    return float(np.mean(returns))
+def mean_returns(agent: dqn.DQN, task: int, choose: Chooser, params, keys: jax.Array) -> np.ndarray:
+    """Mean :func:`rollout` return per seed (``params`` have a leading seed axis), one
+    compiled call for every seed and episode."""
+    per_seed = jax.vmap(functools.partial(rollout, agent, task, choose), in_axes=(None, 0))
+    returns = jax.jit(jax.vmap(per_seed, in_axes=(0, None)))(params, keys)
+    return np.asarray(returns, np.float64).mean(axis=1)
 
 
-def choosers(agent: dqn.DQN, params, task: int) -> dict[str, Chooser]:
+def choosers(agent: dqn.DQN, task: int) -> dict[str, Chooser]:
     """Nature's strategies (see the module docstring)."""
     env, model_set = agent.envs[task], agent.uncertainty[task]
     n = len(model_set)
 
-    def next_value(s_next, p):
-        return agent.next_value(params, task, agent.observe(task, s_next, p), params)
+    def value(params, key, s, a):
+        def next_value(s_next, p):
+            return agent.next_value(params, task, agent.observe(task, s_next, p), params)
 
-    def value(key, s, a):
         backups = per_model_backups(env, s, a, model_set.params, next_value, agent.config.gamma)
         return jnp.argmin(backups)
 
-    out: dict[str, Chooser] = {f"fixed {m}": (lambda k, s, a, m=m: jnp.int32(m)) for m in range(n)}
-    out["random"] = lambda k, s, a: jax.random.randint(k, (), 0, n)
+    out: dict[str, Chooser] = {
+        f"fixed {m}": (lambda params, k, s, a, m=m: jnp.int32(m)) for m in range(n)
+    }
+    out["random"] = lambda params, k, s, a: jax.random.randint(k, (), 0, n)
     out["value"] = value
     return out
 
 
 def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
-    built, state, record = algorithms.restore(run_dir)
-    if not isinstance(built.config, dqn.DQNConfig):
-        raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
-    sets = None if set_name is None else [make_set(set_name, t) for t in built.config.tasks]
-    agent = dqn.make_train(built.config, sets)
+    config, state, record = restore_deep(run_dir)
+    sets = None if set_name is None else [make_set(set_name, t) for t in config.tasks]
+    agent = dqn.make_train(config, sets)
     print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
     keys = jax.random.split(jax.random.key(1), episodes)
     for k, model_set in enumerate(agent.uncertainty):
         print(f"  {agent.envs[k].name}: models {model_set}")
-        rows: dict[str, list[float]] = {}
-        for seed in range(record["seeds"]):
-            params = jax.tree.map(lambda x, seed=seed: x[seed], state.params)
-            for name, choose in choosers(agent, params, k).items():
-                rows.setdefault(name, []).append(mean_return(agent, params, k, choose, keys))
-        for name, per_seed in rows.items():
+        for name, choose in choosers(agent, k).items():
+            per_seed = mean_returns(agent, k, choose, state.params, keys)
             print(
                 f"    {name:8s} mean over seeds {np.mean(per_seed):8.1f}  per seed "
                 f"{np.round(per_seed, 1).tolist()}"

@@ -17,8 +17,9 @@ import argparse
 import jax
 import jax.numpy as jnp
 import numpy as np
+from deep_runs import restore_deep
 
-from robust_options import algorithms, dqn, replay
+from robust_options import dqn, replay
 from robust_options.robust import per_model_backups
 
 
@@ -38,11 +39,9 @@ def worst_model_shares(agent: dqn.DQN, target_params, task: int, batch) -> np.nd
 
 def describe(run_dir: str, samples: int) -> None:
     """One line per (seed, task) of a saved deep run."""
-    built, state, record = algorithms.restore(run_dir)
-    if not isinstance(built.config, dqn.DQNConfig):
-        raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
-    agent = dqn.make_train(built.config)
-    print(f"{run_dir} ({record['algo']}, gamma {built.config.gamma})")
+    config, state, record = restore_deep(run_dir)
+    agent = dqn.make_train(config)
+    print(f"{run_dir} ({record['algo']}, gamma {config.gamma})")
     for task, model_set in zip(agent.config.tasks, agent.uncertainty, strict=True):
         print(f"  {task} models: {model_set}")
     for seed in range(record["seeds"]):
