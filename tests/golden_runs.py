@@ -1,0 +1,68 @@
+"""Short fixed-seed runs of every ``--algo``: the numbers a refactor must not change.
+
+``python tests/golden_runs.py`` rewrites ``tests/data/golden_runs.json``; the test
+``test_golden_runs.py`` recomputes them and compares bit for bit (same CPU, same jax).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+# A few thousand steps each: enough to fill buffers, learn, and touch every code path.
+DEEP = dict(max_steps=2_000, chunk_steps=1_000, learning_starts=500, buffer_size=1_000)
+RUNS: dict[str, dict] = {
+    "dqn": DEEP,
+    "odqn": DEEP,
+    "rodqn": DEEP,
+    "soft-robust": DEEP,
+    "dr": DEEP,
+    "misspecified": dict(steps_per_chunk=1_000, num_chunks=2),
+    "asap": dict(steps_per_chunk=1_000, num_chunks=2),
+    "robust-asap": dict(steps_per_chunk=1_000, num_chunks=2),
+    "ropi": dict(num_envs=4, rollout_steps=50, iterations_per_chunk=2, num_chunks=2),
+}
+PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
+
+
+def leaf_sum(x: jax.Array) -> float:
+    """The sum of one state leaf in float64 (raw key data for typed keys)."""
+    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        x = jax.random.key_data(x)
+    return np.asarray(x, np.float64).sum()
+
+
+def fingerprint(algo: str) -> dict[str, list]:
+    """Every chunk's metrics and the sum of every final state leaf, for 2 seeds."""
+    from robust_options import algorithms
+
+    built = algorithms.build(algo, dict(RUNS[algo]))
+    trainer = built.trainer
+    keys = jax.random.split(jax.random.key(0), 2)
+    state = jax.jit(jax.vmap(trainer.init))(keys)
+    run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    out: dict[str, list] = {}
+    for _ in range(trainer.num_chunks):
+        state, metrics = run_chunk(state)
+        for name, value in sorted(metrics.items()):
+            out.setdefault(name, []).append(np.asarray(value, np.float64).tolist())
+    # Sorted, so that renaming or regrouping the state's fields keeps the fingerprint.
+    out["state_leaf_sums"] = sorted(float(leaf_sum(x)) for x in jax.tree.leaves(state))
+    return out
+
+
+def main() -> None:
+    algos = sys.argv[1:] or list(RUNS)
+    record = {algo: fingerprint(algo) for algo in algos}
+    os.makedirs(os.path.dirname(PATH), exist_ok=True)
+    with open(PATH, "w") as f:
+        json.dump(record, f, indent=1)
+    print(f"wrote {PATH}: {', '.join(algos)}")
+
+
+if __name__ == "__main__":
+    main()
