@@ -46,6 +46,22 @@ def require_positive_real(config: Any, *names: str) -> None:
         require(is_real(value) and value > 0, name, value, "a finite number > 0")
 
 
+def field(default: Any, help: str, *, traced: bool = False) -> Any:
+    """A config field with its meaning (shown by ``--help``) declared beside its default.
+
+    ``traced=True`` marks a hyperparameter that reaches the compiled run as an array, so
+    one compilation serves every value of it (a sweep over it is one ``vmap``); the
+    others are static (array shapes, loop lengths, code paths). :func:`traced_fields`
+    reads the mark, so a new traced hyperparameter is one declaration.
+    """
+    return dataclasses.field(default=default, metadata={"help": help, "traced": traced})
+
+
+def traced_fields(cls: type) -> tuple[str, ...]:
+    """The fields of config dataclass ``cls`` declared with ``field(..., traced=True)``."""
+    return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("traced", False))
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -78,7 +94,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, .
             continue
         kind, optional = _optional(hints[f.name])
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        common = {"default": argparse.SUPPRESS, "help": f"default: {default}"}
+        meaning = f.metadata.get("help")
+        text = f"{meaning} (default: {default})" if meaning else f"default: {default}"
+        common = {"default": argparse.SUPPRESS, "help": text.replace("%", "%%")}
         if kind is bool:
             group.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **common)
         elif typing.get_origin(kind) is tuple:
