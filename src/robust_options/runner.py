@@ -1,7 +1,7 @@
 """The training driver shared by every algorithm: run directory, chunks, checkpoints, resume.
 
-An algorithm supplies a :class:`Trainer`: ``init(key) -> state`` and
-``run_chunk(state) -> (state, metrics)``, pure and jittable. :func:`run` vmaps both over
+An algorithm supplies a :class:`~robust_options.trainer.Trainer` (``init(key) -> state``
+and ``run_chunk(state) -> (state, metrics)``, pure and jittable). :func:`run` vmaps both over
 seeds, jits them once, and runs ``num_chunks`` chunks; after each chunk it appends the
 metrics to ``metrics.csv``, checks the loss is finite, saves an orbax checkpoint and
 prints progress. ``resume=True`` restores the latest checkpoint and runs the remaining
@@ -19,7 +19,6 @@ Run directory::
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import os
 import shutil
@@ -32,35 +31,25 @@ import jax
 import numpy as np
 
 from robust_options.checkpoint import Checkpoints
-from robust_options.plots import learning_curves
+from robust_options.trainer import REQUIRED_METRICS, Trainer
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 CURVES_FILE = "curves.png"
+# The layout of run directories (config.json and the checkpointed state). Format 1 (no
+# "format" key) is robust-options 0.1, before the deep/ package renamed state fields.
+FORMAT_VERSION = 2
 
 
-@dataclasses.dataclass(frozen=True)
-class Trainer:
-    """What an algorithm gives the driver.
-
-    Attributes:
-      init: ``init(key) -> state`` for one seed.
-      run_chunk: ``run_chunk(state) -> (state, metrics)`` for one seed. ``metrics`` maps
-        names to scalars or to vectors over ``labels`` (e.g. one entry per task).
-        Recognised names: ``env_steps`` (cumulative; for the steps/s shown),
-        ``nonfinite_loss`` (bool: a loss in the chunk was NaN or inf; without it, a
-        metric named ``loss`` must be finite), ``done`` (bool: the budget is spent, so
-        training stops early once every seed is done).
-      num_chunks: how many chunks make the whole run.
-      labels: names of the entries of vector metrics (``recent_return/CartPole``).
-      progress: the metrics shown in the progress line (default: all).
-    """
-
-    init: Callable[[jax.Array], Any]
-    run_chunk: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]]
-    num_chunks: int
-    labels: tuple[str, ...] = ()
-    progress: tuple[str, ...] | None = None
+def check_format(record: Mapping[str, Any], run_dir: str | os.PathLike) -> None:
+    """Refuses a run directory written in another format, naming both versions."""
+    found = record.get("format", 1)
+    if found != FORMAT_VERSION:
+        raise ValueError(
+            f"{run_dir} was written in run-directory format {found} (robust-options "
+            f"{'0.1' if found == 1 else 'unknown'}); this version reads format "
+            f"{FORMAT_VERSION}: retrain it, or read it with the version that wrote it"
+        )
 
 
 class NonFiniteLossError(RuntimeError):
@@ -91,7 +80,8 @@ def prepare_directory(
             raise FileNotFoundError(f"cannot resume: {config_path} does not exist")
         with open(config_path) as f:
             saved = json.load(f)
-        wanted = _jsonable(record)
+        check_format(saved, out)
+        wanted = {"format": FORMAT_VERSION, **_jsonable(record)}
         diffs = _differences(saved, wanted)
         if diffs:
             raise ValueError(
@@ -107,7 +97,7 @@ def prepare_directory(
         shutil.rmtree(out)
     os.makedirs(out, exist_ok=True)
     with open(config_path, "x") as f:
-        json.dump(_jsonable(record), f, indent=2)
+        json.dump({"format": FORMAT_VERSION, **_jsonable(record)}, f, indent=2)
     if write_files is not None:
         write_files(out)
 
@@ -164,13 +154,12 @@ def _rows_of(chunk: int, columns: Mapping[str, np.ndarray]) -> list[dict[str, An
     ]
 
 
-def _check_finite(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndarray) -> None:
-    if "nonfinite_loss" in metrics:
-        bad = np.flatnonzero(metrics["nonfinite_loss"])
-    elif "loss" in metrics:
-        bad = np.flatnonzero(~np.isfinite(metrics["loss"]))
-    else:
-        return
+def _check_metrics(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndarray) -> None:
+    """Every required metric is there, and every seed's loss stayed finite."""
+    missing = [name for name in REQUIRED_METRICS if name not in metrics]
+    if missing:
+        raise ValueError(f"run_chunk's metrics lack {missing} (trainer.REQUIRED_METRICS)")
+    bad = np.flatnonzero(metrics["nonfinite_loss"])
     if bad.size:
         steps = metrics.get("env_steps")
         where = "" if steps is None else f" (env steps {np.asarray(steps[bad[0]]).tolist()})"
@@ -246,8 +235,8 @@ def run(
             tic = time.perf_counter()
             state, metrics = run_chunk(state)
             metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
-            _check_finite(chunk, metrics, seeds)
-            columns = _columns(metrics, trainer.labels)
+            _check_metrics(chunk, metrics, seeds)
+            columns = _columns(metrics, trainer.tasks)
             previous = rows[-num_seeds:] if rows else []
             rows += _rows_of(chunk, columns)
             _write_rows(metrics_path, rows)
@@ -260,5 +249,7 @@ def run(
                 break
     finally:
         checkpoints.close()
+    from robust_options.plots import learning_curves  # matplotlib only when a run ends
+
     learning_curves(metrics_path, os.path.join(out, CURVES_FILE))
     return state

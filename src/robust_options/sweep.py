@@ -19,9 +19,9 @@ import jax
 import numpy as np
 
 from robust_options import envs, stats
-from robust_options.algorithms import Built
 from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
+from robust_options.trainer import Built
 
 PAPER_GRIDS: dict[str, dict[str, np.ndarray]] = {
     "CartPole": {"length": np.round(np.linspace(0.5, 5.0, 10), 6)},

@@ -57,7 +57,9 @@ class Trainer:
 
     def train(self, key: jax.Array) -> tuple[Any, Mapping[str, jax.Array]]:
         """The whole run: ``init`` and every chunk under one ``scan``; metrics get a chunk axis."""
-        return jax.lax.scan(lambda state, _: self.run_chunk(state), self.init(key), length=self.num_chunks)
+        return jax.lax.scan(
+            lambda state, _: self.run_chunk(state), self.init(key), length=self.num_chunks
+        )
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,9 +2,9 @@
 
 Every leaf of :attr:`ReplayBuffer.data` has shape ``(num_tasks, capacity, ...)``; each
 task has its own write position and fill level, so a task that has spent its episode
-budget stops writing while the others go on. Inserting writes one row per task in place
-(``.at[].set``: O(1)), extending one row per parallel environment of the task; sampling
-draws ``batch`` indices per task uniformly from the filled rows with an explicit key.
+budget stops writing while the others go on. Extending writes one row per parallel
+environment of each task in place (``.at[].set``: O(1)); sampling draws ``batch``
+indices per task uniformly from the filled rows with an explicit key.
 
 Why not brax's ``UniformSamplingQueue``: it flattens a transition into one float row
 (the action and the termination flag become floats), and once full it ``jnp.roll``\\ s the
@@ -20,6 +20,22 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
+
+
+@struct.dataclass
+class Transition:
+    """One step of one task as the replay buffer stores it.
+
+    ``state`` is the *physical* state (``EnvState.physics``) so that a robust target can
+    step it through every model; ``next_state`` is the observed outcome before any
+    auto-reset; ``terminated`` excludes truncation (time limits bootstrap).
+    """
+
+    state: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    next_state: jax.Array
 
 
 @struct.dataclass
@@ -51,21 +67,13 @@ def init(example: Any, num_tasks: int, capacity: int) -> ReplayBuffer:
     return ReplayBuffer(data=data, position=zeros, size=zeros)
 
 
-def insert(buffer: ReplayBuffer, items: Any, mask: jax.Array) -> ReplayBuffer:
-    """Writes ``items`` (leaves ``(num_tasks, ...)``) for the tasks where ``mask`` holds.
-
-    A masked-out task's row is rewritten with its old content and its position and size
-    do not move, so the buffer of a task that stopped acting is left exactly as it was.
-    """
-    return extend(buffer, jax.tree.map(lambda x: x[:, None], items), mask)
-
-
 def extend(buffer: ReplayBuffer, items: Any, mask: jax.Array) -> ReplayBuffer:
     """Writes ``n`` items per task (leaves ``(num_tasks, n, ...)``) where ``mask`` holds.
 
     The ``n`` items (one per parallel environment) go to consecutive rows from the task's
     write position, wrapping around; ``n`` must be at most the capacity, so that they land
-    in distinct rows. Masked-out tasks are left as :func:`insert` leaves them.
+    in distinct rows. A masked-out task's rows are rewritten with their old content and
+    its position and size do not move: a task that stopped acting keeps its buffer.
     """
     n = jax.tree.leaves(items)[0].shape[1]
     tasks = jnp.arange(buffer.position.shape[0])[:, None]

@@ -1,0 +1,95 @@
+"""The deep family: DQN, Option-DQN and Robust Option-DQN (RO-DQN), one code path.
+
+The paper's deep experiment (section "Non-linear ROPI: RO-DQN") trains one network on two
+tasks, CartPole and Acrobot, acting in each task's nominal model. ``algo`` picks the
+switches (:data:`~robust_options.deep.config.ALGORITHMS`):
+
+============  ============  ================  ===========================
+algo          option heads  target            acting models
+============  ============  ================  ===========================
+dqn           no (1 head)   nominal           nominal (the misspecified agent)
+odqn          yes           nominal           nominal
+rodqn         yes           robust (min)      nominal (the paper's RO-DQN)
+soft-robust   yes           mean over models  nominal
+dr            yes           nominal           sampled from the uncertainty set
+============  ============  ================  ===========================
+
+The modules, in reading order:
+
+* :mod:`~robust_options.deep.config`: :class:`DQNConfig` (traced fields marked once),
+  :class:`Hyperparams`, the learning-rate schedule;
+* :mod:`~robust_options.deep.targets`: the nominal and robust TD targets and the Huber
+  TD loss, free functions of arrays over :mod:`robust_options.robust`;
+* :mod:`~robust_options.deep.network`: the Q-network, a shared trunk and option heads;
+* :mod:`~robust_options.deep.replay`: the per-task replay buffer and its transition;
+* :mod:`~robust_options.deep.learner`: targets, loss and update of one config;
+* :mod:`~robust_options.deep.acting`, :mod:`~robust_options.deep.agent`: acting and the
+  chunked run (``init`` / ``run_chunk`` / ``train``);
+* :mod:`~robust_options.deep.family`: the :class:`~robust_options.trainer.Family` that
+  ``train.py`` drives; :mod:`~robust_options.deep.search`: hyperparameter search.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from robust_options import envs
+from robust_options.config import require
+from robust_options.deep.agent import DQN, RunnerState
+from robust_options.deep.config import (
+    ALGORITHMS,
+    TRACED,
+    DQNConfig,
+    Hyperparams,
+    Switches,
+    learning_rate,
+    stack_hyperparams,
+)
+from robust_options.deep.network import QNetwork
+from robust_options.deep.replay import Transition
+from robust_options.envs.uncertainty import UncertaintySet
+
+__all__ = [
+    "ALGORITHMS",
+    "DQN",
+    "TRACED",
+    "DQNConfig",
+    "Hyperparams",
+    "RunnerState",
+    "Switches",
+    "Transition",
+    "learning_rate",
+    "make_train",
+    "stack_hyperparams",
+]
+
+
+def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) -> DQN:
+    """The training functions of ``config`` against ``uncertainty_sets``.
+
+    Args:
+      config: the hyperparameters.
+      uncertainty_sets: one per task, in ``config.tasks`` order (e.g.
+        ``config.uncertainty_sets()``, the paper's). Each set's ``nominal`` is the model
+        the agent acts in, so a set built on a custom nominal (say, a shorter time limit)
+        changes the training environment too.
+    """
+    sets = tuple(uncertainty_sets)
+    task_envs = tuple(envs.make(t) for t in config.tasks)
+    require(len(sets) == len(task_envs), "uncertainty_sets", sets, "one set per task")
+    for env, u in zip(task_envs, sets, strict=True):
+        require(
+            isinstance(u, UncertaintySet) and isinstance(u.nominal, env.params_type),
+            "uncertainty_sets",
+            u,
+            f"a set of {env.params_type.__name__} for task {env.name}",
+        )
+    actions = {env.num_actions(u.nominal) for env, u in zip(task_envs, sets, strict=True)}
+    require(len(actions) == 1, "tasks", config.tasks, "tasks with equal numbers of actions")
+    network = QNetwork(
+        num_actions=actions.pop(),
+        num_heads=len(task_envs) if config.switches.option_heads else 1,
+        hidden_size=config.hidden_size,
+        dueling=config.dueling,
+    )
+    return DQN(config, task_envs, sets, network)

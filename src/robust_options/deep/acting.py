@@ -1,0 +1,124 @@
+"""Acting: every task's environments, epsilon-greedy, in the nominal or a drawn model.
+
+Each task steps ``num_envs`` environments per scan step. They act in the task's nominal
+model, or (domain randomisation, ``dr``) in a model drawn uniformly from its uncertainty
+set at every reset. Each step's transitions go to the task's replay buffer with the
+physical state, so a robust target can step every model from it.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import jax
+import jax.numpy as jnp
+
+from robust_options import envs
+from robust_options.deep import replay
+from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
+from robust_options.deep.replay import Transition
+
+if TYPE_CHECKING:
+    from robust_options.deep.agent import DQN, RunnerState
+
+
+def acting_params(agent: DQN, task: int, model: jax.Array) -> tuple[Any, int | None]:
+    """The models ``task``'s environments act in, and their ``vmap`` axis.
+
+    ``model`` holds one index per environment. Nominal: the one unbatched nominal model
+    (axis ``None``); ``dr``: model ``model[j]`` of the set for environment ``j``.
+    """
+    if not agent.config.switches.randomise:
+        return agent.nominal(task), None
+    return jax.tree.map(lambda x: x[model], agent.uncertainty[task].params), 0
+
+
+def draw_models(agent: DQN, key: jax.Array) -> jax.Array:
+    """A uniformly drawn model index per environment, task-major (only ``dr`` acts in it)."""
+    n = agent.config.num_envs
+    draw = lambda size: jax.vmap(lambda k: jax.random.randint(k, (), 0, size))
+    return jnp.concatenate(
+        [
+            draw(len(u))(split_keys(jax.random.fold_in(key, k), n))
+            for k, u in enumerate(agent.uncertainty)
+        ]
+    )
+
+
+def reset(agent: DQN, key: jax.Array, model: jax.Array) -> envs.EnvState:
+    """A freshly reset state of every environment of every task (task-major rows)."""
+    n = agent.config.num_envs
+    states = []
+    for k, env in enumerate(agent.envs):
+        models, axis = acting_params(agent, k, model[k * n : (k + 1) * n])
+        keys = split_keys(jax.random.fold_in(key, k), n)
+        states.append(jax.vmap(env.reset, in_axes=(0, axis))(keys, models)[1])
+    return rows(stack(states))
+
+
+def env_step(
+    agent: DQN,
+    task: int,
+    q_params: Any,
+    eps: jax.Array,
+    state: envs.EnvState,
+    params: Any,
+    act_key: jax.Array,
+    env_key: jax.Array,
+) -> tuple[Transition, envs.EnvState, jax.Array, jax.Array]:
+    """One epsilon-greedy step of one environment of ``task``: its transition, new state
+    (auto-reset), reward and done."""
+    obs = agent.observe(task, state.physics, params)
+    action = agent.act(q_params, task, obs, act_key, eps)
+    _, new_state, reward, done, info = agent.envs[task].step(env_key, state, action, params)
+    item = Transition(
+        state=state.physics,
+        action=action.astype(jnp.int32),
+        reward=reward,
+        terminated=info["terminated"],
+        next_state=info["final_state"].physics,
+    )
+    return item, new_state, reward, done
+
+
+def _where_rows(mask: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` in the rows where ``mask`` (one entry per leading row) holds, else ``old``."""
+    return jax.tree.map(
+        lambda n, o: jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o), new, old
+    )
+
+
+def collect(agent: DQN, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
+    """One epsilon-greedy env step in every environment of every active task.
+
+    Stores every environment's transition; env steps and episodes count over the
+    environments. Episodes finished in the same step enter the recent-return window in
+    environment order.
+    """
+    act_key, env_key, model_key = jax.random.split(key, 3)
+    c, num_tasks = agent.config, agent.num_tasks
+    eps = agent.epsilon(runner.step * c.num_envs, runner.hyperparams)
+    env_state, model = by_task(runner.env_state, num_tasks), by_task(runner.model, num_tasks)
+    outcomes = []
+    for k in range(num_tasks):
+        models, axis = acting_params(agent, k, model[k])
+        keys = [split_keys(jax.random.fold_in(x, k), c.num_envs) for x in (act_key, env_key)]
+        step = jax.vmap(lambda *a, k=k: env_step(agent, k, *a), in_axes=(None, None, 0, axis, 0, 0))
+        outcomes.append(step(runner.params, eps, task_slice(env_state, k), models, *keys))
+    items, new_state, reward, done = stack(outcomes)
+    finished = done & active[:, None]  # (num_tasks, num_envs)
+    before = by_task(runner.running_return, num_tasks)
+    ret = before + reward
+    nth = runner.episodes[:, None] + jnp.cumsum(finished, axis=1) - 1
+    slot = jnp.where(finished, nth % c.return_window, c.return_window)  # else dropped
+    running = jnp.where(active[:, None], ret, before)
+    tasks = jnp.arange(num_tasks)[:, None]
+    return runner.replace(
+        buffer=replay.extend(runner.buffer, items, active),
+        env_state=_where_rows(jnp.repeat(active, c.num_envs), rows(new_state), runner.env_state),
+        model=jnp.where(rows(finished), draw_models(agent, model_key), runner.model),
+        running_return=rows(jnp.where(finished, 0.0, running)),
+        recent_returns=runner.recent_returns.at[tasks, slot].set(ret, mode="drop"),
+        episodes=runner.episodes + jnp.sum(finished, axis=1),
+        env_steps=runner.env_steps + active * c.num_envs,
+    )

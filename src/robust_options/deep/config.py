@@ -1,0 +1,240 @@
+"""The deep agents' config: which algorithm, and every hyperparameter, validated.
+
+Hyperparameters come in two kinds (rejax's split), declared once per field with
+:func:`robust_options.config.field`. *Static* fields set array shapes, loop lengths or
+code paths and are baked into the compiled run. *Traced* ones (:data:`TRACED`) reach it
+as float32 arrays in a :class:`Hyperparams`, carried in the runner state, so
+``jax.vmap(agent.train)(keys, hyperparams)`` runs many configs x seeds in one compiled
+call, and a checkpoint holds its own hyperparameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from robust_options import envs
+from robust_options.config import (
+    field,
+    is_int,
+    is_real,
+    require,
+    require_positive_int,
+    require_positive_real,
+    traced_fields,
+)
+from robust_options.envs.uncertainty import UncertaintySet, paper_set
+
+
+@dataclasses.dataclass(frozen=True)
+class Switches:
+    """What distinguishes the algorithms.
+
+    Attributes:
+      option_heads: one head per task (Option-DQN) instead of one shared head (DQN).
+      target: ``"nominal"``, ``"min"`` (robust) or ``"mean"`` (soft-robust).
+      randomise: act in a model drawn uniformly from the uncertainty set each episode
+        (domain randomisation) instead of the nominal model.
+    """
+
+    option_heads: bool
+    target: str
+    randomise: bool
+
+
+ALGORITHMS: dict[str, Switches] = {
+    "dqn": Switches(option_heads=False, target="nominal", randomise=False),
+    "odqn": Switches(option_heads=True, target="nominal", randomise=False),
+    "rodqn": Switches(option_heads=True, target="min", randomise=False),
+    "soft-robust": Switches(option_heads=True, target="mean", randomise=False),
+    "dr": Switches(option_heads=True, target="nominal", randomise=True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Hyperparameters of a run; validated on construction (errors name the field).
+
+    Step counts are env steps per task, summed over the task's ``num_envs`` parallel
+    environments (the tasks step in lockstep; one scan step is ``num_envs`` env steps per
+    task); ``batch_size`` is the total over tasks per update. BENCHMARKS.md and
+    REPRODUCTION.md record how the defaults were chosen.
+    """
+
+    algo: str = field("rodqn", "the agent: " + ", ".join(ALGORITHMS))
+    tasks: tuple[str, ...] = field(("CartPole", "Acrobot"), "tasks learnt in one network")
+    total_episodes: int | None = field(
+        None, "episodes over all tasks, split equally (the paper: 3000); none: no cap"
+    )
+    max_steps: int = field(150_000, "cap on env steps per task: the length of a run")
+    chunk_steps: int = field(15_000, "env steps per task between checkpoints")
+    num_models: int = field(5, "sampled models in each task's set (the paper: 5), plus nominal")
+    uncertainty_seed: int = field(0, "seed of the sampled uncertainty sets")
+    nominal_reward_termination: bool = field(
+        False, "robust target with the observed reward and termination, not each model's"
+    )
+    num_envs: int = field(1, "parallel environments per task, stepped together")
+    hidden_size: int = field(128, "width of the three hidden layers")
+    dueling: bool = field(False, "dueling output layers: Q = V + A - mean(A)")
+    double_dqn: bool = field(False, "bootstrap Q_target(s', argmax_a' Q_online(s', a'))")
+    learning_rate: float = field(2.5e-4, "Adam's step size", traced=True)
+    anneal_lr: bool = field(True, "decay the learning rate linearly to 0 over max_steps")
+    adam_eps: float = field(1e-8, "Adam's epsilon", traced=True)
+    max_grad_norm: float = field(10.0, "global-norm gradient clipping threshold", traced=True)
+    gamma: float = field(0.99, "discount", traced=True)
+    huber_delta: float = field(
+        10.0, "Huber loss threshold: quadratic for |TD error| below it", traced=True
+    )
+    buffer_size: int = field(50_000, "transitions stored per task")
+    batch_size: int = field(64, "transitions per update, split equally between tasks")
+    learning_starts: int = field(1_000, "env steps before the first update")
+    train_every: int = field(1, "env steps between updates")
+    updates_per_step: int = field(1, "gradient updates each time an update is due")
+    target_update_every: int = field(1, "env steps between target-network updates")
+    target_tau: float = field(
+        0.005, "target-network rate: < 1 Polyak averaging, 1 a copy", traced=True
+    )
+    epsilon_start: float = field(1.0, "exploration rate at the start", traced=True)
+    epsilon_end: float = field(0.05, "exploration rate after the decay", traced=True)
+    exploration_steps: int = field(20_000, "env steps of the linear epsilon decay", traced=True)
+    return_window: int = field(20, "episodes averaged in the episode_return metric")
+
+    def __post_init__(self) -> None:
+        require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
+        self._check_tasks()
+        require_positive_int(
+            self, "max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"
+        )
+        require_positive_int(self, "learning_starts", "train_every", "target_update_every")
+        require_positive_int(self, "num_envs", "updates_per_step")
+        require_positive_int(self, "exploration_steps", "return_window", "batch_size")
+        for name in ("dueling", "double_dqn", "anneal_lr", "nominal_reward_termination"):
+            value = getattr(self, name)
+            require(isinstance(value, bool), name, value, "a bool")
+        self._check_layout()
+        require_positive_real(self, "learning_rate", "adam_eps", "max_grad_norm", "huber_delta")
+        require(is_real(self.gamma) and 0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")
+        tau = self.target_tau
+        require(is_real(tau) and 0 < tau <= 1, "target_tau", tau, "in (0, 1]")
+        for name in ("epsilon_start", "epsilon_end"):
+            value = getattr(self, name)
+            require(is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
+
+    def _check_tasks(self) -> None:
+        tasks = self.tasks
+        require(isinstance(tasks, tuple) and len(tasks) > 0, "tasks", tasks, "a non-empty tuple")
+        for task in tasks:
+            require(task in envs.REGISTRY, "tasks", task, f"one of {sorted(envs.REGISTRY)}")
+        require(len(set(tasks)) == len(tasks), "tasks", tasks, "free of duplicates")
+        n, total = len(tasks), self.total_episodes
+        if total is not None:
+            require(
+                is_int(total) and total >= n,
+                "total_episodes",
+                total,
+                f"None or an integer >= the number of tasks ({n})",
+            )
+            require(
+                total % n == 0, "total_episodes", total, f"divisible by the number of tasks ({n})"
+            )
+
+    def _check_layout(self) -> None:
+        """Chunks, parallel environments and batches fit together."""
+        n = len(self.tasks)
+        require(
+            self.max_steps % self.chunk_steps == 0,
+            "max_steps",
+            self.max_steps,
+            f"a multiple of chunk_steps ({self.chunk_steps})",
+        )
+        require(
+            self.chunk_steps % self.num_envs == 0,
+            "chunk_steps",
+            self.chunk_steps,
+            f"a multiple of num_envs ({self.num_envs}): a scan step is num_envs env steps",
+        )
+        require(
+            self.num_envs <= min(self.buffer_size, self.return_window),
+            "num_envs",
+            self.num_envs,
+            f"at most buffer_size ({self.buffer_size}) and return_window "
+            f"({self.return_window}): one step's transitions and finished episodes go to "
+            "distinct rows",
+        )
+        require(self.batch_size % n == 0, "batch_size", self.batch_size, f"divisible by {n}")
+        require(
+            self.batch_size // n <= self.buffer_size,
+            "batch_size",
+            self.batch_size,
+            f"at most num_tasks * buffer_size ({n * self.buffer_size}): a task's share of "
+            "the batch must fit in its buffer",
+        )
+
+    @property
+    def switches(self) -> Switches:
+        """What ``algo`` switches on (heads, target, randomised acting)."""
+        return ALGORITHMS[self.algo]
+
+    @property
+    def num_chunks(self) -> int:
+        """Chunks in a run (``max_steps / chunk_steps``; a checkpoint after each)."""
+        return self.max_steps // self.chunk_steps
+
+    @property
+    def scan_steps(self) -> int:
+        """Scan steps in a chunk: each steps every task's ``num_envs`` environments once."""
+        return self.chunk_steps // self.num_envs
+
+    def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
+        """The paper's uncertainty set of each task (sampled pole lengths / link masses)."""
+        return tuple(paper_set(t, self.uncertainty_seed, self.num_models) for t in self.tasks)
+
+    def hyperparams(self) -> Hyperparams:
+        """The traced fields (:data:`TRACED`) as float32 scalars."""
+        return Hyperparams(
+            **{name: jnp.asarray(getattr(self, name), jnp.float32) for name in TRACED}
+        )
+
+
+TRACED: tuple[str, ...] = traced_fields(DQNConfig)
+
+
+def _hyperparams_class() -> type:
+    """A flax pytree dataclass with one float32 array field per traced config field."""
+    namespace = {
+        "__annotations__": dict.fromkeys(TRACED, jax.Array),
+        "__module__": __name__,
+        "__doc__": "The traced hyperparameters of one run (:data:`TRACED`), float32 arrays.\n\n"
+        "Built by :meth:`DQNConfig.hyperparams`; stack several (:func:`stack_hyperparams`) "
+        "to ``vmap`` training over configs. Integer fields are floats here (exact below "
+        "2**24).",
+    }
+    return struct.dataclass(type("Hyperparams", (), namespace))
+
+
+Hyperparams = _hyperparams_class()
+
+
+def stack_hyperparams(configs: Sequence[DQNConfig]) -> Hyperparams:
+    """The hyperparameters of ``configs`` stacked on a leading axis (for ``vmap``)."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *(c.hyperparams() for c in configs))
+
+
+def learning_rate(config: DQNConfig, rate: float | jax.Array) -> float | jax.Array | optax.Schedule:
+    """The constant ``rate``, or (``anneal_lr``) a linear decay to 0 at the run's last update.
+
+    ``rate`` may be traced; the decay's length is set by static fields only: the scan
+    steps from the first that learns to the last, times the updates each makes (every
+    scan step updates once ``train_every <= num_envs``).
+    """
+    if not config.anneal_lr:
+        return rate
+    n = config.num_envs
+    first = -(-config.learning_starts // n)  # the first scan step that learns (a ceiling)
+    due = (config.max_steps // n - first + 1) * n // max(config.train_every, n)
+    return optax.linear_schedule(rate, 0.0, max(1, due * config.updates_per_step))
