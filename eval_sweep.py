@@ -117,10 +117,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     tidy, table, sweeps = [], [], {}
     try:
         for agent, (built, state, record) in restored.items():
-            task_grids = grids or [(t, sweep.PAPER_GRIDS[t]) for t in built.tasks]
+            task_grids = grids or [(t, sweep.PAPER_GRIDS[t]) for t in built.trainer.tasks]
             sweeps[agent] = []
             for task, axes in task_grids:
-                if task not in built.tasks:
+                if task not in built.trainer.tasks:
                     continue
                 s = sweep.evaluate_run(
                     built, state, task, axes, episodes=args.episodes, seed=args.seed,

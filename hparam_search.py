@@ -10,7 +10,7 @@
 The space: ``field=v1,v2,...`` (a list), ``field=log:low:high`` or ``field=linear:low:high``
 (continuous; random search), ``...:low:high:n`` (n points); a ``--space-file`` holds the
 same as a JSON or TOML table (``learning_rate = "log:1e-4:1e-3"``, ``gamma = [0.98, 0.99]``).
-Only traced fields (``robust_options.dqn.TRACED``) can be searched; every other
+Only traced fields (``robust_options.deep.TRACED``) can be searched; every other
 ``DQNConfig`` flag sets the base config all candidates share, and the base config itself
 is always candidate 0. Each config x seed trains, then its greedy policy is evaluated on
 each task's evaluation grid (``--grid``, as ``eval_sweep.py``; default the paper's grids)
@@ -37,14 +37,15 @@ import time
 from collections.abc import Sequence
 
 from robust_options import config as cfg
-from robust_options import dqn, search, sweep
+from robust_options import deep, sweep
+from robust_options.deep import search
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default="rodqn", choices=sorted(dqn.ALGORITHMS))
+    parser.add_argument("--algo", default="rodqn", choices=sorted(deep.ALGORITHMS))
     parser.add_argument("--space", nargs="+", default=[], help="field=spec ... (see above)")
     parser.add_argument("--space-file", default=None, help="JSON or TOML table of field = spec")
     parser.add_argument("--method", choices=("random", "grid"), default="random")
@@ -70,7 +71,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", default=None, help="output directory (default: searches/<algo>)")
     parser.add_argument("--resume", action="store_true", help="finish the search in --out")
     parser.add_argument("--overwrite", action="store_true", help="replace the search in --out")
-    cfg.add_arguments(parser, dqn.DQNConfig, skip=("algo",))
+    cfg.add_arguments(parser, deep.DQNConfig, skip=("algo",))
     args = parser.parse_args(argv)
     for name in ("num_configs", "seeds", "episodes", "max_configs_per_call"):
         if getattr(args, name) < 1:
@@ -86,7 +87,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> search.Search:
     """The search the flags describe; a bad space, config or grid raises ValueError."""
-    base = dqn.DQNConfig(**{**cfg.overrides_from(args, dqn.DQNConfig), "algo": args.algo})
+    base = deep.DQNConfig(**{**cfg.overrides_from(args, deep.DQNConfig), "algo": args.algo})
     space = search.load_space(args.space_file) if args.space_file else {}
     for name, dim in search.parse_space(args.space).items():
         if name in space:

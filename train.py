@@ -29,7 +29,7 @@ import numpy as np
 
 from robust_options import algorithms, envs, runner
 from robust_options import config as cfg
-from robust_options.algorithms import Built
+from robust_options.trainer import Built
 from robust_options.evaluate import evaluate_grid
 
 # The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
@@ -84,13 +84,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, algorith
 def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict[str, Any]:
     """Return of every seed's policy on each task's nominal model (common random numbers)."""
     out = {}
-    for index, task in enumerate(built.tasks):
+    for index, task in enumerate(built.trainer.tasks):
         env = envs.make(task)
-        nominal = built.uncertainty[task].nominal
+        nominal = built.trainer.uncertainty[task].nominal
         grid = jax.tree.map(lambda x: x[None], nominal)
 
         def returns(one_seed: Any, env=env, index=index, grid=grid) -> jax.Array:
-            policy = built.policy(one_seed, index)
+            policy = built.trainer.policy(one_seed, index)
             return evaluate_grid(env, policy, grid, jax.random.key(seed), episodes)[0][0]
 
         per_seed = np.asarray(jax.jit(jax.vmap(returns))(state))  # (seeds, episodes)
@@ -125,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def write_uncertainty(directory: str) -> None:
         os.makedirs(os.path.join(directory, "uncertainty"))
-        for task, model_set in built.uncertainty.items():
+        for task, model_set in built.trainer.uncertainty.items():
             model_set.save(os.path.join(directory, "uncertainty", f"{task}.json"))
 
     tic = time.perf_counter()

@@ -1,6 +1,6 @@
 """Cost of one jitted DQN update: Option-DQN vs RO-DQN, and their ratio.
 
-The update is :meth:`robust_options.dqn.DQN.update`, the function training runs: the
+The update is :meth:`robust_options.deep.DQN.update`, the function training runs: the
 Huber TD loss of both tasks' heads, its gradient, global-norm clipping and Adam. The
 batch is ``--batch`` transitions in total (half CartPole, half Acrobot, physical states
 drawn from each task's reset distribution widened by 20x, random actions). RO-DQN's
@@ -30,13 +30,13 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from robust_options import dqn
+from robust_options import deep
 
 ALGOS = ("odqn", "rodqn")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
-def random_batch(trainer: dqn.DQN, key: jax.Array, per_task: int) -> dqn.Transition:
+def random_batch(trainer: deep.DQN, key: jax.Array, per_task: int) -> deep.Transition:
     """Plausible transitions of every task, stacked on a leading task axis."""
     items = []
     for k, env in enumerate(trainer.envs):
@@ -47,7 +47,7 @@ def random_batch(trainer: dqn.DQN, key: jax.Array, per_task: int) -> dqn.Transit
         s_next = jax.vmap(lambda s, a, p=nominal, e=env: e.transition(s, a, p))(s, a)
         terminated = jax.vmap(lambda x, p=nominal, e=env: e.is_terminal(x, p))(s_next)
         reward = jax.vmap(lambda x, d, p=nominal, e=env: e.reward(x, d, p))(s_next, terminated)
-        items.append(dqn.Transition(s, a, reward, terminated, s_next))
+        items.append(deep.Transition(s, a, reward, terminated, s_next))
     return jax.tree.map(lambda *xs: jnp.stack(xs), *items)
 
 
@@ -55,8 +55,8 @@ def compiled_updates(
     algo: str, batch_size: int, inner: int, num_models: int
 ) -> Callable[[], float]:
     """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
-    config = dqn.DQNConfig(algo=algo, batch_size=batch_size, num_models=num_models)
-    trainer = dqn.make_train(config)
+    config = deep.DQNConfig(algo=algo, batch_size=batch_size, num_models=num_models)
+    trainer = deep.make_train(config, config.uncertainty_sets())
     runner = trainer.init(jax.random.key(0))
     keys = jax.random.split(jax.random.key(1), BANK)
     bank = jax.vmap(lambda k: random_batch(trainer, k, batch_size // trainer.num_tasks))(keys)

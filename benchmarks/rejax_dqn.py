@@ -138,9 +138,9 @@ def run_rejax(python: str, seed: int, own_eval: bool, eval_episodes: int) -> dic
 
 
 def our_config(hidden: int, variant: str = "rejax") -> Any:
-    """rejax's config in our :class:`robust_options.dqn.DQNConfig` (single task), with the
+    """rejax's config in our :class:`robust_options.deep.DQNConfig` (single task), with the
     changes of ``variant`` (:data:`VARIANTS`)."""
-    from robust_options.dqn import DQNConfig
+    from robust_options.deep import DQNConfig
 
     config = DQNConfig(
         algo="dqn",
@@ -177,13 +177,13 @@ def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[s
     import jax
     import jax.numpy as jnp
 
-    from robust_options import dqn, envs
+    from robust_options import deep, envs
     from robust_options.envs.uncertainty import paper_set
     from robust_options.evaluate import evaluate_grid
 
     config = our_config(hidden, variant)
     nominal = envs.cartpole.GYMNASIUM_V1
-    agent = dqn.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
+    agent = deep.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
     (runner, metrics), compile_s, run_s = timed_train(jax.jit(agent.train), jax.random.key(seed))
     grid = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
     returns, _ = jax.jit(evaluate_grid, static_argnums=(0, 1, 4))(

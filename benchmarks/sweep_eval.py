@@ -82,7 +82,7 @@ def ours(
 
 def grid_params(built: Any, task: str) -> Any:
     """The nominal model followed by the paper's grid, batched (as ``evaluate_run`` orders it)."""
-    nominal = built.uncertainty[task].nominal
+    nominal = built.trainer.uncertainty[task].nominal
     grid = uncertainty.grid(nominal, **{k: list(v) for k, v in sweep.PAPER_GRIDS[task].items()})
     return jax.tree.map(
         lambda n, g: np.concatenate([np.asarray(n)[None], np.asarray(g)]), nominal, grid.params
@@ -97,7 +97,7 @@ def per_setting(agents: dict[str, tuple[Any, Any]], episodes: int) -> dict[str, 
             env, params = envs.make(task), grid_params(built, task)
 
             def one(seed_state: Any, setting: Any, env=env, index=index, built=built) -> Any:
-                policy = built.policy(seed_state, index)
+                policy = built.trainer.policy(seed_state, index)
                 grid = jax.tree.map(lambda x: x[None], setting)
                 return evaluate_grid(env, policy, grid, jax.random.key(0), episodes)[0][0]
 
@@ -132,7 +132,7 @@ def gymnasium_loop(built: Any, state: Any, episodes: int) -> tuple[float, int]:
     seconds, steps = 0.0, 0
     seed_state = jax.tree.map(lambda x: x[0], state)
     for index, task in enumerate(TASKS):
-        act = jax.jit(built.policy(seed_state, index))
+        act = jax.jit(built.trainer.policy(seed_state, index))
         field, values = next(iter(sweep.PAPER_GRIDS[task].items()))
         for value in (values[0], values[-1]):
             env = gymnasium_env(task, {field: float(value)})

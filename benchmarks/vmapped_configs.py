@@ -1,12 +1,12 @@
 """N configs in one vmapped call vs N sequential ``train`` calls (compile time counted).
 
 The configs differ only in traced hyperparameters (learning rate, epsilon schedule,
-gamma; ``robust_options.dqn.TRACED``). Four ways to train all N, one seed each:
+gamma; ``robust_options.deep.TRACED``). Four ways to train all N, one seed each:
 
 - ``sequential``: what one would do without traced hyperparameters: for each config,
   ``jax.jit(make_train(config).train)(key)``, a fresh compilation per config;
 - ``sequential-shared``: one ``jax.jit(agent.train)`` compiled once and called N times
-  with each config's :class:`~robust_options.dqn.Hyperparams`;
+  with each config's :class:`~robust_options.deep.Hyperparams`;
 - ``vmapped``: ``jax.jit(jax.vmap(agent.train, axis_name=...))`` over the N configs, one
   call, the agent's conds sharing their predicates over the configs (``DQN.shared``, as
   ``hparam_search.py`` runs);
@@ -35,12 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options import dqn
+from robust_options import deep
 
 
-def configs_of(args: argparse.Namespace) -> list[dqn.DQNConfig]:
+def configs_of(args: argparse.Namespace) -> list[deep.DQNConfig]:
     """N configs spread over learning rate, exploration length and gamma."""
-    base = dqn.DQNConfig(
+    base = deep.DQNConfig(
         algo=args.algo,
         total_episodes=None,
         max_steps=args.max_steps,
@@ -69,26 +69,26 @@ def compile_then_run(fn: Callable, *args: Any) -> float:
     return seconds
 
 
-def sequential(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
-    return sum(compile_then_run(dqn.make_train(c).train, key) for c in configs)
+def sequential(configs: list[deep.DQNConfig], key: jax.Array) -> float:
+    return sum(compile_then_run(deep.make_train(c, c.uncertainty_sets()).train, key) for c in configs)
 
 
-def sequential_shared(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
-    train = jax.jit(dqn.make_train(configs[0]).train)
+def sequential_shared(configs: list[deep.DQNConfig], key: jax.Array) -> float:
+    train = jax.jit(deep.make_train(configs[0], configs[0].uncertainty_sets()).train)
     seconds = compile_then_run(train, key, configs[0].hyperparams())
     for c in configs[1:]:  # the compilation is cached
         jax.device_get(train(key, c.hyperparams())[0].params)
     return seconds
 
 
-def vmapped(configs: list[dqn.DQNConfig], key: jax.Array, axis_name: str | None = "runs") -> float:
-    agent = dataclasses.replace(dqn.make_train(configs[0]), axis_name=axis_name)
+def vmapped(configs: list[deep.DQNConfig], key: jax.Array, axis_name: str | None = "runs") -> float:
+    agent = dataclasses.replace(deep.make_train(configs[0], configs[0].uncertainty_sets()), axis_name=axis_name)
     keys = jnp.stack([key] * len(configs))  # the same seed as the sequential runs
     train = jax.vmap(agent.train, axis_name=axis_name)
-    return compile_then_run(train, keys, dqn.stack_hyperparams(configs))
+    return compile_then_run(train, keys, deep.stack_hyperparams(configs))
 
 
-def vmapped_plain(configs: list[dqn.DQNConfig], key: jax.Array) -> float:
+def vmapped_plain(configs: list[deep.DQNConfig], key: jax.Array) -> float:
     return vmapped(configs, key, axis_name=None)
 
 
@@ -102,7 +102,7 @@ def timed(fn: Callable, *args: Any) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--algo", default="rodqn", choices=sorted(dqn.ALGORITHMS))
+    parser.add_argument("--algo", default="rodqn", choices=sorted(deep.ALGORITHMS))
     parser.add_argument("--configs", type=int, default=8)
     parser.add_argument("--max-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--hidden-size", type=int, default=128)

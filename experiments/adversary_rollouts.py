@@ -37,14 +37,14 @@ import numpy as np
 from deep_runs import restore_deep
 from rodqn_sets import make_set
 
-from robust_options import dqn
+from robust_options import deep
 from robust_options.robust import per_model_backups
 
 # chooser(params, key, state, action) -> index of the model nature uses for this step
 Chooser = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
-def rollout(agent: dqn.DQN, task: int, choose: Chooser, params, key: jax.Array) -> jax.Array:
+def rollout(agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array) -> jax.Array:
     """Undiscounted return of one greedy episode with nature's model chosen by ``choose``."""
     env, models = agent.envs[task], agent.uncertainty[task].params
     nominal = agent.nominal(task)
@@ -67,7 +67,7 @@ def rollout(agent: dqn.DQN, task: int, choose: Chooser, params, key: jax.Array) 
     return ret
 
 
-def mean_returns(agent: dqn.DQN, task: int, choose: Chooser, params, keys: jax.Array) -> np.ndarray:
+def mean_returns(agent: deep.DQN, task: int, choose: Chooser, params, keys: jax.Array) -> np.ndarray:
     """Mean :func:`rollout` return per seed (``params`` have a leading seed axis), one
     compiled call for every seed and episode."""
     per_seed = jax.vmap(functools.partial(rollout, agent, task, choose), in_axes=(None, 0))
@@ -75,7 +75,7 @@ def mean_returns(agent: dqn.DQN, task: int, choose: Chooser, params, keys: jax.A
     return np.asarray(returns, np.float64).mean(axis=1)
 
 
-def choosers(agent: dqn.DQN, task: int) -> dict[str, Chooser]:
+def choosers(agent: deep.DQN, task: int) -> dict[str, Chooser]:
     """Nature's strategies (see the module docstring)."""
     env, model_set = agent.envs[task], agent.uncertainty[task]
     n = len(model_set)
@@ -98,7 +98,7 @@ def choosers(agent: dqn.DQN, task: int) -> dict[str, Chooser]:
 def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
     config, state, record = restore_deep(run_dir)
     sets = None if set_name is None else [make_set(set_name, t) for t in config.tasks]
-    agent = dqn.make_train(config, sets)
+    agent = deep.make_train(config, sets)
     print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
     keys = jax.random.split(jax.random.key(1), episodes)
     for k, model_set in enumerate(agent.uncertainty):

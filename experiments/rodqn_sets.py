@@ -22,7 +22,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from robust_options import dqn, envs
+from robust_options import deep, envs
 from robust_options.envs import uncertainty
 from robust_options.envs.uncertainty import TruncatedNormal, UncertaintySet
 from robust_options.evaluate import evaluate_grid
@@ -108,14 +108,14 @@ def main() -> None:
     args = parser.parse_args()
     fields = {"algo": "rodqn", "max_steps": args.max_steps, "chunk_steps": args.max_steps // 10}
     fields.update(parse_flag(f) for f in args.flag)
-    config = dqn.DQNConfig(**fields)
+    config = deep.DQNConfig(**fields)
     sets = tuple(
         make_set(args.set, task, config.num_models, config.uncertainty_seed)
         for task in config.tasks
     )
     for u in sets:
         print(u)
-    trainer = dqn.make_train(config, sets)
+    trainer = deep.make_train(config, sets)
     start = time.perf_counter()
     keys = jax.random.split(jax.random.key(0), args.seeds)
     runner, _ = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys))
@@ -124,7 +124,7 @@ def main() -> None:
         field, values = FIELDS[env.name], EVALUATION[env.name]
         grid = uncertainty.from_values(trainer.nominal(k), **{field: values}).params
 
-        def returns(r: dqn.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
+        def returns(r: deep.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
             policy = trainer.greedy_policy(r, k)
             return evaluate_grid(env, policy, grid, jax.random.key(1), args.episodes)[0].mean(-1)
 

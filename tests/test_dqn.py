@@ -7,30 +7,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import agent_of, small_deep
 
-from robust_options import dqn, envs
+from robust_options import deep, envs
+from robust_options.deep.network import pad_observation
 from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
-from robust_options.networks import pad_observation
 
 GAMMA = 0.9  # far from 1, so a dropped or spurious bootstrap changes the target a lot
 
 
-def small(**changes) -> dqn.DQNConfig:
-    """A CartPole-only config small enough to compile and run in a second or two."""
-    base = dict(
-        tasks=("CartPole",),
-        total_episodes=None,
-        max_steps=100,
-        chunk_steps=50,
-        buffer_size=128,
-        batch_size=8,
-        learning_starts=20,
-        target_update_every=10,
-        exploration_steps=100,
-        hidden_size=32,
-    )
-    return dqn.DQNConfig(**{**base, **changes})
+small = small_deep
 
 
 def random_states(env, key, n):
@@ -47,7 +34,7 @@ def transitions_from(env, nominal, s, key):
     a = jax.random.randint(key, s.shape[:1], 0, env.num_actions(nominal))
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
     _, next_state, reward, terminated, _ = step(s, a)
-    return dqn.Transition(s, a, reward, terminated, next_state.physics)
+    return deep.Transition(s, a, reward, terminated, next_state.physics)
 
 
 def random_transitions(env, nominal, key, n):
@@ -74,8 +61,8 @@ def disputed_transitions(env, nominal, models, key, n):
 
 
 @functools.cache
-def two_task_trainer(algo: str, **changes) -> dqn.DQN:
-    return dqn.make_train(dqn.DQNConfig(algo=algo, gamma=GAMMA, **changes))
+def two_task_trainer(algo: str, **changes) -> deep.DQN:
+    return agent_of(deep.DQNConfig(algo=algo, gamma=GAMMA, **changes))
 
 
 def random_params(trainer, seed):
@@ -115,7 +102,8 @@ def test_robust_target_equals_brute_force_stepping_of_every_model(algo, observed
         if env.name == "Acrobot":
             disputed = disputed_transitions(env, nominal, models, jax.random.key(7), 4)
             batch = jax.tree.map(lambda *x: jnp.concatenate(x), batch, disputed)
-        got = jax.jit(trainer.td_target, static_argnums=1)(target_params, task, batch)
+        hp = trainer.config.hyperparams()
+        got = jax.jit(trainer.td_target, static_argnums=1)(target_params, task, batch, hp, None)
         backups, terminations = brute_force_backups(trainer, target_params, task, batch, observed)
         np.testing.assert_allclose(got, reduce(backups, axis=1), rtol=1e-5, atol=1e-4)
         # The batch exercises termination, its per-model variant and the reduction.
@@ -131,13 +119,16 @@ def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
         uncertainty.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
     )
     config = dict(gamma=GAMMA, num_models=1)
-    robust = dqn.make_train(dqn.DQNConfig(algo="rodqn", **config), sets)
-    nominal = dqn.make_train(dqn.DQNConfig(algo="odqn", **config), sets)
+    robust = deep.make_train(deep.DQNConfig(algo="rodqn", **config), sets)
+    nominal = deep.make_train(deep.DQNConfig(algo="odqn", **config), sets)
     target_params = random_params(nominal, 2)
     for task, env in enumerate(nominal.envs):
         batch = random_transitions(env, nominal.nominal(task), jax.random.key(10 + task), 64)
-        y_robust = jax.jit(robust.td_target, static_argnums=1)(target_params, task, batch)
-        y_nominal = jax.jit(nominal.td_target, static_argnums=1)(target_params, task, batch)
+        hp = nominal.config.hyperparams()
+        y_robust = jax.jit(robust.td_target, static_argnums=1)(target_params, task, batch, hp, None)
+        y_nominal = jax.jit(nominal.td_target, static_argnums=1)(
+            target_params, task, batch, hp, None
+        )
         # Equal up to float32 rounding: the robust path recomputes s' = transition(s, a, p)
         # inside a vmap, which XLA may fuse differently from the stored next observation.
         np.testing.assert_allclose(y_robust, y_nominal, rtol=1e-5, atol=1e-4)
@@ -156,12 +147,14 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     trainer = two_task_trainer("odqn")
     runner = jax.jit(trainer.init)(jax.random.key(0))
     batch = random_transitions(trainer.envs[0], trainer.nominal(0), jax.random.key(3), 32)
-    target = trainer.td_target(runner.target_params, 0, batch)
-    grads = jax.jit(jax.grad(trainer.task_loss), static_argnums=1)(runner.params, 0, batch, target)
+    hp = trainer.config.hyperparams()
+    target = trainer.td_target(runner.target_params, 0, batch, hp, runner.params)
+    loss = jax.grad(trainer.task_loss)
+    grads = jax.jit(loss, static_argnums=1)(runner.params, 0, batch, target, hp)
     assert all(np.all(g == 0) for g in head_leaves(grads, "heads_1"))
     assert all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
     assert all(np.any(g != 0) for g in jax.tree.leaves(grads["params"]["trunk_1"]))
-    updates, _ = trainer.optimizer.update(grads, runner.opt_state, runner.params)
+    updates, _ = trainer.make_optimizer(hp).update(grads, runner.opt_state, runner.params)
     new = jax.tree.map(lambda p, u: p + u, runner.params, updates)
     assert_trees_equal(runner.params["params"]["heads_1"], new["params"]["heads_1"])
     moved = jax.tree.leaves(jax.tree.map(lambda b, a: bool(np.any(b != a)), runner.params, new))
@@ -169,7 +162,7 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     # The single-head DQN has no such protection: CartPole moves the head Acrobot uses.
     single = two_task_trainer("dqn")
     params = jax.jit(single.init)(jax.random.key(0)).params
-    grads = jax.jit(jax.grad(single.task_loss), static_argnums=1)(params, 0, batch, target)
+    grads = jax.jit(jax.grad(single.task_loss), static_argnums=1)(params, 0, batch, target, hp)
     assert single.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
 
 
@@ -178,7 +171,7 @@ def truncating_run():
     """Twelve random steps of CartPole with a 5-step time limit, no updates."""
     nominal = envs.CartPoleParams(max_steps_in_episode=5)
     sets = (uncertainty.paper_set("CartPole", 0, nominal=nominal),)
-    trainer = dqn.make_train(
+    trainer = deep.make_train(
         small(algo="rodqn", gamma=GAMMA, max_steps=12, chunk_steps=12, learning_starts=99), sets
     )
     runner, metrics = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
@@ -196,22 +189,25 @@ def test_truncation_is_stored_and_bootstrapped_as_non_terminal(truncating_run):
         assert np.abs(rows.state[last + 1] - rows.next_state[last]).max() > 1e-3
         assert np.abs(rows.state[last + 1]).max() <= 0.05  # the next row starts from a reset
     batch = jax.tree.map(lambda x: jnp.asarray(x[[4, 9]]), rows)
-    nominal = dqn.make_train(small(algo="odqn", gamma=GAMMA), trainer.uncertainty)
+    nominal = deep.make_train(small(algo="odqn", gamma=GAMMA), trainer.uncertainty)
     target_params = random_params(nominal, 0)
     q_next = nominal.q_values(
         target_params, 0, pad_observation(batch.next_state, nominal.input_size)
     )
     bootstrap = 1.0 + GAMMA * np.max(np.asarray(q_next), axis=1)
     assert np.all(np.abs(bootstrap - 1.0) > 0.1)
-    y = nominal.td_target(target_params, 0, batch)
+    hp = nominal.config.hyperparams()
+    y = nominal.td_target(target_params, 0, batch, hp, target_params)
     np.testing.assert_allclose(y, bootstrap, rtol=1e-6)  # bootstrapped through the time limit
     ended = batch.replace(terminated=jnp.ones(2, bool))  # a real termination: no bootstrap
-    np.testing.assert_array_equal(nominal.td_target(target_params, 0, ended), [1.0, 1.0])
+    np.testing.assert_array_equal(
+        nominal.td_target(target_params, 0, ended, hp, target_params), [1.0, 1.0]
+    )
 
 
 @pytest.fixture(scope="module")
 def chunked():
-    trainer = dqn.make_train(small(algo="rodqn"))
+    trainer = agent_of(small(algo="rodqn"))
     return trainer, jax.jit(trainer.init), jax.jit(trainer.run_chunk)
 
 
@@ -253,7 +249,7 @@ def test_a_nonfinite_loss_is_reported_with_its_step(chunked):
 
 def test_the_episode_budget_stops_acting_and_then_freezes_the_run():
     config = small(total_episodes=3, chunk_steps=200, max_steps=400, buffer_size=256)
-    trainer = dqn.make_train(config)
+    trainer = deep.make_train(config, config.uncertainty_sets())
     run_chunk = jax.jit(trainer.run_chunk)
     runner, metrics = run_chunk(trainer.init(jax.random.key(0)))
     assert int(metrics["episodes"][0]) == 3 and bool(metrics["done"])
@@ -272,7 +268,7 @@ def test_an_episode_budget_not_yet_spent_changes_nothing():
     config = small(chunk_steps=200, max_steps=400, buffer_size=256)
     runs = []
     for total in (None, 10_000):
-        trainer = dqn.make_train(dataclasses.replace(config, total_episodes=total))
+        trainer = agent_of(dataclasses.replace(config, total_episodes=total))
         runs.append(jax.jit(jax.vmap(trainer.train))(jax.random.split(jax.random.key(3), 2)))
     (unbudgeted, _), (budgeted, _) = runs
     assert int(np.asarray(budgeted.episodes).min()) > 0  # episodes ended, under the budget
@@ -296,7 +292,7 @@ def test_domain_randomisation_acts_in_models_of_the_set():
         buffer_size=256,
         learning_starts=999,
     )
-    trainer = dqn.make_train(config, sets)
+    trainer = deep.make_train(config, sets)
     runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
     rows = jax.tree.map(lambda x: x[0, :200], runner.buffer.data)
     step = jax.vmap(envs.cartpole.transition, in_axes=(0, 0, None))
@@ -324,13 +320,13 @@ def test_a_short_fixed_seed_run_learns_cartpole_beyond_random():
         target_update_every=1,
         target_tau=0.01,
     )  # greedy returns of seeds 0-3 at this budget, measured: 123, 127, 124, 187
-    trainer = dqn.make_train(config)
+    trainer = deep.make_train(config, config.uncertainty_sets())
     runner, metrics = jax.jit(trainer.train)(jax.random.key(0))
     env, grid = trainer.envs[0], jax.tree.map(lambda x: x[None], trainer.nominal(0))
-    returns, _ = jax.jit(lambda r, k: evaluate_grid(env, trainer.greedy_policy(r, 0), grid, k, 20))(
-        runner, jax.random.key(1)
-    )
+    returns, _ = jax.jit(
+        lambda r, k: evaluate_grid(env, trainer.greedy_policy(r.params, 0), grid, k, 20)
+    )(runner, jax.random.key(1))
     random_policy = lambda key, obs: jax.random.randint(key, (), 0, 2)
     baseline, _ = evaluate_grid(env, random_policy, grid, jax.random.key(1), 20)
     assert float(baseline.mean()) < 30
-    assert float(returns.mean()) > 100, (returns, metrics["recent_return"])
+    assert float(returns.mean()) > 100, (returns, metrics["episode_return"])

@@ -4,24 +4,27 @@ Each is a static switch whose default keeps the paper's agent; these tests check
 switch against a hand computation, and the default path against the semantics it had.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import agent_of, small_deep
 
 import train
 from robust_options import config as cfg
-from robust_options import dqn, envs, replay
-from robust_options.networks import QNetwork, pad_observation
+from robust_options import deep, envs
+from robust_options.deep import acting, replay
+from robust_options.deep.network import QNetwork, pad_observation
 
 GAMMA = 0.9
 
 
-def small(**changes) -> dqn.DQNConfig:
-    """A CartPole-only config that compiles and runs in a second or two."""
+def small(**changes) -> deep.DQNConfig:
+    """A smaller CartPole-only config with two models per set."""
     base = dict(
-        tasks=("CartPole",),
-        total_episodes=None,
+        target_update_every=1,
         max_steps=80,
         chunk_steps=40,
         buffer_size=256,
@@ -32,17 +35,17 @@ def small(**changes) -> dqn.DQNConfig:
         gamma=GAMMA,
         num_models=2,
     )
-    return dqn.DQNConfig(**{**base, **changes})
+    return small_deep(**{**base, **changes})
 
 
-def random_batch(trainer: dqn.DQN, key: jax.Array, n: int) -> dqn.Transition:
+def random_batch(trainer: deep.DQN, key: jax.Array, n: int) -> deep.Transition:
     """``n`` CartPole transitions from wide random states under random actions."""
     env, nominal = trainer.envs[0], trainer.nominal(0)
     s = jax.random.uniform(key, (n, 4), minval=-2.0, maxval=2.0) * jnp.array([1, 1, 0.1, 1])
     a = jax.random.randint(jax.random.fold_in(key, 1), (n,), 0, 2)
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
     _, next_state, reward, terminated, _ = step(s, a)
-    return dqn.Transition(s, a, reward, terminated, next_state.physics)
+    return deep.Transition(s, a, reward, terminated, next_state.physics)
 
 
 def _outcome(env, s, a, params):
@@ -52,18 +55,18 @@ def _outcome(env, s, a, params):
     return s_next, env.reward(s_next, done, params), done
 
 
-def scaled_params(trainer: dqn.DQN, seed: int):
+def scaled_params(trainer: deep.DQN, seed: int):
     params = jax.jit(trainer.init)(jax.random.key(seed)).params
     return jax.tree.map(lambda w: 3.0 * w, params)  # Q-values with distinct argmaxes
 
 
 @pytest.mark.parametrize("algo", ["odqn", "rodqn"])
 def test_double_dqn_target_equals_a_hand_computation(algo):
-    trainer = dqn.make_train(small(algo=algo, double_dqn=True))
+    trainer = agent_of(small(algo=algo, double_dqn=True))
     online, target = scaled_params(trainer, 0), scaled_params(trainer, 1)
     batch = random_batch(trainer, jax.random.key(2), 32)
     y = jax.jit(trainer.td_target, static_argnums=1)
-    got = np.asarray(y(target, 0, batch, online_params=online))
+    got = np.asarray(y(target, 0, batch, trainer.config.hyperparams(), online))
     q_values = jax.jit(lambda p, s: trainer.q_values(p, 0, pad_observation(s, trainer.input_size)))
     q = lambda p, s: np.asarray(q_values(p, s))
     env = trainer.envs[0]
@@ -87,8 +90,6 @@ def test_double_dqn_target_equals_a_hand_computation(algo):
         plain.append(min(maxes))
     np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-5)
     assert np.abs(np.asarray(plain) - expected).max() > 1e-2  # the argmaxes do differ
-    with pytest.raises(ValueError, match="online network"):
-        trainer.td_target(target, 0, batch)
 
 
 def test_dueling_heads_give_value_plus_advantage_minus_mean_advantage():
@@ -112,7 +113,7 @@ def test_dueling_heads_give_value_plus_advantage_minus_mean_advantage():
 @pytest.fixture(scope="module")
 def four_envs():
     """Four CartPole environments, 40 scan steps (160 env steps), no updates."""
-    trainer = dqn.make_train(small(num_envs=4, max_steps=160, chunk_steps=160, learning_starts=999))
+    trainer = agent_of(small(num_envs=4, max_steps=160, chunk_steps=160, learning_starts=999))
     runner, metrics = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
     return trainer, runner, metrics
 
@@ -130,7 +131,9 @@ def test_num_envs_stores_every_environments_transition_and_counts_env_steps(four
     np.testing.assert_array_equal(follows, ~by_env.terminated[:-1])
     assert len(np.unique(by_env.state[0], axis=0)) == 4  # distinct resets per env
     assert int(metrics["episodes"][0]) == int(rows.terminated.sum()) > 4
-    np.testing.assert_allclose(metrics["epsilon"], trainer.epsilon(jnp.int32(160)))
+    np.testing.assert_allclose(
+        metrics["epsilon"], trainer.epsilon(jnp.int32(160), trainer.config.hyperparams())
+    )
 
 
 def test_replay_extend_writes_consecutive_rows_and_wraps():
@@ -146,9 +149,9 @@ def test_replay_extend_writes_consecutive_rows_and_wraps():
 
 def test_one_env_keeps_the_single_env_key_stream():
     """With ``num_envs=1`` a step draws its action and env step from the keys it always did."""
-    trainer = dqn.make_train(small(epsilon_start=0.5, epsilon_end=0.5))
+    trainer = agent_of(small(epsilon_start=0.5, epsilon_end=0.5))
     runner, keys = jax.jit(trainer.init)(jax.random.key(3)), jax.random.split(jax.random.key(4), 16)
-    collect = jax.vmap(trainer.collect, in_axes=(None, 0, None))
+    collect = jax.vmap(functools.partial(acting.collect, trainer), in_axes=(None, 0, None))
     collected = jax.jit(collect)(runner, keys, jnp.array([True]))
     state, nominal = jax.tree.map(lambda x: x[0], runner.env_state), trainer.nominal(0)
     obs = trainer.observe(0, state.physics, nominal)
@@ -168,31 +171,32 @@ def test_one_env_keeps_the_single_env_key_stream():
 
 def test_updates_per_step_updates_that_often_and_one_is_a_plain_update():
     config = small(updates_per_step=3, num_envs=2, anneal_lr=True, max_steps=40)
-    trainer = dqn.make_train(config)
+    trainer = deep.make_train(config, config.uncertainty_sets())
     runner = jax.jit(trainer.train)(jax.random.key(0))[0]
     due = 40 // 2 - 20 // 2 + 1  # scan steps with steps * num_envs >= learning_starts
     assert int(runner.updates) == 3 * due
-    schedule = dqn.learning_rate(trainer.config)
+    schedule = deep.learning_rate(trainer.config, trainer.config.learning_rate)
     assert float(schedule(3 * due - 1)) > 0 and float(schedule(3 * due)) == 0  # anneals to 0
 
-    one = dqn.make_train(small())
+    one = agent_of(small())
     runner, key = jax.jit(one.init)(jax.random.key(1)), jax.random.key(2)
     items = jax.tree.map(lambda x: x[None], random_batch(one, jax.random.key(3), 32))
     runner = runner.replace(buffer=replay.extend(runner.buffer, items, jnp.array([True])))
     learned, loss = jax.jit(one.learn)(runner, key)
     batch = replay.sample(runner.buffer, key, 8)
     update = jax.jit(one.update)
-    params, _, expected = update(runner.params, runner.target_params, runner.opt_state, batch)
+    args = (runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams)
+    params, _, expected = update(*args)
     np.testing.assert_allclose(loss, expected, rtol=1e-6)
     close = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     jax.tree.map(close, learned.params, params)
 
 
 def test_defaults_keep_the_paper_agent():
-    config = dqn.DQNConfig()
+    config = deep.DQNConfig()
     assert (config.num_envs, config.updates_per_step) == (1, 1)
     assert not config.double_dqn and not config.dueling
-    trainer = dqn.make_train(config)
+    trainer = deep.make_train(config, config.uncertainty_sets())
     runner = jax.jit(trainer.init)(jax.random.key(0))
     assert set(runner.params["params"]["heads_0"]) == {"hidden", "q"}
     assert runner.env_state.time.shape == (2,)  # one environment per task, as before

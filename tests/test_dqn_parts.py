@@ -4,10 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import agent_of
 
-from robust_options import dqn, replay
+from robust_options import deep
+from robust_options.deep import replay
+from robust_options.deep.network import QNetwork, pad_observation
 from robust_options.envs import uncertainty
-from robust_options.networks import QNetwork, pad_observation
 
 
 @pytest.mark.parametrize(
@@ -31,32 +33,32 @@ from robust_options.networks import QNetwork, pad_observation
 )
 def test_bad_config_values_fail_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=rf"^{field} must be .*got"):
-        dqn.DQNConfig(**changes)
+        deep.DQNConfig(**changes)
 
 
 def test_the_paper_budget_is_one_field():
-    config = dqn.DQNConfig(total_episodes=3000)
-    assert dqn.make_train(config).episodes_per_task == 1500
+    config = deep.DQNConfig(total_episodes=3000)
+    assert deep.make_train(config, config.uncertainty_sets()).episodes_per_task == 1500
 
 
 def test_make_train_rejects_a_set_of_the_wrong_environment():
-    config = dqn.DQNConfig()
+    config = deep.DQNConfig()
     swapped = tuple(reversed(config.uncertainty_sets()))
     with pytest.raises(ValueError, match="uncertainty_sets must be a set of CartPoleParams"):
-        dqn.make_train(config, swapped)
+        deep.make_train(config, swapped)
 
 
 def test_algorithms_are_switches_of_one_code_path():
-    heads = {a: dqn.make_train(dqn.DQNConfig(algo=a)).network.num_heads for a in dqn.ALGORITHMS}
+    heads = {a: agent_of(deep.DQNConfig(algo=a)).network.num_heads for a in deep.ALGORITHMS}
     assert heads == {"dqn": 1, "odqn": 2, "rodqn": 2, "soft-robust": 2, "dr": 2}
-    assert {a: s.target for a, s in dqn.ALGORITHMS.items()} == {
+    assert {a: s.target for a, s in deep.ALGORITHMS.items()} == {
         "dqn": "nominal",
         "odqn": "nominal",
         "rodqn": "min",
         "soft-robust": "mean",
         "dr": "nominal",
     }
-    assert [a for a, s in dqn.ALGORITHMS.items() if s.randomise] == ["dr"]
+    assert [a for a, s in deep.ALGORITHMS.items() if s.randomise] == ["dr"]
 
 
 def test_option_heads_duplicate_the_last_hidden_and_output_layers():
@@ -78,13 +80,13 @@ def test_observations_share_one_input_layout_without_a_task_flag():
     np.testing.assert_array_equal(pad_observation(cart, 6), [0.5, -0.25, 0.125, 2.0, 0.0, 0.0])
     acro = jnp.arange(6.0)
     np.testing.assert_array_equal(pad_observation(acro, 6), acro)  # no extra task units
-    assert dqn.make_train(dqn.DQNConfig(algo="dqn")).input_size == 6
+    assert agent_of(deep.DQNConfig(algo="dqn")).input_size == 6
     with pytest.raises(ValueError, match="exceeds"):
         pad_observation(jnp.zeros(7), 6)
 
 
 def test_uncertainty_sets_come_from_the_config():
-    sets = dqn.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
+    sets = deep.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
     assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
     expected = uncertainty.paper_set("CartPole", 4, 3).values["length"]
     np.testing.assert_array_equal(sets[0].values["length"], expected)
@@ -95,7 +97,7 @@ def test_ring_buffer_wraps_masks_and_samples_only_filled_rows():
     buf = replay.init(example, num_tasks=2, capacity=3)
     for i in range(5):  # task 0 writes every step, task 1 only on the first two
         item = {"x": jnp.full((2, 2), float(i)), "a": jnp.array([i, 10 + i], jnp.int32)}
-        buf = replay.insert(buf, item, jnp.array([True, i < 2]))
+        buf = replay.extend(buf, jax.tree.map(lambda x: x[:, None], item), jnp.array([True, i < 2]))
     np.testing.assert_array_equal(buf.size, [3, 2])
     np.testing.assert_array_equal(buf.position, [2, 2])
     np.testing.assert_array_equal(buf.data["a"][0], [3, 4, 2])  # rows 0, 1 overwritten

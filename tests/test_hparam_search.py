@@ -15,7 +15,8 @@ import pytest
 import hparam_search
 import train
 from robust_options import config as cfg
-from robust_options import dqn, search
+from robust_options import deep
+from robust_options.deep import search
 
 TINY = dict(
     tasks=("CartPole",),
@@ -36,15 +37,15 @@ TINY_FLAGS = [
 ]  # fmt: skip
 
 
-def tiny(**changes) -> dqn.DQNConfig:
-    return dqn.DQNConfig(**{**TINY, "algo": "rodqn", **changes})
+def tiny(**changes) -> deep.DQNConfig:
+    return deep.DQNConfig(**{**TINY, "algo": "rodqn", **changes})
 
 
-def variants() -> list[dqn.DQNConfig]:
+def variants() -> list[deep.DQNConfig]:
     """The base config and one that differs from it in every traced field."""
     changed = dict(learning_rate=1e-3, gamma=0.95, epsilon_end=0.2, exploration_steps=60)
     changed |= dict(target_tau=0.1, huber_delta=1.0, max_grad_norm=0.5, adam_eps=1e-5)
-    assert set(changed) | {"epsilon_start"} == set(dqn.TRACED)
+    assert set(changed) | {"epsilon_start"} == set(deep.TRACED)
     return [tiny(), tiny(epsilon_start=0.5, **changed)]
 
 
@@ -61,14 +62,16 @@ def assert_runs_equal(batched, metrics, i, alone, alone_metrics):
 def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
     # Budgets of 6 episodes: the runs also stop acting at different steps.
     configs = [dataclasses.replace(c, total_episodes=6) for c in variants()]
-    agent = dataclasses.replace(dqn.make_train(configs[0]), axis_name="runs")  # DQN.shared
+    agent = dataclasses.replace(
+        deep.make_train(configs[0], configs[0].uncertainty_sets()), axis_name="runs"
+    )  # DQN.shared
     keys = jax.random.split(jax.random.key(4), len(configs))
     state, metrics = jax.jit(jax.vmap(agent.train, axis_name="runs"))(
-        keys, dqn.stack_hyperparams(configs)
+        keys, deep.stack_hyperparams(configs)
     )
     finished = []
     for i, config in enumerate(configs):
-        alone = jax.jit(dqn.make_train(config).train)(keys[i])
+        alone = jax.jit(deep.make_train(config, config.uncertainty_sets()).train)(keys[i])
         assert_runs_equal(state, metrics, i, *alone)
         finished.append(int(alone[0].step))
     assert len(set(finished)) == len(configs) and min(finished) < 200, finished
@@ -78,14 +81,15 @@ def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
 SHARDED = textwrap.dedent(
     """
     import jax, numpy as np
-    from robust_options import dqn, search
+    from robust_options import deep
+from robust_options.deep import search
     import test_hparam_search as t
     assert jax.device_count() == 4
     configs = t.variants()
-    agent = dqn.make_train(configs[0])
+    agent = deep.make_train(configs[0], configs[0].uncertainty_sets())
     member = search.member_fn(agent, search.Evaluation({"CartPole": {"length": [0.5, 2.0]}}, 2, 0))
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2)))
-    hps = dqn.stack_hyperparams(configs)
+    hps = deep.stack_hyperparams(configs)
     one = search.run_members(member, keys, hps)
     four = search.run_members(member, keys, hps, jax.devices())
     for name in one:
@@ -165,10 +169,10 @@ def test_the_ranked_csv_markdown_and_best_config(finished):
     table = (out / search.RESULTS_MD).read_text()
     assert table.startswith("| rank | config | learning_rate | objective |") and "(base)" in table
     saved = json.loads((out / search.BEST_JSON).read_text())
-    best = dqn.DQNConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    best = deep.DQNConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
     assert best.learning_rate == float(rows[0]["learning_rate"])
     args, family = train.parse_args((out / search.BEST_ARGS).read_text().split())
-    rebuilt = dqn.DQNConfig(**{**cfg.overrides_from(args, family.config_cls), "algo": args.algo})
+    rebuilt = deep.DQNConfig(**{**cfg.overrides_from(args, family.config_cls), "algo": args.algo})
     assert rebuilt == best
 
 

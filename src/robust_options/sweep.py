@@ -95,18 +95,18 @@ def evaluate_run(
     max_batch: int = 1 << 18,
 ) -> TaskSweep:
     """Evaluates every seed of a run on ``task`` over the product grid of ``axes``."""
-    if task not in built.tasks:
-        raise ValueError(f"this run learned {list(built.tasks)}, not {task!r}")
-    index = built.tasks.index(task)
+    if task not in built.trainer.tasks:
+        raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
+    index = built.trainer.tasks.index(task)
     env = envs.make(task)
-    nominal = built.uncertainty[task].nominal
+    nominal = built.trainer.uncertainty[task].nominal
     grid = uncertainty.grid(nominal, **{k: list(map(float, v)) for k, v in axes.items()})
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     settings_per_call = _chunks(len(grid) + 1, num_seeds * episodes, max_batch)
     key = jax.random.key(seed)
 
     def one_seed(seed_state: Any, params: Any) -> jax.Array:
-        policy = built.policy(seed_state, index)
+        policy = built.trainer.policy(seed_state, index)
         return evaluate_grid(env, policy, params, key, episodes)[0]
 
     sweep = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))

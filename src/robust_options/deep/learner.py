@@ -106,14 +106,19 @@ class QLearner:
         observed = self.config.nominal_reward_termination
         return targets.model_target(batch, self.envs[task], models, value, hp.gamma, kind, observed)
 
+    def task_loss(
+        self, params: Any, task: int, batch: Transition, target: jax.Array, hp: Hyperparams
+    ) -> jax.Array:
+        """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions."""
+        q = self.q_values(params, task, self.observe(task, batch.state, self.nominal(task)))
+        return targets.huber_td_loss(q, batch.action, target, hp.huber_delta)
+
     def loss(self, params: Any, batch: Transition, target: jax.Array, hp: Hyperparams) -> jax.Array:
-        """Sum over tasks of each head's mean Huber TD loss; leaves ``(num_tasks, B, ...)``."""
-        total = 0
-        for k in range(self.num_tasks):
-            b = task_slice(batch, k)
-            q = self.q_values(params, k, self.observe(k, b.state, self.nominal(k)))
-            total = total + targets.huber_td_loss(q, b.action, target[k], hp.huber_delta)
-        return total
+        """Sum over tasks of :meth:`task_loss`; ``batch`` leaves are ``(num_tasks, B, ...)``."""
+        return sum(
+            self.task_loss(params, k, task_slice(batch, k), target[k], hp)
+            for k in range(self.num_tasks)
+        )
 
     def update(
         self, params: Any, target_params: Any, opt_state: Any, batch: Transition, hp: Hyperparams
