@@ -55,8 +55,8 @@ FULL = {
 QUICK = {
     "seeds": 2,
     "episodes": 3,
-    "linear": ["--steps-per-chunk", "1000", "--num-chunks", "1"],
-    "ropi": ["--iterations-per-chunk", "1", "--num-chunks", "1", "--rollout-steps", "50"],
+    "linear": ["--chunk-steps", "1000", "--num-chunks", "1"],
+    "ropi": ["--chunk-iterations", "1", "--num-chunks", "1", "--rollout-steps", "50"],
     "deep": ["--total-episodes", "none", "--max-steps", "400", "--chunk-steps", "200",
              "--learning-starts", "100", "--buffer-size", "400"],
 }  # fmt: skip

@@ -33,7 +33,7 @@ from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic, ropi
 from robust_options.linear.figures import partition_plot
-from robust_options.linear.rollout import Trainer
+from robust_options.trainer import Trainer
 
 SOLVED = 195.0
 ACTOR_LRS = (0.02, 0.05, 0.1, 0.2, 0.5)
@@ -46,7 +46,7 @@ def evaluate(env: Any, trainer: Trainer, states: Any, grid: Any, episodes: int) 
     keys = jax.vmap(jax.random.key)(10_000 + jnp.arange(seeds))
 
     def one(state: Any, key: jax.Array) -> jax.Array:
-        returns, _ = evaluate_grid(env, trainer.policy_from_state(state), grid, key, episodes)
+        returns, _ = evaluate_grid(env, trainer.policy(state, 0), grid, key, episodes)
         return returns.mean(-1)
 
     return np.asarray(jax.jit(jax.vmap(one))(states, keys))
@@ -79,7 +79,9 @@ def report(name: str, lengths: np.ndarray, means: np.ndarray, seconds: float) ->
     }
 
 
-def step_size_grid(env: Any, grid: Any, args: argparse.Namespace) -> dict[str, Any]:
+def step_size_grid(
+    env: Any, grid: Any, model_set: uncertainty.UncertaintySet, args: argparse.Namespace
+) -> dict[str, Any]:
     """Every (actor_lr, critic_lr) pair for ASAP and robust ASAP, vmapped over pairs and seeds.
 
     The step sizes live in the runner state (``StepSizes``), so the whole grid is one
@@ -87,19 +89,19 @@ def step_size_grid(env: Any, grid: Any, args: argparse.Namespace) -> dict[str, A
     """
     pairs = np.array(list(itertools.product(ACTOR_LRS, CRITIC_LRS)), np.float32)
     out = {}
-    for agent in ("asap", "robust_asap"):
-        trainer = actor_critic.make_train(actor_critic.agent_config(agent, **overrides(args)))
-        num_chunks = actor_critic.agent_config(agent, **overrides(args)).num_chunks
+    for agent in ("asap", "robust-asap"):
+        config = actor_critic.agent_config(agent, **overrides(args))
+        trainer = actor_critic.make_train(config, model_set, env)
 
-        def run(
-            seed: jax.Array, lr: jax.Array, trainer: Trainer = trainer, num_chunks: int = num_chunks
-        ) -> jax.Array:
+        def run(seed: jax.Array, lr: jax.Array, trainer: Trainer = trainer) -> jax.Array:
             state = trainer.init(jax.random.key(seed))
             state = state.replace(step_sizes=actor_critic.StepSizes(lr[0], lr[1]))
-            state, _ = jax.lax.scan(lambda s, _: trainer.run_chunk(s), state, length=num_chunks)
+            state, _ = jax.lax.scan(
+                lambda s, _: trainer.run_chunk(s), state, length=trainer.num_chunks
+            )
             returns, _ = evaluate_grid(
                 env,
-                trainer.policy_from_state(state),
+                trainer.policy(state, 0),
                 grid,
                 jax.random.key(10_000 + seed),
                 args.episodes,
@@ -126,7 +128,7 @@ def step_size_grid(env: Any, grid: Any, args: argparse.Namespace) -> dict[str, A
 
 def overrides(args: argparse.Namespace) -> dict[str, Any]:
     chosen = {
-        "steps_per_chunk": args.steps_per_chunk,
+        "chunk_steps": args.chunk_steps,
         "num_chunks": args.num_chunks,
         "actor_lr": args.actor_lr,
         "critic_lr": args.critic_lr,
@@ -139,7 +141,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--lengths", type=int, default=10, help="pole half-lengths in 0.5-5.0")
     parser.add_argument("--episodes", type=int, default=100, help="per half-length")
-    parser.add_argument("--steps-per-chunk", type=int, default=None)
+    parser.add_argument("--chunk-steps", type=int, default=None)
     parser.add_argument("--num-chunks", type=int, default=None)
     parser.add_argument("--actor-lr", type=float, default=None)
     parser.add_argument("--critic-lr", type=float, default=None)
@@ -152,16 +154,17 @@ def main() -> None:
     env = envs.make("CartPole")
     lengths = np.linspace(0.5, 5.0, args.lengths)
     grid = uncertainty.grid(env.default_params, length=lengths.tolist()).params
-    print(f"uncertainty set of the robust agents: {uncertainty.paper_set('CartPole', 0)}")
+    model_set = uncertainty.paper_set("CartPole", 0)
+    print(f"uncertainty set of the robust agents: {model_set}")
     if args.grid:
-        results: dict[str, Any] = {"grid": step_size_grid(env, grid, args)}
+        results: dict[str, Any] = {"grid": step_size_grid(env, grid, model_set, args)}
     else:
         results = {}
         learned = {}
         total = 0.0
         for agent in actor_critic.AGENTS:
             config = actor_critic.agent_config(agent, **overrides(args))
-            trainer = actor_critic.make_train(config)
+            trainer = actor_critic.make_train(config, model_set, env)
             states, metrics, seconds = train_seeds(trainer, args.seeds)
             total += seconds
             results[agent] = report(
@@ -174,7 +177,7 @@ def main() -> None:
         if args.ropi:
             for robust in (False, True):
                 config = ropi.RopiConfig(robust=robust)
-                trainer = ropi.make_train(config)
+                trainer = ropi.make_train(config, model_set, env)
                 states, metrics, seconds = train_seeds(trainer, args.seeds)
                 name = f"ROPI ({'robust' if robust else 'non-robust'})"
                 results[name] = report(
@@ -190,7 +193,7 @@ def main() -> None:
         if args.plot:
             first = lambda p: jax.tree.map(lambda x: x[0], p)
             partition_plot(
-                [first(learned["asap"]), first(learned["robust_asap"])],
+                [first(learned["asap"]), first(learned["robust-asap"])],
                 ["ASAP, seed 0", "robust ASAP, seed 0"],
                 args.plot,
             )

@@ -3,8 +3,7 @@
 A step is what training runs (:func:`robust_options.linear.actor_critic.make_train`): draw
 an action from the ASAP policy, step CartPole (with auto-reset), compute the TD error
 (ASAP) or the robust TD error over the paper's 5 pole lengths (robust ASAP: 5 extra
-transitions and feature lookups), and update critic and actor. The issue's target is a
-ratio of at most 1.5.
+transitions and feature lookups), and update critic and actor.
 
 Each timing is one jitted ``run_chunk`` (a ``lax.scan`` of ``--steps`` steps, the
 training loop itself, no per-step dispatch), for one seed and for ``--seeds`` seeds
@@ -27,14 +26,16 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from robust_options.envs import uncertainty
 from robust_options.linear import actor_critic
 
-AGENTS = ("asap", "robust_asap")
+AGENTS = ("asap", "robust-asap")
 
 
 def compiled_chunk(agent: str, steps: int, seeds: int) -> tuple[Callable[[Any], Any], Any]:
     """A jitted ``run_chunk`` over ``seeds`` vmapped seeds, and a state to start it from."""
-    trainer = actor_critic.make_train(actor_critic.agent_config(agent, steps_per_chunk=steps))
+    config = actor_critic.agent_config(agent, chunk_steps=steps)
+    trainer = actor_critic.make_train(config, uncertainty.paper_set("CartPole", 0))
     state = jax.vmap(lambda i: trainer.init(jax.random.key(i)))(jnp.arange(seeds))
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
     jax.block_until_ready(chunk(state))  # compile
@@ -61,10 +62,10 @@ def main() -> None:
         for _ in range(args.repeats):
             for agent in AGENTS:
                 times[agent].append(seconds(*compiled[agent]) / args.steps)
-        ratios = [r / n for r, n in zip(times["robust_asap"], times["asap"], strict=True)]
+        ratios = [r / n for r, n in zip(times["robust-asap"], times["asap"], strict=True)]
         for agent in AGENTS:
             us = 1e6 * statistics.median(times[agent])
-            tail = f"   {statistics.median(ratios):.2f}" if agent == "robust_asap" else ""
+            tail = f"   {statistics.median(ratios):.2f}" if agent == "robust-asap" else ""
             print(f"{seeds:>5} {agent:>12} {us:9.2f}{tail}")
 
 

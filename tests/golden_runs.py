@@ -21,10 +21,10 @@ RUNS: dict[str, dict] = {
     "rodqn": DEEP,
     "soft-robust": DEEP,
     "dr": DEEP,
-    "misspecified": dict(steps_per_chunk=1_000, num_chunks=2),
-    "asap": dict(steps_per_chunk=1_000, num_chunks=2),
-    "robust-asap": dict(steps_per_chunk=1_000, num_chunks=2),
-    "ropi": dict(num_envs=4, rollout_steps=50, iterations_per_chunk=2, num_chunks=2),
+    "misspecified": dict(chunk_steps=1_000, num_chunks=2),
+    "asap": dict(chunk_steps=1_000, num_chunks=2),
+    "robust-asap": dict(chunk_steps=1_000, num_chunks=2),
+    "ropi": dict(num_envs=4, rollout_steps=50, chunk_iterations=2, num_chunks=2),
 }
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
 

@@ -1,5 +1,7 @@
-"""The online (robust) actor-critic: robust TD error vs brute force, truncation, seeds, resume."""
+"""The online (robust) actor-critic: robust TD error vs brute force, truncation, seeds, resume,
+and the uncertainty set a trainer carries being the one its robust TD error uses."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,12 +12,15 @@ from robust_options.envs import cartpole, uncertainty
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic as ac
 from robust_options.linear import policies
+from robust_options.linear.family import ACTOR_CRITIC
 from robust_options.linear.features import CoarseFeatures
-from robust_options.linear.rollout import Transition, act, reset_actor
+from robust_options.linear.rollout import Transition, act, asap_policy, reset_actor
+from robust_options.trainer import REQUIRED_METRICS
 
 GAMMA = 0.9
 ENV = envs.make("CartPole")
 FEATURES = CoarseFeatures()
+PAPER_SET = uncertainty.paper_set("CartPole", 0)
 
 
 def random_states(n, seed):
@@ -44,7 +49,7 @@ def transitions_from(states, actions):
     n = len(states)
     zeros = jnp.zeros(n)
     return Transition(
-        physics=jnp.asarray(states),
+        state=jnp.asarray(states),
         obs=jnp.asarray(states),
         action=jnp.asarray(actions, jnp.int32),
         reward=jnp.ones(n),
@@ -96,7 +101,7 @@ def test_td_error_bootstraps_through_truncation_never_through_termination():
         actor = reset_actor(ENV, params, jax.random.key(0), 4)
         _, t = act(ENV, params, policy, (2.4, 3.0, 0.21, 2.0), actor, jax.random.key(2))
         td = jax.vmap(lambda x: ac.td_error(ENV, FEATURES, w, x, GAMMA, None))
-        real_next = jax.vmap(cartpole.transition, in_axes=(0, 0, None))(t.physics, t.action, params)
+        real_next = jax.vmap(cartpole.transition, in_axes=(0, 0, None))(t.state, t.action, params)
         terminated = t.replace(terminated=jnp.ones(4, bool))
         values = jax.vmap(FEATURES)(real_next) @ w, jax.vmap(FEATURES)(t.obs) @ w
         return t, real_next, td(t), td(terminated), values
@@ -115,7 +120,7 @@ def test_td_error_bootstraps_through_truncation_never_through_termination():
         ({"actor_lr": -0.1}, "actor_lr"),
         ({"critic_lr": 0.0}, "critic_lr"),
         ({"num_hyperplanes": -1}, "num_hyperplanes"),
-        ({"steps_per_chunk": 0}, "steps_per_chunk"),
+        ({"chunk_steps": 0}, "chunk_steps"),
         ({"robust": 1}, "robust"),
         ({"bins": (1, 1, 8)}, "bin_lows"),
         ({"partition_scale": (1.0, 1.0, 0.0, 1.0)}, "partition_scale"),
@@ -129,12 +134,25 @@ def test_bad_config_names_the_field_and_value(kwargs, field):
 def test_the_three_agents_differ_by_two_switches():
     assert ac.agent_config("misspecified").num_hyperplanes == 0
     assert ac.agent_config("asap") == ac.ActorCriticConfig(num_hyperplanes=1, robust=False)
-    assert ac.agent_config("robust_asap", gamma=0.95).robust
+    assert ac.agent_config("robust-asap", gamma=0.95).robust
     with pytest.raises(ValueError, match="agent"):
         ac.agent_config("dqn")
+    with pytest.raises(ValueError, match="overrides must be free of the fields 'asap' sets"):
+        ac.agent_config("asap", robust=True)
 
 
-SMALL = {"steps_per_chunk": 300, "num_chunks": 2, "num_envs": 2}
+def test_the_family_builds_each_agent_from_its_name_and_validates():
+    assert ACTOR_CRITIC.algos == ("misspecified", "asap", "robust-asap")
+    for algo, switches in ac.AGENTS.items():
+        built = ACTOR_CRITIC.build(algo, {"gamma": 0.95})
+        assert built.config == ac.ActorCriticConfig(**switches, gamma=0.95)
+        assert {name: getattr(built.config, name) for name in ACTOR_CRITIC.fixed} == switches
+        assert built.trainer.num_chunks == built.config.num_chunks
+    with pytest.raises(ValueError, match="gamma must be"):
+        ACTOR_CRITIC.build("asap", {"gamma": 1.0})
+
+
+SMALL = {"chunk_steps": 300, "num_chunks": 2, "num_envs": 2}
 
 
 def checkpoint(state):
@@ -148,7 +166,7 @@ def restore(saved):
 
 
 def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
-    trainer = ac.make_train(ac.agent_config("robust_asap", **SMALL))
+    trainer = ac.make_train(ac.agent_config("robust-asap", **SMALL), PAPER_SET)
     keys = jax.random.split(jax.random.key(0), 3)
     keys = jnp.stack([keys[0], keys[1], keys[0]])  # seeds 0 and 2 are the same
     state = jax.vmap(trainer.init)(keys)
@@ -175,13 +193,90 @@ def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
     assert np.isfinite(second["td_error_abs"]).all() and (second["episodes"] > 0).all()
 
 
-def test_policy_from_state_drives_evaluate_grid():
-    trainer = ac.make_train(ac.agent_config("misspecified", **SMALL))
-    state = trainer.init(jax.random.key(0))
+def test_greedy_policy_drives_evaluate_grid():
+    config = ac.agent_config("misspecified", **SMALL)
+    state = ac.make_train(config, PAPER_SET).init(jax.random.key(0))
     grid = uncertainty.grid(ENV.default_params, length=[0.5, 2.0]).params
-    returns, lengths = evaluate_grid(
-        ENV, trainer.policy_from_state(state, greedy=True), grid, jax.random.key(1), 4
-    )
+    greedy = asap_policy(state.policy, config.partition_scale, greedy=True)
+    returns, lengths = evaluate_grid(ENV, greedy, grid, jax.random.key(1), 4)
     assert returns.shape == (2, 4)
     # always pushing the same way drops the pole within a few dozen steps
     assert (returns < 60).all() and (returns == lengths).all()
+
+
+def test_trainer_policy_is_the_asap_draw_and_chunks_report_the_required_flags():
+    config = ac.agent_config("asap", **SMALL)
+    trainer = ac.make_train(config, PAPER_SET)
+    state = trainer.init(jax.random.key(0))
+    obs = jnp.array([0.1, -0.2, 0.05, 0.3])
+    keys = jax.random.split(jax.random.key(1), 8)
+    draw = lambda policy: jax.vmap(policy, in_axes=(0, None))(keys, obs)
+    expected = draw(asap_policy(state.policy, config.partition_scale))
+    np.testing.assert_array_equal(draw(trainer.policy(state, 0)), expected)
+    _, metrics = jax.jit(trainer.run_chunk)(state)
+    assert set(REQUIRED_METRICS) <= set(metrics) and trainer.tasks == ("CartPole",)
+    assert not bool(metrics["nonfinite_loss"]) and not bool(metrics["done"])
+    diverged = state.replace(critic=jnp.full_like(state.critic, jnp.nan))
+    assert bool(jax.jit(trainer.run_chunk)(diverged)[1]["nonfinite_loss"])
+
+
+def one_step_critic_by_hand(state, model_set, lr, gamma):
+    """``w + lr * delta * phi(s)``, ``delta`` brute-forced over ``model_set`` for action 0."""
+    s = state.actor.env_state.physics[0]
+    targets = []
+    for i in range(len(model_set)):
+        params = model_set.model(i)
+        s_next = cartpole.transition(s, jnp.int32(0), params)
+        done = bool(cartpole.is_terminal(s_next, params))
+        targets.append(1.0 + gamma * (0.0 if done else float(FEATURES(s_next) @ state.critic)))
+    delta = min(targets) - float(FEATURES(s) @ state.critic)
+    return np.asarray(state.critic) + lr * delta * np.asarray(FEATURES(s))
+
+
+def pushing_left_from(state, s):
+    """``state`` acting from physical state ``s`` with a policy that always pushes left."""
+    env_state = state.actor.env_state.replace(physics=jnp.asarray(s)[None])
+    actor = state.actor.replace(env_state=env_state, obs=jnp.asarray(s)[None])
+    policy = state.policy.replace(chi=jnp.array([[50.0, -50.0], [50.0, -50.0]]))
+    return state.replace(actor=actor, policy=policy)
+
+
+# Long poles only: none of them is the 0.5 m nominal the paper's set holds.
+LONG_POLES = uncertainty.from_values(ENV.default_params, length=[4.0, 5.0])
+
+
+@pytest.mark.parametrize("source", ["make_train", "family"])
+def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
+    """One step's critic update equals the one brute-forced over the trainer's own set."""
+    one_step = {"chunk_steps": 1, "num_chunks": 1, "gamma": GAMMA}
+    if source == "make_train":
+        trainer = ac.make_train(ac.agent_config("robust-asap", **one_step), LONG_POLES)
+        assert trainer.uncertainty["CartPole"] is LONG_POLES
+        model_set, other = LONG_POLES, PAPER_SET
+    else:
+        trainer = ACTOR_CRITIC.build("robust-asap", one_step).trainer
+        model_set, other = trainer.uncertainty["CartPole"], LONG_POLES
+        chex.assert_trees_all_close(model_set.params, PAPER_SET.params)
+    # V decreasing in theta_dot's bin: the worst model is the shortest pole, whose next
+    # theta_dot crosses the bin edge at 0.4 (a 4-5 m pole's does not)
+    start = trainer.init(jax.random.key(0)).replace(critic=-jnp.arange(40.0))
+    start = pushing_left_from(start, [0.0, 0.0, 0.01, 0.3])
+    after, _ = jax.jit(trainer.run_chunk)(start)
+    lr = float(start.step_sizes.critic)
+    by_hand = one_step_critic_by_hand(start, model_set, lr, GAMMA)
+    np.testing.assert_allclose(after.critic, by_hand, rtol=1e-6)
+    assert np.abs(one_step_critic_by_hand(start, other, lr, GAMMA) - by_hand).max() > 0.1
+
+
+def test_a_non_robust_agent_carries_the_set_but_its_td_error_ignores_it():
+    config = ac.agent_config("asap", chunk_steps=50, num_chunks=1)
+    other = uncertainty.from_values(ENV.default_params, length=[0.5, 5.0])
+    runs = [ac.make_train(config, model_set) for model_set in (PAPER_SET, other)]
+    assert runs[1].uncertainty["CartPole"] is other
+    (a, _), (b, _) = (jax.jit(t.train)(jax.random.key(0)) for t in runs)
+    np.testing.assert_array_equal(a.critic, b.critic)
+
+
+def test_a_set_of_another_environment_is_refused():
+    with pytest.raises(ValueError, match="uncertainty_set must be a set of CartPoleParams"):
+        ac.make_train(ac.agent_config("asap"), uncertainty.paper_set("Acrobot", 0))

@@ -9,6 +9,7 @@ is its expectation, so the backup is ``min_p r(s, a) + gamma P_p[s, a] @ V``, th
 
 from functools import partial
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,8 +19,10 @@ from jax.flatten_util import ravel_pytree
 from robust_options import envs
 from robust_options.envs import uncertainty
 from robust_options.linear import policies, ropi
+from robust_options.linear.family import ROPI
 from robust_options.linear.features import CoarseFeatures
 from robust_options.robust import robust_target
+from robust_options.trainer import REQUIRED_METRICS
 
 S, A, M, GAMMA = 6, 2, 3, 0.9
 
@@ -269,12 +272,16 @@ def test_compatible_critic_gives_the_same_gradient(k):
         assert np.abs(f - (q - v[:, None])).max() > 0.1
 
 
+SMALL = {"num_envs": 4, "rollout_steps": 50, "chunk_iterations": 2, "num_chunks": 2}
+
+
 def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
     with jax.enable_x64(False):
-        config = ropi.RopiConfig(
-            num_envs=4, rollout_steps=50, iterations_per_chunk=2, num_chunks=2, actor_lr=5.0
+        built = ROPI.build("ropi", {**SMALL, "actor_lr": 5.0})
+        trainer = built.trainer
+        chex.assert_trees_all_close(
+            trainer.uncertainty["CartPole"].params, uncertainty.paper_set("CartPole", 0).params
         )
-        trainer = ropi.make_train(config)
         keys = jax.vmap(jax.random.key)(jnp.array([0, 1, 0]))  # seeds 0 and 2 are the same
         state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
         np.testing.assert_array_equal(state.policy.chi[0], state.policy.chi[2])
@@ -284,6 +291,27 @@ def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
         assert np.isfinite(np.asarray(state.critic)).all()
         assert not np.allclose(state.policy.chi[0], state.policy.chi[1])
         np.testing.assert_array_equal(metrics["env_steps"][:, -1], 2 * 2 * 4 * 50)
+        assert set(REQUIRED_METRICS) <= set(metrics)
+        assert not np.asarray(metrics["nonfinite_loss"]).any()
+        assert not np.asarray(metrics["done"]).any()
+
+
+def test_ropi_backs_up_over_the_set_it_carries():
+    """Robust over the nominal alone is non-robust ROPI, bit for bit; another set is not."""
+    with jax.enable_x64(False):
+        nominal = envs.make("CartPole").default_params
+        sets = {
+            "nominal": uncertainty.from_values(nominal, length=[0.5]),
+            "long": uncertainty.from_values(nominal, length=[4.0, 5.0]),
+        }
+        one = {"num_envs": 2, "rollout_steps": 20, "chunk_iterations": 1, "num_chunks": 1}
+        runs = {name: ropi.make_train(ropi.RopiConfig(**one), s) for name, s in sets.items()}
+        runs["non-robust"] = ropi.make_train(ropi.RopiConfig(robust=False, **one), sets["long"])
+        assert all(runs[n].uncertainty["CartPole"] is sets[n] for n in sets)
+        assert runs["non-robust"].uncertainty["CartPole"] is sets["long"]
+        critic = {n: jax.jit(t.train)(jax.random.key(0))[0].critic for n, t in runs.items()}
+        np.testing.assert_array_equal(critic["nominal"], critic["non-robust"])
+        assert np.abs(critic["long"] - critic["nominal"]).max() > 1e-2
 
 
 @pytest.mark.parametrize(

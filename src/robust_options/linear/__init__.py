@@ -9,11 +9,12 @@ The paper's linear experiment (section "Linear ROPI: ASAP") and its Algorithm 1:
 * :mod:`~robust_options.linear.ropi`: batch ROPI, RPVI to its fixed point and the robust
   policy gradient with compatible features;
 * :mod:`~robust_options.linear.rollout`: acting in the nominal model, the trainer's shape;
+* :mod:`~robust_options.linear.family`: the agents as ``train.py``'s families;
 * :mod:`~robust_options.linear.figures`: the learned partition (the paper's Figure 1b).
 
 ``benchmarks/linear_cartpole.py`` reproduces the paper's linear CartPole result with
 them; ``benchmarks/linear_step.py`` measures the cost of the robust TD error.
 
-Each algorithm has a frozen config and ``make_train(config, env=..., uncertainty_set=...)``
-returning a :class:`~robust_options.linear.rollout.Trainer`.
+Each algorithm has a frozen config and ``make_train(config, uncertainty_set, env=None)``
+returning a :class:`~robust_options.trainer.Trainer`.
 """

@@ -19,7 +19,7 @@ The three agents of the paper differ by two switches of one code path (:data:`AG
 
 * ``misspecified``: ``num_hyperplanes=0``, the limited state-independent policy;
 * ``asap``: one option hyperplane (two options), TD error;
-* ``robust_asap``: one option hyperplane, robust TD error over the uncertainty set.
+* ``robust-asap``: one option hyperplane, robust TD error over the uncertainty set.
 """
 
 from __future__ import annotations
@@ -32,76 +32,62 @@ import jax.numpy as jnp
 from flax import struct
 
 from robust_options import envs
-from robust_options.config import is_int, is_real, require
-from robust_options.envs import uncertainty
-from robust_options.evaluate import Policy
+from robust_options.config import field, is_int, is_real, require
+from robust_options.envs.uncertainty import UncertaintySet
 from robust_options.linear import policies
 from robust_options.linear.features import (
     CARTPOLE_HIGHS,
     CARTPOLE_LOWS,
-    CARTPOLE_SCALE,
     CoarseFeatures,
     partition_features,
 )
 from robust_options.linear.rollout import (
     Actor,
-    Trainer,
     Transition,
     act,
-    asap_policy,
-    chunked_train,
+    check_set,
+    chunk_flags,
     episode_metrics,
+    linear_trainer,
     reset_actor,
 )
 from robust_options.linear.validation import validate_common
 from robust_options.robust import robust_target
+from robust_options.trainer import Trainer
 
 
 @dataclasses.dataclass(frozen=True)
 class ActorCriticConfig:
-    """Online (robust) actor-critic; validated on construction.
+    """Online (robust) actor-critic; validated on construction."""
 
-    Attributes:
-      num_hyperplanes: ASAP option hyperplanes ``K`` (``2^K`` options); 0 is the limited
-        policy of the misspecified agent.
-      robust: critic learns from the robust TD error (eq. 1) instead of the TD error.
-      gamma: discount.
-      actor_lr, critic_lr: constant step sizes (the paper: "a constant learning rate").
-        They are the initial ``runner_state.step_sizes`` and can be vmapped from there;
-        the defaults come from the grid of ``benchmarks/linear_cartpole.py --grid``.
-      num_envs: environments stepped in parallel, their updates averaged (1: the
-        paper's single online stream).
-      steps_per_chunk: environment steps per ``run_chunk``; ``num_chunks`` per ``train``.
-      init_scale: standard deviation of the initial policy parameters.
-      bins, bin_lows, bin_highs: the critic's coarse binary features ``phi``
-        (:class:`~robust_options.linear.features.CoarseFeatures`).
-      partition_scale: per-dimension scale of ``psi(x) = [x / scale, 1]``.
-    """
-
-    num_hyperplanes: int = 1
-    robust: bool = False
-    gamma: float = 0.99
-    actor_lr: float = 0.05
-    critic_lr: float = 0.2
-    num_envs: int = 1
-    steps_per_chunk: int = 20_000
-    num_chunks: int = 10
-    init_scale: float = 0.1
-    bins: tuple[int, ...] = (1, 1, 8, 5)
-    bin_lows: tuple[float, ...] = CARTPOLE_LOWS
-    bin_highs: tuple[float, ...] = CARTPOLE_HIGHS
-    partition_scale: tuple[float, ...] = CARTPOLE_SCALE
+    num_hyperplanes: int = field(
+        1, help="ASAP option hyperplanes K (2^K options); 0: the limited policy (misspecified)"
+    )
+    robust: bool = field(False, help="the critic learns from the robust TD error (eq. 1)")
+    gamma: float = field(0.99, help="discount")
+    actor_lr: float = field(0.05, help="constant policy step size", traced=True)
+    critic_lr: float = field(0.2, help="constant critic step size", traced=True)
+    num_envs: int = field(
+        1, help="environments stepped in parallel, their updates averaged (1: one online stream)"
+    )
+    chunk_steps: int = field(20_000, help="environment steps (of each environment) per chunk")
+    num_chunks: int = field(10, help="chunks per run")
+    init_scale: float = field(0.1, help="standard deviation of the initial policy parameters")
+    bins: tuple[int, ...] = field(
+        (1, 1, 8, 5), help="bins per state dimension of the critic's coarse features phi"
+    )
+    bin_lows: tuple[float, ...] = field(CARTPOLE_LOWS, help="lower end of each binned range")
+    bin_highs: tuple[float, ...] = field(CARTPOLE_HIGHS, help="upper end of each binned range")
+    partition_scale: tuple[float, ...] = field(
+        CARTPOLE_HIGHS, help="per-dimension scale of the option features psi(x) = [x / scale, 1]"
+    )
 
     def __post_init__(self) -> None:
         validate_common(self)
         require(is_real(self.critic_lr) and self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
-        for name in ("num_envs", "steps_per_chunk"):
-            require(
-                is_int(getattr(self, name)) and getattr(self, name) >= 1,
-                name,
-                getattr(self, name),
-                "an integer >= 1",
-            )
+        for name in ("num_envs", "chunk_steps"):
+            value = getattr(self, name)
+            require(is_int(value) and value >= 1, name, value, "an integer >= 1")
 
     @property
     def features(self) -> CoarseFeatures:
@@ -112,14 +98,19 @@ class ActorCriticConfig:
 AGENTS: dict[str, dict[str, Any]] = {
     "misspecified": {"num_hyperplanes": 0, "robust": False},
     "asap": {"num_hyperplanes": 1, "robust": False},
-    "robust_asap": {"num_hyperplanes": 1, "robust": True},
+    "robust-asap": {"num_hyperplanes": 1, "robust": True},
 }
 
 
 def agent_config(agent: str, **overrides: Any) -> ActorCriticConfig:
-    """The config of one of the paper's three linear agents, with ``overrides``."""
+    """The config of one of the paper's three linear agents, with ``overrides``.
+
+    The fields the agent's name sets (``AGENTS[agent]``) cannot be overridden.
+    """
     require(agent in AGENTS, "agent", agent, f"one of {sorted(AGENTS)}")
-    return ActorCriticConfig(**{**AGENTS[agent], **overrides})
+    fixed = sorted(set(overrides) & set(AGENTS[agent]))
+    require(not fixed, "overrides", fixed, f"free of the fields {agent!r} sets")
+    return ActorCriticConfig(**AGENTS[agent], **overrides)
 
 
 @struct.dataclass
@@ -167,39 +158,31 @@ def td_error(
         )
         target = transition.reward + gamma * bootstrap
     else:
-        target = robust_target(env, transition.physics, transition.action, models, value, gamma)
+        target = robust_target(env, transition.state, transition.action, models, value, gamma)
     return target - features(transition.obs) @ critic
 
 
 def make_train(
-    config: ActorCriticConfig,
-    env: Any | None = None,
-    uncertainty_set: uncertainty.UncertaintySet | None = None,
-    nominal: Any | None = None,
+    config: ActorCriticConfig, uncertainty_set: UncertaintySet, env: Any | None = None
 ) -> Trainer:
-    """The online actor-critic as a :class:`~robust_options.linear.rollout.Trainer`.
+    """The online actor-critic as a :class:`~robust_options.trainer.Trainer`.
 
     Args:
       config: the agent.
+      uncertainty_set: the models of the robust TD error; its ``nominal`` is the model
+        acted in. A non-robust agent acts in the same nominal and carries the set (the
+        one it is evaluated and saved with) without using it.
       env: the environment (default CartPole).
-      uncertainty_set: the models of the robust TD error (default: the paper's 5 pole
-        lengths, ``paper_set(env.name, 0)``); unused when ``config.robust`` is false.
-      nominal: the model the agent acts in (default ``env.default_params``, half-length
-        0.5 m for CartPole).
 
     Metrics per chunk: ``episode_return`` (mean over episodes that ended in the chunk,
     NaN if none), ``episodes``, ``td_error_abs`` (mean ``|delta|``), ``value`` (mean
-    ``V(s)``), ``entropy`` (mean policy entropy over visited states) and ``env_steps``.
+    ``V(s)``), ``entropy`` (mean policy entropy over visited states), ``env_steps`` and
+    the flags ``nonfinite_loss`` and ``done``.
     """
     env = envs.make("CartPole") if env is None else env
-    nominal = env.default_params if nominal is None else nominal
-    if config.robust:
-        uncertainty_set = (
-            uncertainty.paper_set(env.name, 0) if uncertainty_set is None else uncertainty_set
-        )
-        models = uncertainty_set.params
-    else:
-        models = None
+    check_set(env, uncertainty_set)
+    nominal = uncertainty_set.nominal
+    models = uncertainty_set.params if config.robust else None
     features, scale = config.features, config.partition_scale
     num_actions = env.num_actions(nominal)
 
@@ -248,7 +231,7 @@ def make_train(
 
     def run_chunk(state: ActorCriticState) -> tuple[ActorCriticState, dict[str, jax.Array]]:
         state, (transitions, td_abs, value, entropy) = jax.lax.scan(
-            update, state, length=config.steps_per_chunk
+            update, state, length=config.chunk_steps
         )
         metrics = {
             **episode_metrics(transitions),
@@ -256,15 +239,8 @@ def make_train(
             "value": value.mean(),
             "entropy": entropy.mean(),
             "env_steps": state.env_steps,
+            **chunk_flags(td_abs.mean()),
         }
         return state, metrics
 
-    def policy_from_state(state: ActorCriticState, greedy: bool = False) -> Policy:
-        return asap_policy(state.policy, scale, greedy)
-
-    return Trainer(
-        init=init,
-        run_chunk=run_chunk,
-        train=chunked_train(init, run_chunk, config.num_chunks),
-        policy_from_state=policy_from_state,
-    )
+    return linear_trainer(init, run_chunk, config.num_chunks, scale, env, uncertainty_set)

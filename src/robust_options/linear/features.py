@@ -9,7 +9,8 @@ aggregation*: the projected (robust) Bellman operator on them is a sup-norm cont
 so RPVI on them always converges (see ``ropi.py``).
 
 The ASAP partition hyperplanes act on ``psi(x) = [x / scale, 1]``: the state rescaled to
-order one per dimension, plus a bias so a hyperplane need not pass through the origin.
+order one per dimension (for CartPole by the half-range the critic bins,
+``CARTPOLE_HIGHS``), plus a bias so a hyperplane need not pass through the origin.
 """
 
 from __future__ import annotations
@@ -70,10 +71,6 @@ class CoarseFeatures:
         return jax.nn.one_hot(self.index(x), self.size, dtype=jnp.float32)
 
 
-# psi rescales each of (x, x_dot, theta, theta_dot) by the half-range the critic bins.
-CARTPOLE_SCALE = CARTPOLE_HIGHS
-
-
-def partition_features(x: jax.Array, scale: tuple[float, ...] = CARTPOLE_SCALE) -> jax.Array:
+def partition_features(x: jax.Array, scale: tuple[float, ...] = CARTPOLE_HIGHS) -> jax.Array:
     """``psi(x) = [x / scale, 1]``, the input of ASAP's option hyperplanes."""
     return jnp.concatenate([x / jnp.asarray(scale, x.dtype), jnp.ones((1,), x.dtype)])

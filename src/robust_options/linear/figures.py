@@ -19,14 +19,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from robust_options.linear import policies
-from robust_options.linear.features import CARTPOLE_HIGHS, CARTPOLE_SCALE, partition_features
+from robust_options.linear.features import CARTPOLE_HIGHS, partition_features
 
 
 def push_right_probability(
     policy: policies.AsapParams,
     theta: np.ndarray,
     theta_dot: np.ndarray,
-    scale: tuple[float, ...] = CARTPOLE_SCALE,
+    scale: tuple[float, ...] = CARTPOLE_HIGHS,
 ) -> np.ndarray:
     """``pi(right | x)`` on the grid ``theta x theta_dot`` (``x = x_dot = 0``), rows = theta_dot."""
     t, td = np.meshgrid(theta, theta_dot)
@@ -42,7 +42,7 @@ def partition_plot(
     params: list[policies.AsapParams],
     titles: list[str],
     out_png: str | os.PathLike,
-    scale: tuple[float, ...] = CARTPOLE_SCALE,
+    scale: tuple[float, ...] = CARTPOLE_HIGHS,
     resolution: int = 201,
 ) -> None:
     """One panel per policy: ``pi(right | x)`` over ``(theta, theta_dot)`` and its hyperplanes."""

@@ -1,4 +1,4 @@
-"""What the linear algorithms share: acting in the nominal model, and the trainer's shape.
+"""What the linear algorithms share: acting in the nominal model, and their :class:`Trainer`.
 
 Both the online actor-critic and batch ROPI act with the ASAP policy in the *nominal*
 model (the paper's section "Nominal Model": CartPole with pole half-length 0.5 m) and
@@ -11,24 +11,27 @@ reached, and ``terminated`` alone stops the bootstrap).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from robust_options.config import require
 from robust_options.envs import EnvState
+from robust_options.envs.uncertainty import UncertaintySet
 from robust_options.evaluate import Policy
 from robust_options.linear import policies
 from robust_options.linear.features import partition_features
+from robust_options.trainer import Trainer
 
 
 @struct.dataclass
 class Transition:
     """One step in the nominal model (a batch of them under ``vmap`` / ``scan``)."""
 
-    physics: jax.Array  # s, the physical state the step started from
+    state: jax.Array  # s, the physical state the step started from
     obs: jax.Array  # observation of s
     action: jax.Array
     reward: jax.Array
@@ -70,7 +73,7 @@ def act(
     obs, env_state, reward, done, info = step(step_keys, actor.env_state, action, params)
     episode_return = actor.running_return + reward
     transition = Transition(
-        physics=actor.env_state.physics,
+        state=actor.env_state.physics,
         obs=actor.obs,
         action=action,
         reward=reward,
@@ -91,8 +94,10 @@ def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
     return {"episode_return": jnp.where(episodes > 0, mean_return, jnp.nan), "episodes": episodes}
 
 
-def asap_policy(policy: policies.AsapParams, scale: tuple[float, ...], greedy: bool) -> Policy:
-    """``policy(key, obs) -> action`` for :func:`robust_options.evaluate.evaluate_grid`."""
+def asap_policy(
+    policy: policies.AsapParams, scale: tuple[float, ...], greedy: bool = False
+) -> Policy:
+    """``policy(key, obs) -> action``: a draw from the ASAP policy, or its most probable action."""
 
     def sample(key: jax.Array, obs: jax.Array) -> jax.Array:
         return policies.sample_action(key, policy, partition_features(obs, scale))
@@ -104,32 +109,39 @@ def asap_policy(policy: policies.AsapParams, scale: tuple[float, ...], greedy: b
     return argmax if greedy else sample
 
 
-class Trainer(NamedTuple):
-    """The functions ``train.py`` drives (PureJaxRL's ``make_train``, split into chunks).
+def check_set(env: Any, uncertainty_set: UncertaintySet) -> None:
+    """The set is one of ``env``'s models (its ``nominal`` is the model acted in)."""
+    kind = type(env.default_params)
+    ok = isinstance(uncertainty_set.nominal, kind)
+    require(ok, "uncertainty_set", uncertainty_set, f"a set of {kind.__name__} models")
 
-    ``init(key) -> runner_state`` and ``run_chunk(runner_state) -> (runner_state,
-    metrics)`` are pure and jittable, and ``vmap`` over seeds (``vmap(init)(keys)``);
-    ``runner_state`` is a pytree, so a run can be checkpointed between chunks and resumed
-    exactly. ``train(key)`` is ``init`` then every chunk, returning the final state and
-    the per-chunk metrics stacked. ``policy_from_state(runner_state, greedy=False)`` is
-    the learned policy as ``policy(key, obs) -> action``: a draw from the ASAP policy (as
-    trained), or its most probable action with ``greedy=True``.
+
+def chunk_flags(td_error_abs: jax.Array) -> dict[str, jax.Array]:
+    """The flags of ``trainer.REQUIRED_METRICS``: a non-finite TD error; never a spent budget."""
+    return {"nonfinite_loss": ~jnp.isfinite(td_error_abs), "done": jnp.zeros((), bool)}
+
+
+def linear_trainer(
+    init: Callable[[jax.Array], Any],
+    run_chunk: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]],
+    num_chunks: int,
+    scale: tuple[float, ...],
+    env: Any,
+    uncertainty_set: UncertaintySet,
+) -> Trainer:
+    """A linear agent as a :class:`~robust_options.trainer.Trainer`: one task, ``env.name``.
+
+    Its policy is the ASAP policy's own draw (as trained) in the state's ``policy``.
     """
 
-    init: Callable[[jax.Array], Any]
-    run_chunk: Callable[[Any], tuple[Any, dict[str, jax.Array]]]
-    train: Callable[[jax.Array], tuple[Any, dict[str, jax.Array]]]
-    policy_from_state: Callable[..., Policy]
+    def policy(state: Any, task_index: int) -> Policy:
+        del task_index  # one task
+        return asap_policy(state.policy, scale)
 
-
-def chunked_train(
-    init: Callable[[jax.Array], Any],
-    run_chunk: Callable[[Any], tuple[Any, dict[str, jax.Array]]],
-    num_chunks: int,
-) -> Callable[[jax.Array], tuple[Any, dict[str, jax.Array]]]:
-    """``train(key)``: ``init`` and ``num_chunks`` calls of ``run_chunk`` under one ``scan``."""
-
-    def train(key: jax.Array) -> tuple[Any, dict[str, jax.Array]]:
-        return jax.lax.scan(lambda state, _: run_chunk(state), init(key), length=num_chunks)
-
-    return train
+    return Trainer(
+        init=init,
+        run_chunk=run_chunk,
+        num_chunks=num_chunks,
+        policy=policy,
+        uncertainty={env.name: uncertainty_set},
+    )

@@ -47,29 +47,28 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from robust_options import envs
-from robust_options.config import is_int, is_real, require
-from robust_options.envs import uncertainty
-from robust_options.evaluate import Policy
+from robust_options.config import field, is_int, is_real, require
+from robust_options.envs.uncertainty import UncertaintySet
 from robust_options.linear import policies
 from robust_options.linear.features import (
     CARTPOLE_HIGHS,
     CARTPOLE_LOWS,
-    CARTPOLE_SCALE,
     CoarseFeatures,
     partition_features,
 )
 from robust_options.linear.rollout import (
     Actor,
-    Trainer,
     Transition,
     act,
-    asap_policy,
-    chunked_train,
+    check_set,
+    chunk_flags,
     episode_metrics,
+    linear_trainer,
     reset_actor,
 )
 from robust_options.linear.validation import validate_common
 from robust_options.robust import robust_target
+from robust_options.trainer import Trainer
 
 
 class RpviWarning(RuntimeWarning):
@@ -217,47 +216,42 @@ def robust_policy_gradient(
 
 @dataclasses.dataclass(frozen=True)
 class RopiConfig:
-    """Batch ROPI (Algorithm 1); validated on construction.
+    """Batch ROPI (Algorithm 1); validated on construction."""
 
-    Attributes:
-      num_hyperplanes: ASAP option hyperplanes ``K`` (0: the limited policy).
-      robust: RPVI's backup is the worst case over the uncertainty set; if false, over
-        the nominal model alone (projected value iteration, the non-robust baseline).
-      gamma: discount.
-      actor_lr: policy step size ``alpha`` (constant).
-      num_envs, rollout_steps: each iteration samples ``num_envs * rollout_steps``
-        transitions in the nominal model.
-      iterations_per_chunk: ROPI iterations per ``run_chunk``; ``num_chunks`` per
-        ``train``.
-      rpvi_max_iters, rpvi_tol: RPVI stops at ``||w_k - w_{k-1}||_inf <= tol max(1,
-        ||w_k||_inf)``, or fails after ``rpvi_max_iters`` iterations.
-      ridge: regularisation of the critic's projection (absolute) and of the
-        compatible fit (relative to the Fisher matrix's mean eigenvalue).
-      init_scale: standard deviation of the initial policy parameters.
-      bins, bin_lows, bin_highs: the critic's coarse binary features ``phi``.
-      partition_scale: per-dimension scale of ``psi(x) = [x / scale, 1]``.
-    """
-
-    num_hyperplanes: int = 1
-    robust: bool = True
-    gamma: float = 0.99
-    actor_lr: float = 3.0
-    num_envs: int = 16
-    rollout_steps: int = 200
-    iterations_per_chunk: int = 10
-    num_chunks: int = 10
-    rpvi_max_iters: int = 5000
-    rpvi_tol: float = 1e-5
-    ridge: float = 1e-3
-    init_scale: float = 0.1
-    bins: tuple[int, ...] = (1, 1, 8, 5)
-    bin_lows: tuple[float, ...] = CARTPOLE_LOWS
-    bin_highs: tuple[float, ...] = CARTPOLE_HIGHS
-    partition_scale: tuple[float, ...] = CARTPOLE_SCALE
+    num_hyperplanes: int = field(1, help="ASAP option hyperplanes K (0: the limited policy)")
+    robust: bool = field(
+        True,
+        help="RPVI backs up the worst case over the uncertainty set; else the nominal model "
+        "alone (projected value iteration, the non-robust baseline)",
+    )
+    gamma: float = field(0.99, help="discount")
+    actor_lr: float = field(3.0, help="constant policy step size alpha", traced=True)
+    num_envs: int = field(16, help="environments sampled in parallel each iteration")
+    rollout_steps: int = field(200, help="steps of each environment sampled each iteration")
+    chunk_iterations: int = field(10, help="ROPI iterations per chunk")
+    num_chunks: int = field(10, help="chunks per run")
+    rpvi_max_iters: int = field(5000, help="RPVI gives up (fails) after this many iterations")
+    rpvi_tol: float = field(
+        1e-5, help="RPVI stops at ||w_k - w_{k-1}||_inf <= tol * max(1, ||w_k||_inf)"
+    )
+    ridge: float = field(
+        1e-3,
+        help="regularisation of the critic's projection (absolute) and of the compatible fit "
+        "(relative to the Fisher matrix's mean eigenvalue)",
+    )
+    init_scale: float = field(0.1, help="standard deviation of the initial policy parameters")
+    bins: tuple[int, ...] = field(
+        (1, 1, 8, 5), help="bins per state dimension of the critic's coarse features phi"
+    )
+    bin_lows: tuple[float, ...] = field(CARTPOLE_LOWS, help="lower end of each binned range")
+    bin_highs: tuple[float, ...] = field(CARTPOLE_HIGHS, help="upper end of each binned range")
+    partition_scale: tuple[float, ...] = field(
+        CARTPOLE_HIGHS, help="per-dimension scale of the option features psi(x) = [x / scale, 1]"
+    )
 
     def __post_init__(self) -> None:
         validate_common(self)
-        for name in ("num_envs", "rollout_steps", "iterations_per_chunk", "rpvi_max_iters"):
+        for name in ("num_envs", "rollout_steps", "chunk_iterations", "rpvi_max_iters"):
             value = getattr(self, name)
             require(is_int(value) and value >= 1, name, value, "an integer >= 1")
         require(is_real(self.rpvi_tol) and self.rpvi_tol > 0, "rpvi_tol", self.rpvi_tol, "> 0")
@@ -282,33 +276,27 @@ class RopiState:
 
 
 def make_train(
-    config: RopiConfig,
-    env: Any | None = None,
-    uncertainty_set: uncertainty.UncertaintySet | None = None,
-    nominal: Any | None = None,
+    config: RopiConfig, uncertainty_set: UncertaintySet, env: Any | None = None
 ) -> Trainer:
-    """Batch ROPI as a :class:`~robust_options.linear.rollout.Trainer`.
+    """Batch ROPI as a :class:`~robust_options.trainer.Trainer`.
 
     Args:
       config: the algorithm.
+      uncertainty_set: the models of the robust backup; its ``nominal`` is the model
+        trajectories are sampled in, and the non-robust backup's one model.
       env: the environment (default CartPole).
-      uncertainty_set: the models of the robust backup (default: the paper's 5 pole
-        lengths, ``paper_set(env.name, 0)``); unused when ``config.robust`` is false.
-      nominal: the model trajectories are sampled in (default ``env.default_params``).
 
     Metrics per chunk: ``episode_return`` (mean over episodes that ended in the chunk),
     ``episodes``, ``td_error_abs`` (mean ``|r + gamma sigma(Phi w) - phi^T w|`` at the
     fixed point), ``value`` (mean ``V(s)``), ``rpvi_iterations`` (mean),
     ``rpvi_residual`` and ``rpvi_contraction`` (max), ``rpvi_failures`` (iterations
     whose RPVI did not converge), ``grad_norm`` (mean norm of the robust policy
-    gradient) and ``env_steps``.
+    gradient), ``env_steps`` and the flags ``nonfinite_loss`` and ``done``.
     """
     env = envs.make("CartPole") if env is None else env
-    nominal = env.default_params if nominal is None else nominal
+    check_set(env, uncertainty_set)
+    nominal = uncertainty_set.nominal
     if config.robust:
-        uncertainty_set = (
-            uncertainty.paper_set(env.name, 0) if uncertainty_set is None else uncertainty_set
-        )
         models = uncertainty_set.params
     else:
         models = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
@@ -342,7 +330,7 @@ def make_train(
     def robust_backups(critic: jax.Array, t: Transition) -> jax.Array:
         value = lambda s_next, params: features(env.observation(s_next, params)) @ critic
         target = lambda s, a: robust_target(env, s, a, models, value, config.gamma)
-        return jax.vmap(target)(t.physics, t.action)
+        return jax.vmap(target)(t.state, t.action)
 
     def iteration(state: RopiState, _: Any) -> tuple[RopiState, dict[str, jax.Array]]:
         key, rollout_key = jax.random.split(state.key)
@@ -388,7 +376,7 @@ def make_train(
         return new_state, metrics
 
     def run_chunk(state: RopiState) -> tuple[RopiState, dict[str, jax.Array]]:
-        state, m = jax.lax.scan(iteration, state, length=config.iterations_per_chunk)
+        state, m = jax.lax.scan(iteration, state, length=config.chunk_iterations)
         returns, episodes = m["episode_return"], m["episodes"]
         total = episodes.sum()
         metrics = {
@@ -402,15 +390,8 @@ def make_train(
             "rpvi_failures": m["rpvi_failed"].sum(),
             "grad_norm": m["grad_norm"].mean(),
             "env_steps": state.env_steps,
+            **chunk_flags(m["td_error_abs"].mean()),
         }
         return state, metrics
 
-    def policy_from_state(state: RopiState, greedy: bool = False) -> Policy:
-        return asap_policy(state.policy, scale, greedy)
-
-    return Trainer(
-        init=init,
-        run_chunk=run_chunk,
-        train=chunked_train(init, run_chunk, config.num_chunks),
-        policy_from_state=policy_from_state,
-    )
+    return linear_trainer(init, run_chunk, config.num_chunks, scale, env, uncertainty_set)
