@@ -1,6 +1,6 @@
 """Short fixed-seed runs of every ``--algo``: the numbers a refactor must not change.
 
-``python tests/golden_runs.py`` rewrites ``tests/data/golden_runs.json``; the test
+``python tests/golden_runs.py [ALGO ...]`` records them in ``tests/data/golden_runs.json``;
 ``test_golden_runs.py`` recomputes them and compares bit for bit (same CPU, same jax).
 """
 
@@ -57,7 +57,11 @@ def fingerprint(algo: str) -> dict[str, list]:
 
 def main() -> None:
     algos = sys.argv[1:] or list(RUNS)
-    record = {algo: fingerprint(algo) for algo in algos}
+    record = {}
+    if os.path.exists(PATH):  # re-recording some algos keeps the others
+        with open(PATH) as f:
+            record = json.load(f)
+    record.update({algo: fingerprint(algo) for algo in algos})
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
         json.dump(record, f, indent=1)

@@ -10,7 +10,7 @@ import pytest
 from conftest import agent_of, small_deep
 
 from robust_options import deep, envs
-from robust_options.deep.network import pad_observation
+from robust_options.deep.network import head_params, pad_observation
 from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 
@@ -140,7 +140,7 @@ def assert_trees_equal(a, b):
 
 
 def head_leaves(params, head):
-    return jax.tree.leaves(params["params"][head])
+    return jax.tree.leaves(head_params(params["params"], head))
 
 
 def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
@@ -151,19 +151,23 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     target = trainer.td_target(runner.target_params, 0, batch, hp, runner.params)
     loss = jax.grad(trainer.task_loss)
     grads = jax.jit(loss, static_argnums=1)(runner.params, 0, batch, target, hp)
-    assert all(np.all(g == 0) for g in head_leaves(grads, "heads_1"))
-    assert all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
+    assert all(np.all(g == 0) for g in head_leaves(grads, 1))
+    assert all(np.any(g != 0) for g in head_leaves(grads, 0))
     assert all(np.any(g != 0) for g in jax.tree.leaves(grads["params"]["trunk_1"]))
     updates, _ = trainer.make_optimizer(hp).update(grads, runner.opt_state, runner.params)
     new = jax.tree.map(lambda p, u: p + u, runner.params, updates)
-    assert_trees_equal(runner.params["params"]["heads_1"], new["params"]["heads_1"])
-    moved = jax.tree.leaves(jax.tree.map(lambda b, a: bool(np.any(b != a)), runner.params, new))
-    assert sum(moved) == len(moved) - len(head_leaves(new, "heads_1"))
+    assert_trees_equal(head_params(runner.params["params"], 1), head_params(new["params"], 1))
+    changed = lambda old, now: jax.tree.leaves(
+        jax.tree.map(lambda b, a: bool(np.any(b != a)), old, now)
+    )
+    trunk = lambda p: {k: v for k, v in p["params"].items() if k.startswith("trunk")}
+    assert all(changed(trunk(runner.params), trunk(new)))  # the shared layers and head 0 move
+    assert all(changed(head_params(runner.params["params"], 0), head_params(new["params"], 0)))
     # The single-head DQN has no such protection: CartPole moves the head Acrobot uses.
     single = two_task_trainer("dqn")
     params = jax.jit(single.init)(jax.random.key(0)).params
     grads = jax.jit(jax.grad(single.task_loss), static_argnums=1)(params, 0, batch, target, hp)
-    assert single.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, "heads_0"))
+    assert single.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, 0))
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ import train
 from robust_options import config as cfg
 from robust_options import deep, envs
 from robust_options.deep import acting, replay
-from robust_options.deep.network import QNetwork, pad_observation
+from robust_options.deep.network import QNetwork, head_params, pad_observation
 
 GAMMA = 0.9
 
@@ -101,7 +101,7 @@ def test_dueling_heads_give_value_plus_advantage_minus_mean_advantage():
     relu = lambda x: np.maximum(x, 0.0)
     trunk = relu(dense(relu(dense(np.asarray(obs), p["trunk_0"])), p["trunk_1"]))
     for head in (0, 1):
-        layers = p[f"heads_{head}"]
+        layers = head_params(p, head)
         assert set(layers) == {"hidden", "value", "advantage"}
         x = relu(dense(trunk, layers["hidden"]))
         value, advantage = dense(x, layers["value"]), dense(x, layers["advantage"])
@@ -198,7 +198,7 @@ def test_defaults_keep_the_paper_agent():
     assert not config.double_dqn and not config.dueling
     trainer = deep.make_train(config, config.uncertainty_sets())
     runner = jax.jit(trainer.init)(jax.random.key(0))
-    assert set(runner.params["params"]["heads_0"]) == {"hidden", "q"}
+    assert set(runner.params["params"]["heads"]) == {"hidden", "q"}
     assert runner.env_state.time.shape == (2,)  # one environment per task, as before
 
 

@@ -66,13 +66,21 @@ def test_option_heads_duplicate_the_last_hidden_and_output_layers():
     params = net.init(jax.random.key(0), jnp.zeros(6), method=QNetwork.all_heads)["params"]
     shapes = jax.tree.map(jnp.shape, params)
     assert shapes["trunk_0"]["kernel"] == (6, 128) and shapes["trunk_1"]["kernel"] == (128, 128)
-    for head in ("heads_0", "heads_1"):
-        assert shapes[head]["hidden"]["kernel"] == (128, 128)
-        assert shapes[head]["q"]["kernel"] == (128, 2)
-    assert set(params) == {"trunk_0", "trunk_1", "heads_0", "heads_1"}
+    assert shapes["heads"]["hidden"]["kernel"] == (2, 128, 128)  # one layer per head
+    assert shapes["heads"]["q"]["kernel"] == (2, 128, 2)
+    assert set(params) == {"trunk_0", "trunk_1", "heads"}
     obs = jax.random.normal(jax.random.key(1), (3, 6))
     q0, q1 = (net.apply({"params": params}, obs, h) for h in (0, 1))
     assert q0.shape == (3, 2) and not np.allclose(q0, q1)  # distinct heads, distinct values
+    # One trunk pass for several groups gives each group's own head's values.
+    groups = [obs, obs[:2], obs[None]]
+    for heads in ([0, 1, 0], [1, 1, 1]):
+        got = net.apply({"params": params}, groups, heads, method=QNetwork.grouped)
+        for g, h, q in zip(groups, heads, got, strict=True):
+            np.testing.assert_allclose(q, net.apply({"params": params}, g, h), rtol=1e-6)
+    stacked = net.apply({"params": params}, [obs, obs[::-1]], [0, 1], method=QNetwork.grouped)
+    np.testing.assert_allclose(stacked[0], q0, rtol=1e-6)
+    np.testing.assert_allclose(stacked[1], q1[::-1], rtol=1e-6)
 
 
 def test_observations_share_one_input_layout_without_a_task_flag():

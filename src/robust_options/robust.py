@@ -27,6 +27,41 @@ Reduce = Literal["min", "mean"]
 REDUCTIONS: dict[str, Callable[..., jax.Array]] = {"min": jnp.min, "mean": jnp.mean}
 
 
+def model_outcomes(
+    env: Any,
+    s: jax.Array,
+    a: jax.Array,
+    models: Any,
+    observed: tuple[jax.Array, jax.Array] | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(s'_p, r_p, terminated_p)`` of one transition ``(s, a)`` in every model ``p``.
+
+    Args:
+      env: an environment (its ``transition``, ``is_terminal`` and ``reward``).
+      s: one physical state; ``a``: one action.
+      models: batched params, leading axis = models (``UncertaintySet.params``).
+      observed: ``(reward, terminated)`` of the nominal transition, to use the nominal
+        reward and termination in every model instead of each model's own.
+    """
+
+    def outcome(params: Any) -> tuple[jax.Array, jax.Array, jax.Array]:
+        s_next = env.transition(s, a, params)
+        if observed is None:
+            terminated = env.is_terminal(s_next, params)
+            return s_next, env.reward(s_next, terminated, params), terminated
+        reward, terminated = observed
+        return s_next, reward, terminated
+
+    return jax.vmap(outcome)(models)
+
+
+def backup(
+    reward: jax.Array, terminated: jax.Array, next_value: jax.Array, gamma: float | jax.Array
+) -> jax.Array:
+    """``r + gamma (1 - terminated) V(s')``, elementwise."""
+    return reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value
+
+
 def per_model_backups(
     env: Any,
     s: jax.Array,
@@ -38,26 +73,11 @@ def per_model_backups(
 ) -> jax.Array:
     """``r_p + gamma (1 - terminated_p) V(s'_p)`` for every model ``p`` (leading axis).
 
-    Args:
-      env: an environment (its ``transition``, ``is_terminal`` and ``reward``).
-      s: one physical state; ``a``: one action.
-      models: batched params, leading axis = models (``UncertaintySet.params``).
-      next_value: ``V(s_next, params)``, the bootstrap value of a next state.
-      gamma: discount.
-      observed: ``(reward, terminated)`` of the nominal transition, to use the nominal
-        reward and termination in every model's backup instead of each model's own.
+    ``next_value(s_next, params)`` is the bootstrap value of a next state; the other
+    arguments are :func:`model_outcomes`'.
     """
-
-    def backup(params: Any) -> jax.Array:
-        s_next = env.transition(s, a, params)
-        if observed is None:
-            terminated = env.is_terminal(s_next, params)
-            reward = env.reward(s_next, terminated, params)
-        else:
-            reward, terminated = observed
-        return reward + gamma * (1.0 - terminated.astype(jnp.float32)) * next_value(s_next, params)
-
-    return jax.vmap(backup)(models)
+    s_next, reward, terminated = model_outcomes(env, s, a, models, observed)
+    return backup(reward, terminated, jax.vmap(next_value)(s_next, models), gamma)
 
 
 def robust_target(

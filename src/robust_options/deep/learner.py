@@ -9,13 +9,14 @@ uses a traced hyperparameter takes the run's :class:`~robust_options.deep.config
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options import envs
+from robust_options import envs, robust
 from robust_options.deep import targets
 from robust_options.deep.config import DQNConfig, Hyperparams, learning_rate
 from robust_options.deep.layout import task_slice
@@ -81,30 +82,69 @@ class QLearner:
             optax.adam(learning_rate(self.config, hp.learning_rate), eps=hp.adam_eps),
         )
 
-    def value_fn(self, target_params: Any, task: int, online_params: Any) -> targets.ValueFn:
-        """``V(s', params)`` of ``task``'s physical next states (double DQN: online picks)."""
+    def q_grouped(self, params: Any, tasks: Sequence[int], obs: Sequence[jax.Array]) -> list:
+        """Q-values of each task's observations from its head, the trunk run once for all."""
+        heads = [self.head(k) for k in tasks]
+        return self.network.apply(params, list(obs), heads, method=QNetwork.grouped)
 
-        def value(s_next: jax.Array, params: Any) -> jax.Array:
-            obs = self.observe(task, s_next, params)
-            q_target = self.q_values(target_params, task, obs)
-            double = self.config.double_dqn
-            return targets.greedy_value(
-                q_target, self.q_values(online_params, task, obs) if double else None
-            )
+    def next_outcomes(self, task: int, batch: Transition) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``(obs(s'), r, terminated)`` the TD target bootstraps from, for ``task``'s batch.
 
-        return value
+        Nominal: the stored outcome, ``(B, ...)``. Robust and soft-robust: every model of
+        the task's set steps the stored physical state (``(B, K, ...)``), with each model's
+        own reward and termination, or the stored ones (``nominal_reward_termination``).
+        """
+        if self.config.switches.target == "nominal":
+            obs = self.observe(task, batch.next_state, self.nominal(task))
+            return obs, batch.reward, batch.terminated
+        env, models = self.envs[task], self.uncertainty[task].params
+        stored = (batch.reward, batch.terminated)
+        observed = stored if self.config.nominal_reward_termination else None
+        outcomes = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, None, 0))
+        s_next, reward, terminated = outcomes(env, batch.state, batch.action, models, observed)
+        observe = lambda s, p: self.observe(task, s, p)
+        obs = jax.vmap(observe, in_axes=(1, 0), out_axes=1)(s_next, models)
+        return obs, reward, terminated
+
+    def td_targets(
+        self,
+        target_params: Any,
+        tasks: Sequence[int],
+        batches: Sequence[Transition],
+        hp: Hyperparams,
+        online_params: Any,
+    ) -> list[jax.Array]:
+        """The TD target of every transition of each task's batch (:mod:`.targets`).
+
+        One target-network pass (and, for double DQN, one online pass) serves every task
+        and model; the robust reductions are :data:`robust_options.robust.REDUCTIONS`.
+        """
+        outcomes = [self.next_outcomes(k, b) for k, b in zip(tasks, batches, strict=True)]
+        obs = [o for o, _, _ in outcomes]
+        q_target = self.q_grouped(target_params, tasks, obs)
+        double = self.config.double_dqn
+        q_online = self.q_grouped(online_params, tasks, obs) if double else [None] * len(obs)
+        kind = self.config.switches.target
+        out = []
+        for (_, reward, terminated), qt, qo in zip(outcomes, q_target, q_online, strict=True):
+            y = robust.backup(reward, terminated, targets.greedy_value(qt, qo), hp.gamma)
+            out.append(y if kind == "nominal" else robust.REDUCTIONS[kind](y, axis=1))
+        return out
 
     def td_target(
         self, target_params: Any, task: int, batch: Transition, hp: Hyperparams, online_params: Any
     ) -> jax.Array:
-        """The TD target of each transition of ``batch`` (one task, leading batch axis)."""
-        value = self.value_fn(target_params, task, online_params)
-        kind = self.config.switches.target
-        if kind == "nominal":
-            return targets.nominal_target(batch, value, self.nominal(task), hp.gamma)
-        models = self.uncertainty[task].params
-        observed = self.config.nominal_reward_termination
-        return targets.model_target(batch, self.envs[task], models, value, hp.gamma, kind, observed)
+        """:meth:`td_targets` of one task's batch."""
+        return self.td_targets(target_params, [task], [batch], hp, online_params)[0]
+
+    def loss(self, params: Any, batch: Transition, target: jax.Array, hp: Hyperparams) -> jax.Array:
+        """Sum over tasks of each head's mean Huber TD loss; leaves ``(num_tasks, B, ...)``."""
+        tasks = range(self.num_tasks)
+        obs = [self.observe(k, batch.state[k], self.nominal(k)) for k in tasks]
+        q = self.q_grouped(params, tasks, obs)
+        return sum(
+            targets.huber_td_loss(q[k], batch.action[k], target[k], hp.huber_delta) for k in tasks
+        )
 
     def task_loss(
         self, params: Any, task: int, batch: Transition, target: jax.Array, hp: Hyperparams
@@ -112,13 +152,6 @@ class QLearner:
         """Mean Huber TD loss of ``task``'s head on a batch of that task's transitions."""
         q = self.q_values(params, task, self.observe(task, batch.state, self.nominal(task)))
         return targets.huber_td_loss(q, batch.action, target, hp.huber_delta)
-
-    def loss(self, params: Any, batch: Transition, target: jax.Array, hp: Hyperparams) -> jax.Array:
-        """Sum over tasks of :meth:`task_loss`; ``batch`` leaves are ``(num_tasks, B, ...)``."""
-        return sum(
-            self.task_loss(params, k, task_slice(batch, k), target[k], hp)
-            for k in range(self.num_tasks)
-        )
 
     def update(
         self, params: Any, target_params: Any, opt_state: Any, batch: Transition, hp: Hyperparams
@@ -128,12 +161,9 @@ class QLearner:
         The targets are computed first, outside the differentiated function: no gradient
         flows into them and autodiff never traces the (robust) target computation.
         """
-        target = jnp.stack(
-            [
-                self.td_target(target_params, k, task_slice(batch, k), hp, params)
-                for k in range(self.num_tasks)
-            ]
-        )
+        tasks = range(self.num_tasks)
+        batches = [task_slice(batch, k) for k in tasks]
+        target = jnp.stack(self.td_targets(target_params, tasks, batches, hp, params))
         loss, grads = jax.value_and_grad(self.loss)(params, batch, target, hp)
         updates, opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, loss

@@ -20,6 +20,9 @@ the data; it is not handed it.)
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -42,24 +45,54 @@ def dueling_q(value: jax.Array, advantage: jax.Array) -> jax.Array:
     return value + advantage - jnp.mean(advantage, axis=-1, keepdims=True)
 
 
-class Head(nn.Module):
-    """An option head: the last hidden layer (ReLU) and the linear output layer.
+def _split(x: jax.Array, sizes: Sequence[int]) -> list[jax.Array]:
+    """``x`` cut along its first axis into consecutive pieces of ``sizes`` rows."""
+    return jnp.split(x, list(itertools.accumulate(sizes))[:-1]) if len(sizes) > 1 else [x]
 
-    With ``dueling`` the output layer is a state value and one advantage per action,
-    combined by :func:`dueling_q`; without it, one linear layer ``q``.
+
+class StackedDense(nn.Module):
+    """``num`` independent dense layers with their parameters stacked on a leading axis.
+
+    ``layer(x, index)`` applies layer ``index`` (a static ``int``) to ``x`` (``(..., in)``);
+    ``layer(x)`` applies layer ``i`` to ``x[i]`` (``x`` is ``(num, ..., in)``) as one
+    batched matrix product, cheaper on CPU than ``num`` small ones.
     """
 
+    num: int
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array, index: int | None = None) -> jax.Array:
+        shape = (self.num, x.shape[-1], self.features)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(batch_axis=(0,)), shape)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.num, self.features))
+        if index is not None:
+            return x @ kernel[index] + bias[index]
+        out = jnp.einsum("h...i,hio->h...o", x, kernel)
+        return out + bias.reshape(self.num, *(1,) * (x.ndim - 2), self.features)
+
+
+class OptionHeads(nn.Module):
+    """The option heads: each the last hidden layer (ReLU) and the linear output layer.
+
+    With ``dueling`` the output layer is a state value and one advantage per action,
+    combined by :func:`dueling_q`. ``heads(x, head)`` is head ``head``'s Q-values;
+    ``heads(x)`` those of head ``i`` for ``x[i]``.
+    """
+
+    num_heads: int
     hidden_size: int
     num_actions: int
     dueling: bool = False
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        x = nn.relu(nn.Dense(self.hidden_size, name="hidden")(x))
+    def __call__(self, x: jax.Array, head: int | None = None) -> jax.Array:
+        dense = lambda features, name: StackedDense(self.num_heads, features, name=name)
+        x = nn.relu(dense(self.hidden_size, "hidden")(x, head))
         if not self.dueling:
-            return nn.Dense(self.num_actions, name="q")(x)
-        value = nn.Dense(1, name="value")(x)
-        return dueling_q(value, nn.Dense(self.num_actions, name="advantage")(x))
+            return dense(self.num_actions, "q")(x, head)
+        value = dense(1, "value")(x, head)
+        return dueling_q(value, dense(self.num_actions, "advantage")(x, head))
 
 
 class QNetwork(nn.Module):
@@ -79,9 +112,7 @@ class QNetwork(nn.Module):
 
     def setup(self) -> None:
         self.trunk = [nn.Dense(self.hidden_size) for _ in range(2)]
-        self.heads = [
-            Head(self.hidden_size, self.num_actions, self.dueling) for _ in range(self.num_heads)
-        ]
+        self.heads = OptionHeads(self.num_heads, self.hidden_size, self.num_actions, self.dueling)
 
     def features(self, obs: jax.Array) -> jax.Array:
         """The shared trunk: the first two hidden layers."""
@@ -91,9 +122,34 @@ class QNetwork(nn.Module):
 
     def __call__(self, obs: jax.Array, head: int) -> jax.Array:
         """Q-values from head ``head`` (a static ``int``)."""
-        return self.heads[head](self.features(obs))
+        return self.heads(self.features(obs), head)
+
+    def grouped(self, obs: Sequence[jax.Array], heads: Sequence[int]) -> list[jax.Array]:
+        """Q-values of each group of observations from its head, with one trunk pass.
+
+        ``obs[i]`` (leading axes any shape) goes through head ``heads[i]`` (static ints).
+        The groups' rows are concatenated so that the shared layers run once on all of
+        them; groups of equal size, one per head in head order, share one batched head
+        pass, and groups that share a head share its pass.
+        """
+        flat = [o.reshape(-1, o.shape[-1]) for o in obs]
+        sizes = [f.shape[0] for f in flat]
+        x = self.features(jnp.concatenate(flat) if len(flat) > 1 else flat[0])
+        if len(set(heads)) == 1:
+            parts = _split(self.heads(x, heads[0]), sizes)
+        elif list(heads) == list(range(self.num_heads)) and len(set(sizes)) == 1:
+            q = self.heads(x.reshape(self.num_heads, sizes[0], -1))
+            parts = list(q)
+        else:
+            parts = [self.heads(xi, h) for h, xi in zip(heads, _split(x, sizes), strict=True)]
+        return [q.reshape(*o.shape[:-1], -1) for q, o in zip(parts, obs, strict=True)]
 
     def all_heads(self, obs: jax.Array) -> jax.Array:
         """Q-values of every head, ``(num_heads, ..., num_actions)``; used to initialise."""
         x = self.features(obs)
-        return jnp.stack([head(x) for head in self.heads])
+        return self.heads(jnp.broadcast_to(x, (self.num_heads, *x.shape)))
+
+
+def head_params(params: dict, head: int) -> dict:
+    """Head ``head``'s slice of a :class:`QNetwork`'s ``params``: its layers' weights."""
+    return jax.tree.map(lambda x: x[head], params["heads"])
