@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from robust_options import envs
+from robust_options import envs, robust
 from robust_options.envs import uncertainty
 from robust_options.robust import per_model_backups, robust_target
 
@@ -73,3 +73,40 @@ def test_one_model_set_reduces_to_the_nominal_backup():
     expected = -1.0 + GAMMA * value(s_next, None)
     got = robust_target(env, s, 0, nominal.params, value, GAMMA)
     assert float(got) == pytest.approx(float(expected), rel=1e-6)
+
+
+# ---- the softer reductions ------------------------------------------------------------------
+BACKUPS = np.random.default_rng(3).normal(size=(7, 6)).astype(np.float32)  # 7 states, 6 models
+
+
+def test_cvar_at_one_over_k_is_the_min_and_at_one_the_mean():
+    k = BACKUPS.shape[-1]
+    np.testing.assert_array_equal(robust.cvar(BACKUPS, 1.0 / k), BACKUPS.min(axis=-1))
+    np.testing.assert_allclose(robust.cvar(BACKUPS, 1.0), BACKUPS.mean(axis=-1), rtol=1e-6)
+
+
+@pytest.mark.parametrize("alpha", [0.2, 0.34, 0.5, 0.51, 0.99])
+def test_cvar_is_the_mean_of_the_worst_ceil_alpha_k_by_brute_force(alpha):
+    k = BACKUPS.shape[-1]
+    n = int(np.ceil(alpha * k))
+    expected = [np.mean(sorted(row)[:n]) for row in BACKUPS]
+    got = jax.jit(robust.cvar)(BACKUPS, jnp.float32(alpha))  # traced strength
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+
+
+def test_contamination_at_zero_is_the_nominal_and_at_one_the_min():
+    nominal = BACKUPS[:, 0] + 1.0
+    np.testing.assert_array_equal(robust.contaminated(nominal, BACKUPS, 0.0), nominal)
+    np.testing.assert_array_equal(robust.contaminated(nominal, BACKUPS, 1.0), BACKUPS.min(-1))
+    eps = 0.3
+    expected = [(1 - eps) * y + eps * min(row) for y, row in zip(nominal, BACKUPS, strict=True)]
+    np.testing.assert_allclose(robust.contaminated(nominal, BACKUPS, eps), expected, rtol=1e-6)
+
+
+def test_the_double_estimator_values_the_model_its_chooser_finds_worst():
+    np.testing.assert_array_equal(robust.chosen_by(BACKUPS, BACKUPS), BACKUPS.min(axis=-1))
+    chooser = -BACKUPS  # picks the best model instead: its own values are read
+    np.testing.assert_array_equal(robust.chosen_by(chooser, BACKUPS), BACKUPS.max(axis=-1))
+    other = BACKUPS[:, ::-1] * 2.0
+    expected = [other[i, np.argmin(BACKUPS[i])] for i in range(len(BACKUPS))]
+    np.testing.assert_array_equal(robust.chosen_by(BACKUPS, other), expected)

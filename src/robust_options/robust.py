@@ -13,6 +13,17 @@ Both call :func:`robust_target`; only ``next_value`` differs.
 
 ``reduce="mean"`` gives the soft-robust target (the average over the set, Derman et al.
 2018), a baseline reviewers of robust RL ask for.
+
+Over wide sets the per-``(s, a)`` min is (s,a)-rectangular and can be too pessimistic:
+nature may switch model at every step. Softer reductions of the same per-model backups
+(last axis = models), each with a strength that may be traced:
+
+* :func:`cvar`: the mean of the worst ``ceil(alpha K)`` backups (``alpha = 1/K``: the min;
+  1: the mean), the conditional value at risk over models (Chow et al. 2015);
+* :func:`contaminated`: ``(1 - eps) y_nominal + eps min_p y_p``, the epsilon-contamination
+  set (Wang and Zou, NeurIPS 2021);
+* :func:`chosen_by`: the backup of the model another estimate finds worst (a double
+  estimator: a min over noisy estimates is biased low, as a max is biased high).
 """
 
 from __future__ import annotations
@@ -25,6 +36,30 @@ import jax.numpy as jnp
 
 Reduce = Literal["min", "mean"]
 REDUCTIONS: dict[str, Callable[..., jax.Array]] = {"min": jnp.min, "mean": jnp.mean}
+
+
+def cvar(backups: jax.Array, alpha: float | jax.Array) -> jax.Array:
+    """The mean of the worst ``ceil(alpha K)`` of ``K`` backups (last axis), ``0 < alpha <= 1``.
+
+    ``alpha K`` is rounded up with a 1e-4 tolerance, so ``alpha = 1/K`` in float32 keeps one
+    backup (the min) and ``alpha = 1`` all of them (the mean).
+    """
+    k = backups.shape[-1]
+    n = jnp.clip(jnp.ceil(alpha * k - 1e-4), 1, k)
+    worst_first = jnp.sort(backups, axis=-1)
+    kept = jnp.arange(k) < n
+    return jnp.sum(jnp.where(kept, worst_first, 0.0), axis=-1) / n
+
+
+def contaminated(nominal: jax.Array, backups: jax.Array, eps: float | jax.Array) -> jax.Array:
+    """``(1 - eps) nominal + eps min(backups)`` (last axis = models), ``0 <= eps <= 1``."""
+    return (1.0 - eps) * nominal + eps * jnp.min(backups, axis=-1)
+
+
+def chosen_by(chooser: jax.Array, backups: jax.Array) -> jax.Array:
+    """``backups`` at the model where ``chooser`` is smallest (last axis = models)."""
+    worst = jnp.argmin(chooser, axis=-1)
+    return jnp.take_along_axis(backups, worst[..., None], axis=-1)[..., 0]
 
 
 def model_outcomes(
