@@ -29,9 +29,9 @@ from robust_options import envs
 from robust_options.deep import acting, replay
 from robust_options.deep.config import Hyperparams
 from robust_options.deep.layout import crossed, split_keys
-from robust_options.deep.learner import QLearner
 from robust_options.deep.network import QNetwork
 from robust_options.deep.replay import Transition
+from robust_options.deep.update import TDLearner
 
 
 @struct.dataclass
@@ -60,7 +60,7 @@ class RunnerState:
 
 
 @dataclasses.dataclass(frozen=True)
-class DQN(QLearner):
+class DQN(TDLearner):
     """The training functions of one config; build with :func:`robust_options.deep.make_train`.
 
     ``axis_name`` names the ``vmap`` axis over runs, if any (see :meth:`shared`).
@@ -97,7 +97,7 @@ class DQN(QLearner):
         """
         hp = self.config.hyperparams() if hyperparams is None else hyperparams
         net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
-        dummy = jnp.zeros((self.input_size,), jnp.float32)
+        dummy = jnp.zeros((self.input_size + self.omega_size,), jnp.float32)
         params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
         model = acting.draw_models(self, model_key)
         env_state = acting.reset(self, reset_key, model)
@@ -129,8 +129,14 @@ class DQN(QLearner):
 
         def one(runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
             batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
+            model_key = jax.random.fold_in(key, 1)  # the per-model target's draws
             params, opt_state, loss = self.update(
-                runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
+                runner.params,
+                runner.target_params,
+                runner.opt_state,
+                batch,
+                runner.hyperparams,
+                model_key,
             )
             return runner.replace(
                 params=params, opt_state=opt_state, updates=runner.updates + 1

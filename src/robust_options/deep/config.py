@@ -30,6 +30,8 @@ from robust_options.config import (
 )
 from robust_options.envs.uncertainty import UncertaintySet, paper_set
 
+TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
+
 
 @dataclasses.dataclass(frozen=True)
 class Switches:
@@ -37,22 +39,33 @@ class Switches:
 
     Attributes:
       option_heads: one head per task (Option-DQN) instead of one shared head (DQN).
-      target: ``"nominal"``, ``"min"`` (robust) or ``"mean"`` (soft-robust).
+      target: how the TD target treats the uncertainty set (:data:`TARGETS`):
+        ``"nominal"`` the stored transition; ``"min"`` (robust), ``"mean"`` (soft-robust),
+        ``"cvar"``, ``"contamination"`` and ``"double"`` reduce the backups of every model
+        (:mod:`robust_options.robust`); ``"per-model"`` backs each transition up in one
+        model drawn from the set, with no reduction (the episode-static agent).
       randomise: act in a model drawn uniformly from the uncertainty set each episode
         (domain randomisation) instead of the nominal model.
+      model_input: the Q-network also takes the model's normalised params ``omega`` and
+        acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
     """
 
     option_heads: bool
     target: str
-    randomise: bool
+    randomise: bool = False
+    model_input: bool = False
 
 
 ALGORITHMS: dict[str, Switches] = {
-    "dqn": Switches(option_heads=False, target="nominal", randomise=False),
-    "odqn": Switches(option_heads=True, target="nominal", randomise=False),
-    "rodqn": Switches(option_heads=True, target="min", randomise=False),
-    "soft-robust": Switches(option_heads=True, target="mean", randomise=False),
+    "dqn": Switches(option_heads=False, target="nominal"),
+    "odqn": Switches(option_heads=True, target="nominal"),
+    "rodqn": Switches(option_heads=True, target="min"),
+    "soft-robust": Switches(option_heads=True, target="mean"),
     "dr": Switches(option_heads=True, target="nominal", randomise=True),
+    "rodqn-cvar": Switches(option_heads=True, target="cvar"),
+    "rodqn-eps": Switches(option_heads=True, target="contamination"),
+    "rodqn-double": Switches(option_heads=True, target="double"),
+    "static-robust": Switches(option_heads=True, target="per-model", model_input=True),
 }
 
 
@@ -99,6 +112,12 @@ class DQNConfig:
     target_tau: float = field(
         0.005, "target-network rate: < 1 Polyak averaging, 1 a copy", traced=True
     )
+    cvar_alpha: float = field(
+        0.5, "rodqn-cvar: the mean of the worst ceil(alpha K) of K backups", traced=True
+    )
+    contamination: float = field(
+        0.5, "rodqn-eps: (1 - eps) nominal backup + eps worst backup", traced=True
+    )
     epsilon_start: float = field(1.0, "exploration rate at the start", traced=True)
     epsilon_end: float = field(0.05, "exploration rate after the decay", traced=True)
     exploration_steps: int = field(20_000, "env steps of the linear epsilon decay", traced=True)
@@ -121,6 +140,10 @@ class DQNConfig:
         require(is_real(self.gamma) and 0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")
         tau = self.target_tau
         require(is_real(tau) and 0 < tau <= 1, "target_tau", tau, "in (0, 1]")
+        alpha = self.cvar_alpha
+        require(is_real(alpha) and 0 < alpha <= 1, "cvar_alpha", alpha, "in (0, 1]")
+        eps = self.contamination
+        require(is_real(eps) and 0 <= eps <= 1, "contamination", eps, "in [0, 1]")
         for name in ("epsilon_start", "epsilon_end"):
             value = getattr(self, name)
             require(is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")

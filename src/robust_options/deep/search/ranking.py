@@ -13,16 +13,16 @@ from typing import Any
 
 import numpy as np
 
-from robust_options import sweep
+from robust_options import envs, sweep
 from robust_options.deep.config import DQNConfig
 
-REWARD_PER_STEP = {"CartPole": 1.0, "Acrobot": -1.0}  # returns span [0, T] or [-T, 0]
+# A view of the task specs: +1 per step (returns span [0, T]) or -1 ([-T, 0]).
+REWARD_PER_STEP = {name: t.reward_per_step for name, t in envs.TASKS.items()}
 
 
 def return_range(task: str, max_steps: int) -> tuple[float, float]:
     """The span of an episode's return: [0, T] (CartPole) or [-T, 0] (Acrobot)."""
-    ends = sorted((0.0, REWARD_PER_STEP[task] * max_steps))
-    return ends[0], ends[1]
+    return envs.TASKS[task].return_range(max_steps)
 
 
 def task_summary(task: str, returns: np.ndarray, span: tuple[float, float]) -> dict[str, float]:

@@ -1,0 +1,193 @@
+"""The TD update of the deep agents: targets over the uncertainty set, loss, gradient step.
+
+For a replayed transition ``(s, a)`` of task ``k`` the target backs up
+``r_p + gamma (1 - terminated_p) V(s'_p)`` with ``s'_p = transition(s, a, p)`` in:
+
+* the stored outcome only (``"nominal"``: DQN, Option-DQN, domain randomisation);
+* every model of the set, reduced (``"min"``: RO-DQN; ``"mean"``, ``"cvar"``,
+  ``"contamination"``, ``"double"``: :mod:`robust_options.robust`'s softer reductions);
+* one model drawn from the set per transition, with no reduction (``"per-model"``): the
+  episode-static agent, whose Q-network also takes the model's ``omega``, learns
+  ``Q(s, a, omega)`` toward ``r_w + gamma (1 - d_w) max_a' Q_target(s'_w, a', omega_w)``.
+
+One target-network pass (and one online pass where the target needs it) serves every task
+and model (``QNetwork.grouped``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from robust_options import robust
+from robust_options.deep import targets
+from robust_options.deep.config import Hyperparams
+from robust_options.deep.layout import task_slice
+from robust_options.deep.learner import QLearner
+from robust_options.deep.replay import Transition
+
+Outcome = tuple[jax.Array, jax.Array, jax.Array]  # network inputs of s', reward, terminated
+
+
+@dataclasses.dataclass(frozen=True)
+class TDLearner(QLearner):
+    """:class:`QLearner` plus the TD targets, the loss and the update."""
+
+    def drawn_models(self, task: int, key: jax.Array, n: int) -> jax.Array:
+        """``n`` model indices drawn uniformly from ``task``'s set (the per-model target)."""
+        return jax.random.randint(
+            jax.random.fold_in(key, task), (n,), 0, len(self.uncertainty[task])
+        )
+
+    def next_outcomes(self, task: int, batch: Transition, drawn: jax.Array | None) -> Outcome:
+        """What ``task``'s batch bootstraps from: ``(B, ...)`` for the nominal and
+        per-model targets, ``(B, K, ...)`` over the set (``K + 1``, the stored outcome
+        last, for ``"contamination"``)."""
+        kind, c = self.config.switches.target, self.config
+        if kind == "nominal":
+            obs = self.observe(task, batch.next_state, self.nominal(task))
+            return obs, batch.reward, batch.terminated
+        env, models = self.envs[task], self.uncertainty[task].params
+        observed = (batch.reward, batch.terminated) if c.nominal_reward_termination else None
+        if kind == "per-model":
+            chosen = jax.tree.map(lambda x: x[drawn], models)  # one model per transition
+            outcome = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, 0, 0))
+            one = jax.tree.map(lambda x: x[:, None], chosen)
+            s_next, reward, terminated = (
+                x[:, 0] for x in outcome(env, batch.state, batch.action, one, observed)
+            )
+            obs = jax.vmap(lambda s, p: self.observe(task, s, p))(s_next, chosen)
+            return jnp.concatenate([obs, self.omega(task, chosen)], -1), reward, terminated
+        outcomes = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, None, 0))
+        s_next, reward, terminated = outcomes(env, batch.state, batch.action, models, observed)
+        observe = lambda s, p: self.observe(task, s, p)
+        obs = jax.vmap(observe, in_axes=(1, 0), out_axes=1)(s_next, models)
+        if kind == "contamination":
+            stored = self.observe(task, batch.next_state, self.nominal(task))
+            obs = jnp.concatenate([obs, stored[:, None]], axis=1)
+            reward = jnp.concatenate([reward, batch.reward[:, None]], axis=1)
+            terminated = jnp.concatenate([terminated, batch.terminated[:, None]], axis=1)
+        return obs, reward, terminated
+
+    def reduce(self, y: jax.Array, chooser: jax.Array | None, hp: Hyperparams) -> jax.Array:
+        """The target from the per-model backups ``y`` (last axis models), as ``target`` says."""
+        kind = self.config.switches.target
+        if kind in ("nominal", "per-model"):
+            return y
+        if kind == "cvar":
+            return robust.cvar(y, hp.cvar_alpha)
+        if kind == "contamination":
+            return robust.contaminated(y[..., -1], y[..., :-1], hp.contamination)
+        if kind == "double":
+            return robust.chosen_by(chooser, y)
+        return robust.REDUCTIONS[kind](y, axis=-1)
+
+    def td_targets(
+        self,
+        target_params: Any,
+        tasks: Sequence[int],
+        batches: Sequence[Transition],
+        hp: Hyperparams,
+        online_params: Any,
+        drawn: Sequence[jax.Array | None] | None = None,
+    ) -> list[jax.Array]:
+        """The TD target of every transition of each task's batch.
+
+        ``drawn``: per task, the model index of each transition (per-model target only).
+        """
+        drawn = [None] * len(tasks) if drawn is None else drawn
+        outcomes = [
+            self.next_outcomes(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)
+        ]
+        obs = [o for o, _, _ in outcomes]
+        q_target = self.q_grouped(target_params, tasks, obs)
+        double_model = self.config.switches.target == "double"
+        needs_online = self.config.double_dqn or double_model
+        q_online = self.q_grouped(online_params, tasks, obs) if needs_online else [None] * len(obs)
+        out = []
+        for (_, reward, terminated), qt, qo in zip(outcomes, q_target, q_online, strict=True):
+            picked = qo if self.config.double_dqn else None
+            y = robust.backup(reward, terminated, targets.greedy_value(qt, picked), hp.gamma)
+            chooser = None
+            if double_model:  # the online network's backups choose the worst model
+                chooser = robust.backup(reward, terminated, targets.greedy_value(qo), hp.gamma)
+            out.append(self.reduce(y, chooser, hp))
+        return out
+
+    def td_target(
+        self,
+        target_params: Any,
+        task: int,
+        batch: Transition,
+        hp: Hyperparams,
+        online_params: Any,
+        drawn: jax.Array | None = None,
+    ) -> jax.Array:
+        """:meth:`td_targets` of one task's batch."""
+        return self.td_targets(target_params, [task], [batch], hp, online_params, [drawn])[0]
+
+    def loss_inputs(self, task: int, batch: Transition, drawn: jax.Array | None) -> jax.Array:
+        """The network inputs of the replayed states (with ``omega`` of the drawn models)."""
+        obs = self.observe(task, batch.state, self.nominal(task))
+        if not self.config.switches.model_input:
+            return obs
+        chosen = jax.tree.map(lambda x: x[drawn], self.uncertainty[task].params)
+        return jnp.concatenate([obs, self.omega(task, chosen)], axis=-1)
+
+    def loss(
+        self,
+        params: Any,
+        inputs: Sequence[jax.Array],
+        actions: jax.Array,
+        target: jax.Array,
+        hp: Hyperparams,
+    ) -> jax.Array:
+        """Sum over tasks of each head's mean Huber TD loss (one trunk pass for all)."""
+        tasks = range(self.num_tasks)
+        q = self.q_grouped(params, tasks, inputs)
+        return sum(
+            targets.huber_td_loss(q[k], actions[k], target[k], hp.huber_delta) for k in tasks
+        )
+
+    def task_loss(
+        self, params: Any, task: int, batch: Transition, target: jax.Array, hp: Hyperparams
+    ) -> jax.Array:
+        """Mean Huber TD loss of ``task``'s head alone on a batch of that task's transitions."""
+        q = self.q_values(params, task, self.observe(task, batch.state, self.nominal(task)))
+        return targets.huber_td_loss(q, batch.action, target, hp.huber_delta)
+
+    def update(
+        self,
+        params: Any,
+        target_params: Any,
+        opt_state: Any,
+        batch: Transition,
+        hp: Hyperparams,
+        key: jax.Array | None = None,
+    ) -> tuple[Any, Any, jax.Array]:
+        """One gradient step: ``(params, opt_state, loss)``; ``key`` draws the per-model
+        target's models (unused otherwise).
+
+        The targets are computed first, outside the differentiated function: no gradient
+        flows into them and autodiff never traces the (robust) target computation.
+        """
+        tasks = range(self.num_tasks)
+        batches = [task_slice(batch, k) for k in tasks]
+        drawn = [None] * self.num_tasks
+        if self.config.switches.target == "per-model":
+            if key is None:
+                raise ValueError("the per-model target draws models: update needs a key")
+            drawn = [
+                self.drawn_models(k, key, b.action.shape[0])
+                for k, b in zip(tasks, batches, strict=True)
+            ]
+        target = jnp.stack(self.td_targets(target_params, tasks, batches, hp, params, drawn))
+        inputs = [self.loss_inputs(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)]
+        loss, grads = jax.value_and_grad(self.loss)(params, inputs, batch.action, target, hp)
+        updates, opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
