@@ -36,8 +36,8 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+from robust_options.envs import check_single_model
 from robust_options.envs.environment import Environment
-from robust_options.envs.gymnasium_adapter import check_single_model
 
 
 def _check_action(action: jax.Array) -> jax.Array:

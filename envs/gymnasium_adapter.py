@@ -1,8 +1,9 @@
 """Our functional environments as ``gymnasium.Env`` objects, registered with gymnasium.
 
-Importing ``robust_options.envs`` registers one gymnasium id per environment; physical
-parameters are keyword arguments of ``gymnasium.make``, with the names of the params
-dataclass:
+One gymnasium id per environment is registered as soon as both ``robust_options.envs``
+and gymnasium are imported, in either order (``robust_options.envs`` itself does not
+import gymnasium; importing this module registers them too). Physical parameters are
+keyword arguments of ``gymnasium.make``, with the names of the params dataclass:
 
 >>> import gymnasium
 >>> import robust_options.envs
@@ -41,33 +42,16 @@ import jax
 import numpy as np
 from gymnasium import spaces
 
-# The package is partly initialised when its __init__ imports this module; ``envs.make``
-# is looked up only when an environment is built, by which time it exists.
+# The package may be partly initialised when its __init__ imports this module (gymnasium
+# was imported first); ``envs.make`` is looked up only when an environment is built.
 from robust_options import envs
-from robust_options.envs import _params
+from robust_options.envs import check_single_model
 from robust_options.envs.environment import Environment, EnvState
 
 GYMNASIUM_IDS: dict[str, str] = {
     "robust_options/CartPole-v0": "CartPole",
     "robust_options/Acrobot-v0": "Acrobot",
 }
-
-
-def check_single_model(params: Any) -> None:
-    """Raises ``ValueError`` if ``params`` holds a batch of models rather than one.
-
-    An adapter simulates one model; a batch (e.g. ``length=[1.0, 2.0]``) would silently
-    broadcast the state into a batch instead, so it is refused with the field's name.
-    """
-    nominal = type(params)()
-    for name in _params.traced_fields(params):
-        ndim, expected = np.ndim(getattr(params, name)), np.ndim(getattr(nominal, name))
-        if ndim != expected:
-            raise ValueError(
-                f"{type(params).__name__}.{name} must hold one model's value "
-                f"({expected}-d), got shape {np.shape(getattr(params, name))}; "
-                "batches of models belong to the functional API (vmap over params)"
-            )
 
 
 def observation_space(env: Environment, params: Any) -> spaces.Box:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import textwrap
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -37,6 +41,53 @@ def functional_rollout(env_id: str, kwargs: dict, physics: np.ndarray, actions: 
     return np.stack(observations)
 
 
+# ---- lazy imports ------------------------------------------------------------------------
+
+
+def run_python(code: str) -> list[str]:
+    """Runs ``code`` in a fresh interpreter; returns what it printed after ``result:``."""
+    done = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()  # brax prints import notices of its own
+    return [word for line in lines if line.startswith("result:") for word in line.split()[1:]]
+
+
+def test_importing_envs_imports_neither_gymnasium_nor_brax():
+    out = run_python("""
+        import sys
+        import jax
+        import robust_options.envs as envs
+        envs.make("Acrobot").reset(jax.random.key(0))
+        print("result:", "gymnasium" in sys.modules, "brax" in sys.modules)
+        from robust_options.envs.brax_adapter import BraxEnv  # brax, still no gymnasium
+        print("result:", "gymnasium" in sys.modules, "brax" in sys.modules)
+        print("result:", envs.brax_adapter.BraxEnv is BraxEnv)
+    """)
+    assert out == ["False", "False", "False", "True", "True"]
+
+
+@pytest.mark.parametrize(
+    "imports",
+    [
+        "import gymnasium; import robust_options.envs",
+        "import robust_options.envs; import gymnasium",
+    ],
+)
+def test_gymnasium_ids_are_registered_whichever_is_imported_first(imports):
+    out = run_python(f"""
+        {imports}
+        import sys
+        env = gymnasium.make("{CARTPOLE}", length=2.0)
+        print("result:", float(env.unwrapped.params.length))
+        print("result:", gymnasium.make("{ACROBOT}").action_space.n)
+        adapter = sys.modules["robust_options.envs"].gymnasium_adapter
+        print("result:", adapter.GymnasiumEnv is type(env.unwrapped))
+    """)
+    assert out == ["2.0", "2", "True"]
+
+
 # ---- gymnasium ---------------------------------------------------------------------------
 
 
@@ -53,9 +104,12 @@ def test_spaces_follow_params():
     assert acrobot.action_space == gymnasium.spaces.Discrete(2)  # the paper's two torques
     assert gymnasium.make(ACROBOT, torques=(-1.0, 0.0, 1.0)).action_space.n == 3
     np.testing.assert_allclose(acrobot.observation_space.high[4:], [4 * np.pi, 9 * np.pi])
-    cartpole = gymnasium.make(CARTPOLE, x_threshold=3.0)
+    clipped = gymnasium.make(ACROBOT, max_vel_1=2.0, max_vel_2=3.0)
+    np.testing.assert_allclose(clipped.observation_space.high[4:], [2.0, 3.0])
+    cartpole = gymnasium.make(CARTPOLE, x_threshold=3.0, theta_threshold_radians=0.3)
     assert cartpole.action_space == gymnasium.spaces.Discrete(2)
     assert cartpole.observation_space.high[0] == pytest.approx(6.0)
+    assert cartpole.observation_space.high[2] == pytest.approx(0.6)
     assert cartpole.observation_space.dtype == np.float32
 
 

@@ -95,6 +95,54 @@ def test_falling_pole_terminates_without_truncation():
     assert abs(final[2]) > float(env.default_params.theta_threshold_radians)
 
 
+@pytest.mark.parametrize("torques", [(-1.0, 1.0), (-1.0, 0.0, 1.0), (0.5, -2.0, 3.0, 0.0)])
+def test_acrobot_torque_is_the_params_table_entry(torques):
+    """From rest at the bottom, over a short step, dtheta = dt * torque * [-d2/d1, 1] / den.
+
+    With both angles and velocities zero, the gravity and Coriolis terms vanish, so the
+    accelerations are linear in the torque: ddtheta2 = torque / (m2 lc2^2 + I - d2^2 / d1)
+    and ddtheta1 = -d2 / d1 * ddtheta2, where at the nominal links d1 = 4.5, d2 = 1.75.
+    """
+    dt = 1e-3
+    params = envs.AcrobotParams(torques=torques, dt=dt)
+    d1, d2 = 0.25 + (1 + 0.25 + 2 * 0.5) + 2, 0.25 + 0.5 + 1
+    den = 0.25 + 1 - d2**2 / d1
+    assert envs.make("Acrobot").num_actions(params) == len(torques)
+    for a, torque in enumerate(torques):
+        s_next = np.asarray(envs.acrobot.transition(jnp.zeros(4), a, params))
+        expected = dt * torque / den * np.array([-d2 / d1, 1.0])
+        np.testing.assert_allclose(s_next[2:], expected, rtol=1e-3, atol=1e-9, err_msg=f"a={a}")
+        np.testing.assert_allclose(s_next[:2], dt / 2 * expected, rtol=1e-2, atol=1e-9)
+
+
+def test_acrobot_velocities_are_clipped_at_the_params_clips():
+    s = jnp.array([0.0, 0.0, 30.0, -30.0])  # beyond both nominal clips (4 pi, 9 pi)
+    params = envs.AcrobotParams(dt=1e-3)  # one short step: the velocities barely change
+    tight = envs.acrobot.transition(s, 0, params.replace(max_vel_1=2.0, max_vel_2=3.0))
+    np.testing.assert_array_equal(tight[2:], np.float32([2.0, -3.0]))
+    loose = envs.acrobot.transition(s, 0, params.replace(max_vel_1=50.0, max_vel_2=60.0))
+    np.testing.assert_allclose(loose[2:], [30.0, -30.0], rtol=0.02)  # not clipped at all
+    nominal = envs.acrobot.transition(s, 0, params)
+    np.testing.assert_allclose(nominal[2:], np.float32([4 * np.pi, -9 * np.pi]))
+
+
+def test_cartpole_termination_thresholds_are_the_params():
+    env = envs.make("CartPole")
+    params = env.default_params.replace(tau=1e-6)  # one step leaves the state where it is
+    for s, field, inside, outside in [
+        ([0.0, 0.0, 0.3, 0.0], "theta_threshold_radians", 0.35, 0.25),  # nominal 12 deg: out
+        ([0.0, 0.0, -0.1, 0.0], "theta_threshold_radians", 0.15, 0.05),  # nominal: in
+        ([3.0, 0.0, 0.0, 0.0], "x_threshold", 3.5, 2.5),  # nominal 2.4: out
+        ([-1.0, 0.0, 0.0, 0.0], "x_threshold", 1.5, 0.5),  # nominal: in
+    ]:
+        state = envs.EnvState(jnp.asarray(s), jnp.int32(0))
+        for threshold, expected in [(inside, False), (outside, True)]:
+            p = params.replace(**{field: threshold})
+            assert bool(env.is_terminal(jnp.asarray(s), p)) == expected, (s, field, threshold)
+            terminated = env.step_env(state, 1, p)[3]
+            assert bool(terminated) == expected, (s, field, threshold)
+
+
 def test_acrobot_reaching_the_goal_terminates_with_reward_zero():
     env = envs.make("Acrobot")
     params = env.default_params

@@ -10,7 +10,7 @@ import pytest
 
 import eval_sweep
 import train
-from robust_options import envs, runner, stats, sweep
+from robust_options import envs, runner, sweep
 from robust_options.algorithms import Built
 
 
@@ -81,18 +81,48 @@ def test_parse_grid_products_lists_and_errors():
             sweep.parse_grid(bad)
 
 
-def test_summary_statistics_match_their_definitions():
-    returns = np.array([[[200.0, 100.0], [50.0, 50.0]], [[200.0, 200.0], [150.0, 190.0]]])
-    s = sweep.TaskSweep("CartPole", {"length": np.array([0.5, 1.0])},
-                        {"length": np.array([0.5, 1.0])}, returns, returns[:, 0])  # fmt: skip
-    out = sweep.summary(s)
-    assert out["grid_mean"] == pytest.approx(returns.mean())
-    assert out["worst_case"] == pytest.approx(min(np.mean([150, 200]), np.mean([50, 170])))
-    assert out["solved_fraction"] == 0.0
-    assert out["cvar_10"] == 50.0  # the worst 10% of 8 returns is the single worst one
-    assert stats.iqm([1, 2, 3, 4, 100, -100, 5, 6]) == pytest.approx(np.mean([2, 3, 4, 5]))
-    lo, hi = stats.bootstrap_ci(np.arange(20.0))
-    assert lo < stats.iqm(np.arange(20.0)) < hi
+def task_sweep(task, returns, nominal):
+    """A sweep of 4 settings with the given returns (the settings' values do not matter)."""
+    field = {"CartPole": "length", "Acrobot": "link_mass_1"}[task]
+    settings = {field: np.array([1.0, 2.0, 3.0, 4.0])}
+    return sweep.TaskSweep(task, settings, settings, np.asarray(returns, np.float64), nominal)
+
+
+def test_summary_of_a_partly_solved_grid_by_hand():
+    # (2 seeds, 4 settings, 3 episodes); per setting, seed 0: 200, 195, 193.33, 100 and
+    # seed 1: 200, 195, 195, 30, so the curve is 200, 195, 194.17, 65: 2 of 4 settings
+    # reach 195 (the threshold itself counts as solved).
+    returns = [
+        [[200, 200, 200], [195, 195, 195], [200, 190, 190], [100, 50, 150]],
+        [[200, 200, 200], [190, 200, 195], [195, 195, 195], [20, 30, 40]],
+    ]
+    out = sweep.summary(
+        task_sweep("CartPole", returns, np.array([[200, 200, 100], [150, 200, 200]]))
+    )
+    per_seed = [(200 + 195 + 580 / 3 + 100) / 4, (200 + 195 + 195 + 30) / 4]  # 172.08, 155
+    assert out["solved_fraction"] == 0.5
+    assert out["worst_case"] == pytest.approx(65.0)
+    assert out["grid_mean"] == pytest.approx(np.mean(per_seed))
+    assert out["nominal_return"] == pytest.approx(175.0)
+    assert out["cvar_10"] == pytest.approx((20 + 30 + 40) / 3)  # ceil(0.1 * 24) = 3 worst
+    assert out["iqm"] == pytest.approx(np.mean(per_seed))  # the IQM of two is their mean
+    # Two seeds a < b: a resample's IQM is a, (a + b) / 2 or b with probability 1/4, 1/2,
+    # 1/4, so its 2.5% and 97.5% percentiles are a and b.
+    assert (out["iqm_ci_low"], out["iqm_ci_high"]) == pytest.approx((155.0, per_seed[0]))
+    assert out["seeds"] == 2
+
+
+def test_solved_fraction_uses_each_tasks_threshold():
+    acrobot = [  # curve -80, -100, -100.5, -500 against Acrobot's -100: half solved
+        [[-80] * 3, [-100] * 3, [-100, -101, -100], [-500] * 3],
+        [[-80] * 3, [-100] * 3, [-101, -101, -100], [-500] * 3],
+    ]
+    assert sweep.summary(task_sweep("Acrobot", acrobot, np.zeros((2, 3))))["solved_fraction"] == 0.5
+    cartpole = np.full((2, 4, 3), 150.0)
+    cartpole[:, 0] = 196.0  # one setting of four above 195
+    assert (
+        sweep.summary(task_sweep("CartPole", cartpole, np.zeros((2, 3))))["solved_fraction"] == 0.25
+    )
 
 
 @pytest.fixture(scope="module")
