@@ -25,6 +25,7 @@ RUNS: dict[str, dict] = {
     "rodqn-eps": DEEP,
     "rodqn-double": DEEP,
     "static-robust": DEEP,
+    "odqn-adversary": DEEP,
     "misspecified": dict(chunk_steps=1_000, num_chunks=2),
     "asap": dict(chunk_steps=1_000, num_chunks=2),
     "robust-asap": dict(chunk_steps=1_000, num_chunks=2),

@@ -193,3 +193,26 @@ def test_the_per_model_update_needs_a_key_and_trains_end_to_end():
         agent.update(
             runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
         )
+
+
+def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup():
+    agent = agent_of(config("odqn-adversary", tasks=("Acrobot",)))
+    runner = jax.jit(agent.init)(jax.random.key(4))
+    params = params_of(agent, 5)
+    runner = runner.replace(params=params)
+    state = jax.tree.map(lambda x: x[0], runner.env_state)
+    state = state.replace(physics=jnp.array([0.3, -0.2, 2.0, -3.0], jnp.float32))
+    env_key = jax.random.key(6)
+    step = jax.jit(
+        lambda: deep.acting.env_step(
+            agent, 0, params, jnp.float32(0.0), state, agent.nominal(0), env_key, env_key, GAMMA
+        )
+    )
+    item = step()[0]
+    batch = deep.Transition(state.physics[None], item.action[None], None, None, None)
+    backups = brute_backups(agent, params, 0, batch)[0]
+    worst = agent.uncertainty[0].model(int(np.argmin(backups)))
+    np.testing.assert_allclose(
+        item.next_state, agent.envs[0].transition(state.physics, item.action, worst), rtol=1e-6
+    )
+    assert int(item.action) in (0, 1) and np.ptp(backups) > 1e-3

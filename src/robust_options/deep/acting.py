@@ -2,8 +2,9 @@
 
 Each task steps ``num_envs`` environments per scan step. They act in the task's nominal
 model, or (domain randomisation, ``dr``) in a model drawn uniformly from its uncertainty
-set at every reset. Each step's transitions go to the task's replay buffer with the
-physical state, so a robust target can step every model from it.
+set at every reset, or (``odqn-adversary``) in the model a per-step adversary picks.
+Each step's transitions go to the task's replay buffer with the physical state, so a
+robust target can step every model from it.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import jax
 import jax.numpy as jnp
 
-from robust_options import envs
+from robust_options import envs, robust
 from robust_options.deep import replay
 from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
 from robust_options.deep.replay import Transition
@@ -65,11 +66,15 @@ def env_step(
     params: Any,
     act_key: jax.Array,
     env_key: jax.Array,
+    gamma: jax.Array,
 ) -> tuple[Transition, envs.EnvState, jax.Array, jax.Array]:
     """One epsilon-greedy step of one environment of ``task``: its transition, new state
-    (auto-reset), reward and done."""
+    (auto-reset), reward and done. Against a per-step adversary the step is taken in the
+    model :func:`adversarial_model` picks."""
     obs = agent.observe(task, state.physics, params)
     action = agent.act(q_params, task, obs, act_key, eps)
+    if agent.config.switches.adversary:
+        params = adversarial_model(agent, task, q_params, state.physics, action, gamma)
     _, new_state, reward, done, info = agent.envs[task].step(env_key, state, action, params)
     item = Transition(
         state=state.physics,
@@ -79,6 +84,23 @@ def env_step(
         next_state=info["final_state"].physics,
     )
     return item, new_state, reward, done
+
+
+def adversarial_model(
+    agent: DQN, task: int, q_params: Any, s: jax.Array, action: jax.Array, gamma: jax.Array
+) -> Any:
+    """The model of ``task``'s set a per-step nature picks for ``(s, a)``: the one whose
+    outcome minimises the agent's own backup ``r_p + gamma (1 - d_p) max_a' Q(s'_p, a')``.
+
+    This is the model the robust target's ``min`` takes, applied while acting: nature may
+    switch models at every step (an (s,a)-rectangular adversary).
+    """
+    models = agent.uncertainty[task].params
+    s_next, reward, terminated = robust.model_outcomes(agent.envs[task], s, action, models)
+    obs = jax.vmap(lambda x, p: agent.observe(task, x, p))(s_next, models)
+    value = jnp.max(agent.policy_q(q_params, task, obs), axis=-1)
+    worst = jnp.argmin(robust.backup(reward, terminated, value, gamma))
+    return jax.tree.map(lambda x: x[worst], models)
 
 
 def _where_rows(mask: jax.Array, new: Any, old: Any) -> Any:
@@ -103,8 +125,11 @@ def collect(agent: DQN, runner: RunnerState, key: jax.Array, active: jax.Array) 
     for k in range(num_tasks):
         models, axis = acting_params(agent, k, model[k])
         keys = [split_keys(jax.random.fold_in(x, k), c.num_envs) for x in (act_key, env_key)]
-        step = jax.vmap(lambda *a, k=k: env_step(agent, k, *a), in_axes=(None, None, 0, axis, 0, 0))
-        outcomes.append(step(runner.params, eps, task_slice(env_state, k), models, *keys))
+        step = jax.vmap(
+            lambda *a, k=k: env_step(agent, k, *a), in_axes=(None, None, 0, axis, 0, 0, None)
+        )
+        gamma = runner.hyperparams.gamma
+        outcomes.append(step(runner.params, eps, task_slice(env_state, k), models, *keys, gamma))
     items, new_state, reward, done = stack(outcomes)
     finished = done & active[:, None]  # (num_tasks, num_envs)
     before = by_task(runner.running_return, num_tasks)

@@ -48,12 +48,15 @@ class Switches:
         (domain randomisation) instead of the nominal model.
       model_input: the Q-network also takes the model's normalised params ``omega`` and
         acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
+      adversary: act against a per-step nature that picks, at every step, the model of
+        the set minimising the agent's own backup (the robust min's choice, in the loop).
     """
 
     option_heads: bool
     target: str
     randomise: bool = False
     model_input: bool = False
+    adversary: bool = False
 
 
 ALGORITHMS: dict[str, Switches] = {
@@ -66,6 +69,7 @@ ALGORITHMS: dict[str, Switches] = {
     "rodqn-eps": Switches(option_heads=True, target="contamination"),
     "rodqn-double": Switches(option_heads=True, target="double"),
     "static-robust": Switches(option_heads=True, target="per-model", model_input=True),
+    "odqn-adversary": Switches(option_heads=True, target="nominal", adversary=True),
 }
 
 
