@@ -10,8 +10,8 @@ import pytest
 
 import eval_sweep
 import train
-from robust_options import envs, runner, sweep
-from robust_options.algorithms import Built
+from robust_options import envs, sweep
+from robust_options.trainer import Built, Trainer
 
 
 def angle_feedback(key, obs):
@@ -25,9 +25,9 @@ def hand_written_built(gain_per_seed):
     def policy(state, task):
         return lambda key, obs: (obs[2] + state * obs[3] > 0).astype(jnp.int32)
 
-    trainer = runner.Trainer(init=lambda k: None, run_chunk=lambda s: (s, {}), num_chunks=1)
     sets = {"CartPole": envs.uncertainty.paper_set("CartPole")}
-    return Built(None, trainer, sets, policy, ("CartPole",)), jnp.asarray(gain_per_seed)
+    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=sets)
+    return Built(None, trainer), jnp.asarray(gain_per_seed)
 
 
 def python_loop_return(env, params, gain, episode_key):
@@ -128,7 +128,7 @@ def test_solved_fraction_uses_each_tasks_threshold():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "asap"
-    flags = "--algo asap --seeds 2 --steps-per-chunk 2000 --num-chunks 1 --eval-episodes 0"
+    flags = "--algo asap --seeds 2 --chunk-steps 2000 --num-chunks 1 --eval-episodes 0"
     code = train.main([*flags.split(), "--out", str(out)])
     assert code == 0
     return out
