@@ -38,6 +38,7 @@ import optax
 from robust_options import deep
 
 ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
+ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
@@ -136,7 +137,8 @@ def compiled_updates(
 
     def update(params, opt_state, i):
         batch = jax.tree.map(lambda x: x[i % BANK], bank)
-        return trainer.update(params, target_params, opt_state, batch, hp)
+        key = jax.random.fold_in(jax.random.key(2), i)  # the per-model target's draws
+        return trainer.update(params, target_params, opt_state, batch, hp, key)
 
     return timed(update, runner.params, runner.opt_state, inner)
 
@@ -147,6 +149,9 @@ def main() -> None:
     parser.add_argument("--inner", type=int, default=200, help="updates per timed call")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--smoke", action="store_true", help="a few updates, to check it runs")
+    parser.add_argument(
+        "--variants", action="store_true", help="also the softer robust targets, static-robust"
+    )
     parser.add_argument(
         "--num-models", type=int, default=5, help="sampled models per set (+ the nominal)"
     )
@@ -159,9 +164,10 @@ def main() -> None:
     )
     runs = {"bare": bare_update(args.batch, args.inner, 1)}
     runs["bare-2-heads"] = bare_update(args.batch, args.inner, 2)
-    for algo in ALGOS[2:]:
+    algos = ALGOS + (ROBUST_VARIANTS if args.variants else ())
+    for algo in algos[2:]:
         runs[algo] = compiled_updates(algo, args.batch, args.inner, args.num_models)
-    times: dict[str, list[float]] = {algo: [] for algo in ALGOS}
+    times: dict[str, list[float]] = {algo: [] for algo in runs}
     for _ in range(args.repeats):  # interleaved, so load from other processes hits both
         for algo, run in runs.items():
             times[algo].append(run())
@@ -174,6 +180,7 @@ def main() -> None:
         ("odqn", "bare-2-heads", 1.15),  # the same network written bare
         ("odqn", "bare", 1.15),  # a second head's parameters cost memory traffic
         ("rodqn", "odqn", 1.7),
+        *((v, "odqn", 2.0) for v in ROBUST_VARIANTS if v in times),
     )
     for num, den, limit in checks:
         pairs = zip(times[num], times[den], strict=True)
