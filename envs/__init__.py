@@ -33,8 +33,10 @@ from robust_options.envs._params import field_docs, from_dict, to_dict
 from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
 from robust_options.envs.environment import Environment, EnvState
+from robust_options.envs.tasks import TaskSpec
 
 REGISTRY: dict[str, type[Environment]] = {"CartPole": CartPole, "Acrobot": Acrobot}
+TASKS: dict[str, TaskSpec] = {t.name: t for t in (cartpole.TASK, acrobot.TASK)}
 
 
 def make(name: str) -> Environment:
@@ -131,12 +133,14 @@ _register_with_gymnasium()
 
 __all__ = [
     "REGISTRY",
+    "TASKS",
     "Acrobot",
     "AcrobotParams",
     "CartPole",
     "CartPoleParams",
     "EnvState",
     "Environment",
+    "TaskSpec",
     "acrobot",
     "cartpole",
     "check_single_model",

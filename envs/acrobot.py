@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from robust_options.envs._params import param, params_dataclass, static
 from robust_options.envs.environment import Environment, uniform_reset
+from robust_options.envs.tasks import TaskSpec, TruncatedNormal, linspace
 
 GRAVITY = 9.8
 
@@ -59,6 +60,20 @@ class AcrobotParams:
 
 
 GYMNASIUM_V1 = AcrobotParams(torques=(-1.0, 0.0, 1.0))
+
+# The paper's Acrobot task: the mass of link 1 varies over 1-5 kg (sampled as CartPole's,
+# centred on the range, a quarter range wide); its evaluation grid reaches 5.5 kg.
+TASK = TaskSpec(
+    name="Acrobot",
+    params_type=AcrobotParams,
+    field="link_mass_1",
+    unit="kg",
+    range=(1.0, 5.0),
+    distribution=TruncatedNormal(3.0, 1.0, 1.0, 5.0),
+    grid=linspace(1.0, 5.5, 10),
+    solved=-100.0,
+    reward_per_step=-1.0,
+)
 
 
 def _dsdt(s: jax.Array, torque: jax.Array, params: AcrobotParams) -> jax.Array:

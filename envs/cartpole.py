@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from robust_options.envs._params import param, params_dataclass, static
 from robust_options.envs.environment import Environment, uniform_reset
+from robust_options.envs.tasks import TaskSpec, TruncatedNormal, linspace
 
 
 @params_dataclass
@@ -48,6 +49,21 @@ class CartPoleParams:
 
 
 GYMNASIUM_V1 = CartPoleParams(max_steps_in_episode=500)
+
+# The paper's CartPole task: the half pole length varies over 0.5-5 m. The paper samples
+# its 5 models from "a normal distribution" without a mean or spread; we centre it on the
+# range with a standard deviation of a quarter range.
+TASK = TaskSpec(
+    name="CartPole",
+    params_type=CartPoleParams,
+    field="length",
+    unit="m",
+    range=(0.5, 5.0),
+    distribution=TruncatedNormal(2.75, 1.125, 0.5, 5.0),
+    grid=linspace(0.5, 5.0, 10),
+    solved=195.0,
+    reward_per_step=1.0,
+)
 
 
 def transition(s: jax.Array, a: jax.Array, params: CartPoleParams) -> jax.Array:

@@ -7,9 +7,9 @@ pytree (leading axis = models) that ``jax.vmap`` maps a backup over.
 
 Three ways to build one:
 
-* :func:`sample` from a distribution over one or more fields (the paper: a normal over
-  the pole half-length truncated to [0.5, 5] m, 5 samples; over ``link_mass_1`` in
-  [1, 5] kg), seeded and reproducible on any machine (JAX's threefry);
+* :func:`sample` from a distribution over one or more fields, seeded and reproducible
+  on any machine (JAX's threefry); :func:`paper_set` samples a task's uncertain field
+  from its :class:`~robust_options.envs.tasks.TaskSpec`'s distribution;
 * :func:`from_values`, an explicit list of models;
 * :func:`grid`, a 1-D grid or the product of grids over several fields.
 
@@ -33,51 +33,9 @@ import numpy as np
 from robust_options.envs import _params
 from robust_options.envs.acrobot import AcrobotParams
 from robust_options.envs.cartpole import CartPoleParams
+from robust_options.envs.tasks import TruncatedNormal, Uniform
 
 PARAMS_TYPES: dict[str, type] = {"CartPoleParams": CartPoleParams, "AcrobotParams": AcrobotParams}
-
-
-@dataclasses.dataclass(frozen=True)
-class TruncatedNormal:
-    """A normal distribution truncated to ``[low, high]``."""
-
-    mean: float
-    std: float
-    low: float
-    high: float
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite([self.mean, self.std, self.low, self.high]).all() and self.std > 0):
-            raise ValueError(f"TruncatedNormal needs finite values and std > 0, got {self}")
-        if not self.low < self.high:
-            raise ValueError(
-                f"TruncatedNormal needs low < high, got low={self.low}, high={self.high}"
-            )
-
-    def sample(self, key: jax.Array, n: int) -> np.ndarray:
-        lower, upper = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
-        z = jax.random.truncated_normal(key, lower, upper, (n,), jnp.float32)
-        return np.clip(self.mean + self.std * np.asarray(z, np.float64), self.low, self.high)
-
-
-@dataclasses.dataclass(frozen=True)
-class Uniform:
-    """A uniform distribution on ``[low, high]``."""
-
-    low: float
-    high: float
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite([self.low, self.high]).all() and self.low < self.high):
-            raise ValueError(
-                f"Uniform needs finite low < high, got low={self.low}, high={self.high}"
-            )
-
-    def sample(self, key: jax.Array, n: int) -> np.ndarray:
-        u = jax.random.uniform(key, (n,), jnp.float32, self.low, self.high)
-        return np.asarray(u, np.float64)
-
-
 DISTRIBUTIONS: dict[str, type] = {"TruncatedNormal": TruncatedNormal, "Uniform": Uniform}
 
 
@@ -210,14 +168,6 @@ def grid(nominal: Any, **fields: Sequence[float]) -> UncertaintySet:
     return UncertaintySet(nominal, values, provenance)
 
 
-# The paper samples 5 models from "a normal distribution" over each range but gives no
-# mean or spread; we centre it on the range with a standard deviation of a quarter range.
-PAPER_DISTRIBUTIONS: dict[str, tuple[type, str, TruncatedNormal]] = {
-    "CartPole": (CartPoleParams, "length", TruncatedNormal(2.75, 1.125, 0.5, 5.0)),
-    "Acrobot": (AcrobotParams, "link_mass_1", TruncatedNormal(3.0, 1.0, 1.0, 5.0)),
-}
-
-
 def paper_set(
     env_name: str,
     seed: int = 0,
@@ -225,26 +175,50 @@ def paper_set(
     nominal: Any = None,
     include_nominal: bool = True,
 ) -> UncertaintySet:
-    """The paper's uncertainty set for ``env_name``: 5 sampled pole lengths or link masses.
+    """The paper's uncertainty set for ``env_name``: ``num_models`` samples of its task's
+    uncertain field from the task's distribution (``envs.TASKS[env_name]``).
 
     With ``include_nominal`` (the default) the nominal model is model 0, before the
-    ``num_models`` samples. The paper's sets need not contain the nominal model, and ours
-    rarely do (the samples centre on the middle of the range), but the agent acts in it:
-    without it the "worst case" is taken over models other than the one trained in, and
-    RO-DQN's greedy CartPole return on the nominal model was 91 +- 63 (3 seeds, 150k
-    steps) where, with the nominal added, both seeds stayed >= 143 from 0.5 to 3 m.
+    samples. The paper's sets need not contain the nominal model, and sampled ones rarely
+    do, but the agent acts in it: without it the robust target's worst case is taken over
+    models other than the one trained in.
     """
+    from robust_options.envs import TASKS  # the package's registry; it imports this module
+
     try:
-        params_type, field, dist = PAPER_DISTRIBUTIONS[env_name]
+        task = TASKS[env_name]
     except KeyError:
         raise ValueError(
-            f"no paper uncertainty set for {env_name!r}; "
-            f"choose one of {sorted(PAPER_DISTRIBUTIONS)}"
+            f"no paper uncertainty set for {env_name!r}; choose one of {sorted(TASKS)}"
         ) from None
-    nominal = params_type() if nominal is None else nominal
-    sampled = sample(nominal, {field: dist}, num_models, seed)
+    nominal = task.params_type() if nominal is None else nominal
+    sampled = sample(nominal, {task.field: task.distribution}, num_models, seed)
     if not include_nominal:
         return sampled
-    values = np.concatenate([[float(getattr(nominal, field))], sampled.values[field]])
+    values = np.concatenate([[float(getattr(nominal, task.field))], sampled.values[task.field]])
     provenance = {**sampled.provenance, "nominal_included": True}
-    return UncertaintySet(nominal, {field: values}, provenance)
+    return UncertaintySet(nominal, {task.field: values}, provenance)
+
+
+def even_set(env_name: str, num_models: int = 5, nominal: Any = None) -> UncertaintySet:
+    """``num_models`` evenly spaced values of the task's uncertain field over the paper's
+    range (``envs.TASKS[env_name].range``, ends included), with the nominal model first.
+
+    The paper samples its sets from a distribution over the range; a small sample rarely
+    reaches the ends (seed 0's five lengths stop at 3.81 m), so this set is the one that
+    covers the range a robustness claim is about. The nominal value is not repeated when
+    it lies on the grid.
+    """
+    from robust_options.envs import TASKS
+
+    if env_name not in TASKS:
+        raise ValueError(f"no paper range for {env_name!r}; choose one of {sorted(TASKS)}")
+    if num_models < 1:
+        raise ValueError(f"num_models must be an integer >= 1, got {num_models!r}")
+    task = TASKS[env_name]
+    nominal = task.params_type() if nominal is None else nominal
+    centre = float(getattr(nominal, task.field))
+    spaced = np.round(np.linspace(*task.range, num_models), 6)
+    values = [centre, *(v for v in spaced.tolist() if not np.isclose(v, centre))]
+    provenance = {"kind": "even", "range": list(task.range), "nominal_included": True}
+    return UncertaintySet(nominal, {task.field: values}, provenance)

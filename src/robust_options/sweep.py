@@ -1,12 +1,12 @@
 """Robustness sweeps: every seed of a saved run, over grids of models x episodes.
 
-The paper evaluates each learned policy over 100 episodes per parameter setting: pole
-half-lengths 0.5-5.0 m for CartPole and link-1 masses 1.0-5.5 kg for Acrobot
-(:data:`PAPER_GRIDS`). A sweep of one run is one jitted ``vmap`` over seeds x settings x
-episodes (``evaluate_grid`` inside a ``vmap`` over the seeds' states), chunked over the
-settings when ``seeds x settings x episodes`` exceeds ``max_batch``. Every agent is
-evaluated with the same key, so episode ``e`` starts from the same state for every agent
-and setting (common random numbers).
+The paper evaluates each learned policy over 100 episodes per parameter setting of its
+task's grid (``envs.TASKS[task].grid``: pole half-lengths 0.5-5.0 m for CartPole, link-1
+masses 1.0-5.5 kg for Acrobot; :data:`PAPER_GRIDS`). A sweep of one run is one jitted
+``vmap`` over seeds x settings x episodes (``evaluate_grid`` inside a ``vmap`` over the
+seeds' states), chunked over the settings when ``seeds x settings x episodes`` exceeds
+``max_batch``. Every agent is evaluated with the same key, so episode ``e`` starts from
+the same state for every agent and setting (common random numbers).
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 from robust_options.trainer import Built
 
+# Views of the task specs (``envs.TASKS``): each task's evaluation grid and solved threshold.
 PAPER_GRIDS: dict[str, dict[str, np.ndarray]] = {
-    "CartPole": {"length": np.round(np.linspace(0.5, 5.0, 10), 6)},
-    "Acrobot": {"link_mass_1": np.round(np.linspace(1.0, 5.5, 10), 6)},
+    name: {t.field: np.asarray(t.grid, np.float64)} for name, t in envs.TASKS.items()
 }
-SOLVED: dict[str, float] = {"CartPole": 195.0, "Acrobot": -100.0}
+SOLVED: dict[str, float] = {name: t.solved for name, t in envs.TASKS.items()}
 
 
 def parse_grid(spec: str) -> tuple[str, dict[str, np.ndarray]]:
@@ -140,7 +140,7 @@ def summary(sweep: TaskSweep, seed: int = 0) -> dict[str, float]:
         "grid_mean": float(per_setting.mean()),
         "worst_case": float(curve.min()),
         "cvar_10": stats.cvar(sweep.returns, 0.1),
-        "solved_fraction": float(np.mean(curve >= SOLVED[sweep.task])),
+        "solved_fraction": float(np.mean(curve >= envs.TASKS[sweep.task].solved)),
         "iqm": stats.iqm(per_seed),
         "iqm_ci_low": lo,
         "iqm_ci_high": hi,

@@ -1,0 +1,116 @@
+"""Per-task facts of the paper's experiments, in one place: :class:`TaskSpec`.
+
+Each environment module defines its ``TASK`` (``cartpole.TASK``, ``acrobot.TASK``) next to
+its params; ``robust_options.envs.TASKS`` maps names to them. The uncertainty sets, the
+sweeps, the search's objective, the experiments and the benchmarks read the uncertain
+field, its range, the sampling distribution, the evaluation grid and the solved threshold
+from there. The distributions the sets are sampled from live here too, so that a spec can
+name one without importing :mod:`robust_options.envs.uncertainty`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class TruncatedNormal:
+    """A normal distribution truncated to ``[low, high]``."""
+
+    mean: float
+    std: float
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite([self.mean, self.std, self.low, self.high]).all() and self.std > 0):
+            raise ValueError(f"TruncatedNormal needs finite values and std > 0, got {self}")
+        if not self.low < self.high:
+            raise ValueError(
+                f"TruncatedNormal needs low < high, got low={self.low}, high={self.high}"
+            )
+
+    def sample(self, key: jax.Array, n: int) -> np.ndarray:
+        lower, upper = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
+        z = jax.random.truncated_normal(key, lower, upper, (n,), jnp.float32)
+        return np.clip(self.mean + self.std * np.asarray(z, np.float64), self.low, self.high)
+
+
+@dataclasses.dataclass(frozen=True)
+class Uniform:
+    """A uniform distribution on ``[low, high]``."""
+
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite([self.low, self.high]).all() and self.low < self.high):
+            raise ValueError(
+                f"Uniform needs finite low < high, got low={self.low}, high={self.high}"
+            )
+
+    def sample(self, key: jax.Array, n: int) -> np.ndarray:
+        u = jax.random.uniform(key, (n,), jnp.float32, self.low, self.high)
+        return np.asarray(u, np.float64)
+
+
+def linspace(low: float, high: float, num: int) -> tuple[float, ...]:
+    """``num`` evenly spaced values, rounded to 6 decimals (as ``sweep.parse_grid``)."""
+    return tuple(np.round(np.linspace(low, high, num), 6).tolist())
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """One task of the paper: which field is uncertain, and how it is sampled and evaluated.
+
+    Attributes:
+      name: the environment's registry name (``envs.make(name)``).
+      params_type: its params dataclass.
+      field: the uncertain field of ``params_type``.
+      unit: the field's unit, for figure axes.
+      range: the paper's range of the field, ``(low, high)``.
+      distribution: the paper's distribution of the field's sampled models.
+      grid: the paper's evaluation grid of the field.
+      solved: the return at or above which an episode counts as solved.
+      reward_per_step: +1 (returns span ``[0, T]``) or -1 (``[-T, 0]``).
+    """
+
+    name: str
+    params_type: type
+    field: str
+    unit: str
+    range: tuple[float, float]
+    distribution: Any
+    grid: tuple[float, ...]
+    solved: float
+    reward_per_step: float
+
+    def __post_init__(self) -> None:
+        names = {f.name for f in dataclasses.fields(self.params_type)}
+        if self.field not in names:
+            raise ValueError(f"{self.params_type.__name__} has no field {self.field!r}")
+        low, high = self.range
+        d = self.distribution
+        if (d.low, d.high) != (low, high):
+            raise ValueError(f"{self.name}: distribution {d} does not span range {self.range}")
+
+    @property
+    def nominal(self) -> float:
+        """The field's value in the nominal model (the params' default)."""
+        (f,) = (f for f in dataclasses.fields(self.params_type) if f.name == self.field)
+        return float(f.default)
+
+    @property
+    def axis_label(self) -> str:
+        """``field [unit]``, for figure axes."""
+        return f"{self.field} [{self.unit}]"
+
+    def return_range(self, max_steps: int) -> tuple[float, float]:
+        """The span of an episode's return over ``max_steps`` steps."""
+        low, high = sorted((0.0, self.reward_per_step * max_steps))
+        return low, high
