@@ -3,8 +3,9 @@
     python eval_sweep.py runs/rodqn runs/odqn runs/dqn --out sweeps/deep
     python eval_sweep.py runs/asap --grid CartPole:length=0.5:5:19,masspole=0.05:0.5:4
     python eval_sweep.py runs/rodqn --grid Acrobot:link_mass_1=1:5.5:10,link_mass_2=1/2/3
+    python eval_sweep.py --smoke     # trains a tiny run in a temporary directory, sweeps it
 
-Default grids are the paper's (``robust_options.sweep.PAPER_GRIDS``): pole half-lengths
+Default grids are the paper's (each task's ``envs.TASKS[task].grid``): pole half-lengths
 0.5-5.0 m for CartPole, link-1 masses 1.0-5.5 kg for Acrobot, 10 points each. Writes into
 ``--out``: ``sweep.csv`` (one row per agent, seed, task and setting), ``summary.csv`` and
 ``summary.md`` (per agent and task: nominal return, grid mean, worst case, CVaR 10%,
@@ -24,14 +25,20 @@ import tempfile
 import time
 from collections.abc import Sequence
 
-from robust_options import algorithms, plots, sweep
+from robust_options import algorithms, envs, plots, sweep
+
+# train.py flags of the tiny run --smoke sweeps (experiments/deep_runs.py trains the same).
+SMOKE_TRAIN = ["--algo=rodqn", "--seeds=2", "--total-episodes=3000", "--max-steps=200",
+               "--chunk-steps=100", "--learning-starts=50", "--buffer-size=200",
+               "--batch-size=8", "--hidden-size=16", "--num-models=2",
+               "--eval-episodes=2"]  # fmt: skip
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("runs", nargs="+", help="run directories written by train.py")
+    parser.add_argument("runs", nargs="*", help="run directories written by train.py")
     parser.add_argument(
         "--grid",
         action="append",
@@ -45,7 +52,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--max-batch", type=int, default=1 << 18, help="most episodes in one compiled call"
     )
+    parser.add_argument(
+        "--smoke", action="store_true", help="sweep a tiny run of its own, 2 episodes (no runs)"
+    )
     args = parser.parse_args(argv)
+    if not args.runs and not args.smoke:
+        parser.error("give run directories (or --smoke)")
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_batch < 1:
@@ -91,7 +103,9 @@ def figures(out: str, sweeps: dict[str, list[sweep.TaskSweep]]) -> None:
         if len(fields) == 1:
             curves = {a: (s.settings[fields[0]], s.returns.mean(axis=2)) for a, s in agents.items()}
             path = os.path.join(out, f"{task}_{fields[0]}.png")
-            plots.sweep_curves(curves, fields[0], task, path, sweep.SOLVED[task])
+            spec = envs.TASKS[task]
+            label = spec.axis_label if fields[0] == spec.field else fields[0]
+            plots.sweep_curves(curves, label, task, path, spec.solved)
         elif len(fields) == 2:
             for agent, s in agents.items():
                 shape = (len(s.axes[fields[0]]), len(s.axes[fields[1]]))
@@ -104,6 +118,20 @@ def figures(out: str, sweeps: dict[str, list[sweep.TaskSweep]]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    if not args.smoke:
+        return run(args)
+    import train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = os.path.join(tmp, "rodqn")
+        if train.main([*SMOKE_TRAIN, "--out", run_dir]) != 0:
+            return 1
+        args.runs, args.episodes, args.out = [run_dir], 2, os.path.join(tmp, "sweep")
+        return run(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Sweeps the runs of ``args``; the exit status."""
     try:
         grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
         if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:

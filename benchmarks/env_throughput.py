@@ -17,7 +17,8 @@ with like: CartPole with gymnasium's 500-step episodes and Acrobot with its thre
 torques (``envs.*.GYMNASIUM_V1``).
 
     python benchmarks/env_throughput.py                 # the table in BENCHMARKS.md
-    python benchmarks/env_throughput.py --quick         # a smoke run, about a minute
+    python benchmarks/env_throughput.py --quick         # small defaults, about a minute
+    python benchmarks/env_throughput.py --smoke         # tiny defaults: check that it runs
     python benchmarks/env_throughput.py --out results/throughput.json
 """
 
@@ -47,8 +48,6 @@ from robust_options import envs
 ENV_NAMES = ("CartPole", "Acrobot")
 GYMNAX_IDS = {"CartPole": "CartPole-v1", "Acrobot": "Acrobot-v1"}
 GYMNASIUM_PARAMS = {"CartPole": envs.cartpole.GYMNASIUM_V1, "Acrobot": envs.acrobot.GYMNASIUM_V1}
-# The field varied across environments in the per-env rows, and its range (the paper's).
-PER_ENV_FIELD = {"CartPole": ("length", 0.5, 5.0), "Acrobot": ("link_mass_1", 1.0, 5.0)}
 MIN_SCAN_STEPS = 16  # scan length bounds, whatever the batch: long enough to time,
 MAX_SCAN_STEPS = 2**16  # short enough that batch 1 takes a fraction of a second
 MAX_PYTHON_STEPS = 2_000  # gymnasium's Python loop: enough calls to time, not minutes
@@ -104,9 +103,9 @@ def ours(env_name: str, batch: int, per_env: bool) -> JaxSubject:
     env = envs.make(env_name)
     params = GYMNASIUM_PARAMS[env_name]
     if per_env:
-        field, low, high = PER_ENV_FIELD[env_name]
-        values = np.linspace(low, high, batch)
-        params = envs.uncertainty.from_values(params, **{field: values}).params
+        task = envs.TASKS[env_name]  # the paper's uncertain field, over its range
+        values = np.linspace(*task.range, batch)
+        params = envs.uncertainty.from_values(params, **{task.field: values}).params
 
     def step(key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple:
         obs, state, reward, done, _ = env.step(key, state, action, params)
@@ -374,6 +373,7 @@ def write_out(path: Path, args: argparse.Namespace, results: Sequence[Result]) -
 # ---- CLI ----------------------------------------------------------------------------------
 FULL = {"batches": [1, 256, 4096, 65536], "steps": 2**21, "repeats": 5}
 QUICK = {"batches": [1, 256, 4096], "steps": 2**16, "repeats": 3}
+SMOKE = {"batches": [1, 16], "steps": 2**8, "repeats": 1}
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -391,10 +391,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, help="timed runs, median kept; default 5")
     parser.add_argument("--unroll", type=int, default=1, help="lax.scan unroll (every JAX row)")
     parser.add_argument("--no-gymnasium", action="store_true", help="skip gymnasium's rows")
-    parser.add_argument("--quick", action="store_true", help=f"smoke test: defaults {QUICK}")
+    parser.add_argument("--quick", action="store_true", help=f"small: defaults {QUICK}")
+    parser.add_argument("--smoke", action="store_true", help=f"tiny: defaults {SMOKE}")
     parser.add_argument("--out", type=Path, help="write results to a new .json or .csv file")
     args = parser.parse_args(argv)
-    for name, default in (QUICK if args.quick else FULL).items():
+    defaults = SMOKE if args.smoke else QUICK if args.quick else FULL
+    for name, default in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
     if args.out is not None:

@@ -10,6 +10,7 @@ the budget costs nothing). The budget is never reached within the timed chunks, 
 do the same work.
 
     python benchmarks/episode_budget.py [--algo odqn] [--chunk-steps 2000] [--repeats 3]
+    python benchmarks/episode_budget.py --smoke      # tiny chunks and network, to check it runs
 """
 
 from __future__ import annotations
@@ -29,9 +30,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed chunks per config")
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes: check that it runs")
     args = parser.parse_args()
+    small = {}
+    if args.smoke:
+        args.seeds, args.chunk_steps, args.repeats = 2, 100, 1
+        small = {"hidden_size": 16, "buffer_size": 200, "batch_size": 8, "learning_starts": 50}
     steps = args.chunk_steps * (args.repeats + 1)
-    base = {"algo": args.algo, "chunk_steps": args.chunk_steps, "max_steps": steps}
+    base = {"algo": args.algo, "chunk_steps": args.chunk_steps, "max_steps": steps, **small}
     budgets = {"no budget": None, "3000 episodes": 3000}
     keys = jax.random.split(jax.random.key(0), args.seeds)
     chunks, states = {}, {}

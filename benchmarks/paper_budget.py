@@ -17,6 +17,7 @@ Acrobot (the table says which runs the cap stopped).
 
     python benchmarks/paper_budget.py --out results/paper_budget            # cap 750k
     python benchmarks/paper_budget.py --max-steps 300000 --algos dqn odqn
+    python benchmarks/paper_budget.py --smoke   # one tiny rodqn run in a temporary directory
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 ALGOS = ("dqn", "odqn", "dr", "rodqn", "soft-robust")
@@ -34,9 +36,16 @@ TASKS = ("CartPole", "Acrobot")
 EPISODES_PER_TASK = 3000 // len(TASKS)
 CHUNK_STEPS = 15_000  # train.py's default chunk: the cap must be a multiple of it
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# --smoke: train.py flags of a run of seconds (its chunk replaces CHUNK_STEPS; the run of
+# experiments/deep_runs.py's SMOKE_FLAGS).
+SMOKE_FLAGS = ["--chunk-steps=100", "--learning-starts=50", "--buffer-size=200",
+               "--batch-size=8", "--hidden-size=16", "--num-models=2",
+               "--eval-episodes=2"]  # fmt: skip
 
 
-def run_train(algo: str, out: str, seeds: int, max_steps: int) -> tuple[float, float]:
+def run_train(
+    algo: str, out: str, seeds: int, max_steps: int, extra: tuple[str, ...] = ()
+) -> tuple[float, float]:
     """Train ``algo`` into ``out``; ``(wall seconds, peak RSS in MB)`` of the child."""
     command = [
         sys.executable,
@@ -46,6 +55,7 @@ def run_train(algo: str, out: str, seeds: int, max_steps: int) -> tuple[float, f
         "--total-episodes=3000",
         f"--max-steps={max_steps}",
         f"--out={out}",
+        *extra,
     ]
     start = time.perf_counter()
     child = subprocess.Popen(command, stdout=subprocess.DEVNULL)
@@ -78,7 +88,14 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--max-steps", type=int, default=750_000, help="cap, steps per task")
     parser.add_argument("--out", default="results/paper_budget", help="parent of the run dirs")
+    parser.add_argument("--smoke", action="store_true", help="one tiny run: check that it runs")
     args = parser.parse_args()
+    if args.smoke:
+        args.algos, args.seeds, args.max_steps = ["rodqn"], 2, 200
+        with tempfile.TemporaryDirectory() as tmp:
+            args.out = os.path.join(tmp, "paper_budget")
+            report(args, tuple(SMOKE_FLAGS))
+        return
     if args.max_steps <= 0 or args.max_steps % CHUNK_STEPS:
         raise SystemExit(
             f"error: --max-steps {args.max_steps} is not a positive multiple of "
@@ -88,6 +105,12 @@ def main() -> None:
     for path in [summary] + [os.path.join(args.out, a) for a in args.algos]:
         if os.path.exists(path):  # refuse before spending any time
             raise SystemExit(f"error: {path} exists; choose another --out")
+    report(args)
+
+
+def report(args: argparse.Namespace, extra: tuple[str, ...] = ()) -> None:
+    """Trains every algorithm of ``args`` in turn, printing and saving its row."""
+    summary = os.path.join(args.out, "paper_budget.json")
     rows = {}
     print(
         f"{'algo':12s} {'wall s':>8s} {'peak MB':>8s} {'capped':>6s} "
@@ -95,7 +118,7 @@ def main() -> None:
     )
     for algo in args.algos:
         out = os.path.join(args.out, algo)
-        wall, peak = run_train(algo, out, args.seeds, args.max_steps)
+        wall, peak = run_train(algo, out, args.seeds, args.max_steps, extra)
         with open(os.path.join(out, "evaluation.json")) as f:
             evaluation = json.load(f)
         row = {"wall_s": wall, "peak_mb": peak, **reached(out), "evaluation": evaluation}

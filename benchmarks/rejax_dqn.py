@@ -35,6 +35,7 @@ network, greedy, on each library's own CartPole-v1 (500 steps).
     python benchmarks/rejax_dqn.py --seeds 3 --hidden 64 128 --variants rejax
     python benchmarks/rejax_dqn.py --seeds 2 --first-seed 3 --variants rejax anneal anneal+huber
     python benchmarks/rejax_dqn.py --out results/rejax_dqn.json
+    python benchmarks/rejax_dqn.py --smoke    # one tiny run each (rejax's skipped without its venv)
 """
 
 from __future__ import annotations
@@ -75,6 +76,10 @@ REJAX_CONFIG: dict[str, Any] = {
     "normalize_observations": False,
 }
 DEFAULT_REJAX_PYTHON = "/work/rejax-venv/bin/python"
+# --smoke: both configs shrunk to a run of seconds.
+REJAX_SMOKE = {"total_timesteps": 200, "fill_buffer": 100, "buffer_size": 200, "eval_freq": 200}
+OURS_SMOKE = {"max_steps": 200, "chunk_steps": 200, "learning_starts": 50, "buffer_size": 200,
+              "exploration_steps": 100}  # fmt: skip
 # Our rows: rejax's config, or it with the project's defaults in one or two fields.
 VARIANTS: dict[str, dict[str, Any]] = {
     "rejax": {},
@@ -94,14 +99,14 @@ def timed_train(train: Any, key: Any) -> tuple[Any, float, float]:
     return out, compiled_at - start, time.perf_counter() - compiled_at
 
 
-def rejax_worker(seed: int, own_eval: bool, eval_episodes: int) -> dict[str, Any]:
+def rejax_worker(seed: int, own_eval: bool, eval_episodes: int, smoke: bool) -> dict[str, Any]:
     """One rejax DQN run (inside the rejax venv): timings and final greedy return."""
     import jax
     import jax.numpy as jnp
     from rejax import DQN
     from rejax.evaluate import evaluate
 
-    algo = DQN.create(**REJAX_CONFIG)
+    algo = DQN.create(**{**REJAX_CONFIG, **(REJAX_SMOKE if smoke else {})})
     if not own_eval:
         algo = algo.replace(eval_callback=lambda algo, ts, rng: jnp.zeros(()))
     (ts, _), compile_s, run_s = timed_train(jax.jit(algo.train), jax.random.PRNGKey(seed))
@@ -122,12 +127,16 @@ def rejax_worker(seed: int, own_eval: bool, eval_episodes: int) -> dict[str, Any
     }
 
 
-def run_rejax(python: str, seed: int, own_eval: bool, eval_episodes: int) -> dict[str, Any]:
+def run_rejax(
+    python: str, seed: int, own_eval: bool, eval_episodes: int, smoke: bool = False
+) -> dict[str, Any]:
     """:func:`rejax_worker` in a subprocess of the rejax venv; its JSON result."""
     command = [python, __file__, "--worker", "--worker-seed", str(seed)]
     command += ["--eval-episodes", str(eval_episodes)]
     if own_eval:
         command.append("--rejax-own-eval")
+    if smoke:
+        command.append("--smoke")
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -137,9 +146,9 @@ def run_rejax(python: str, seed: int, own_eval: bool, eval_episodes: int) -> dic
     return result
 
 
-def our_config(hidden: int, variant: str = "rejax") -> Any:
+def our_config(hidden: int, variant: str = "rejax", smoke: bool = False) -> Any:
     """rejax's config in our :class:`robust_options.deep.DQNConfig` (single task), with the
-    changes of ``variant`` (:data:`VARIANTS`)."""
+    changes of ``variant`` (:data:`VARIANTS`) and of ``smoke`` (:data:`OURS_SMOKE`)."""
     from robust_options.deep import DQNConfig
 
     config = DQNConfig(
@@ -169,10 +178,12 @@ def our_config(hidden: int, variant: str = "rejax") -> Any:
         epsilon_end=REJAX_CONFIG["eps_end"],
         exploration_steps=int(REJAX_CONFIG["exploration_fraction"] * TOTAL_STEPS),
     )
-    return dataclasses.replace(config, **VARIANTS[variant])
+    return dataclasses.replace(config, **VARIANTS[variant], **(OURS_SMOKE if smoke else {}))
 
 
-def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[str, Any]:
+def run_ours(
+    seed: int, hidden: int, variant: str, eval_episodes: int, smoke: bool = False
+) -> dict[str, Any]:
     """One robust-options run on CartPole-v1: timings and final greedy return."""
     import jax
     import jax.numpy as jnp
@@ -181,14 +192,14 @@ def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[s
     from robust_options.envs.uncertainty import paper_set
     from robust_options.evaluate import evaluate_grid
 
-    config = our_config(hidden, variant)
+    config = our_config(hidden, variant, smoke)
     nominal = envs.cartpole.GYMNASIUM_V1
     agent = deep.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
     (runner, metrics), compile_s, run_s = timed_train(jax.jit(agent.train), jax.random.key(seed))
     grid = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
     returns, _ = jax.jit(evaluate_grid, static_argnums=(0, 1, 4))(
         agent.envs[0],
-        agent.greedy_policy(runner, 0),
+        agent.greedy_policy(runner.params, 0),
         grid,
         jax.random.key(10_000 + seed),
         eval_episodes,
@@ -199,7 +210,7 @@ def run_ours(seed: int, hidden: int, variant: str, eval_episodes: int) -> dict[s
         "env_steps": int(runner.env_steps[0]),
         "updates": int(runner.updates),
         "final_return": float(jnp.mean(returns)),
-        "train_recent_return": float(metrics["recent_return"][-1, 0]),
+        "train_episode_return": float(metrics["episode_return"][-1, 0]),
     }
 
 
@@ -250,6 +261,15 @@ def table(rows: list[dict[str, Any]], reference: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def smoke(rejax_python: str) -> None:
+    """One tiny run of ours, and of rejax's where its venv exists."""
+    print(f"ours: {json.dumps(run_ours(0, 16, 'rejax', 2, smoke=True))}")
+    if not os.path.exists(rejax_python):
+        print(f"rejax skipped: no rejax venv at {rejax_python} (see benchmarks/README.md)")
+        return
+    print(f"rejax: {json.dumps(run_rejax(rejax_python, 0, False, 2, smoke=True))}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5, help="seeds per implementation")
@@ -268,9 +288,14 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="write a new .json with every run")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--worker-seed", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--smoke", action="store_true", help="one tiny run each: check it runs")
     args = parser.parse_args()
     if args.worker:
-        print(json.dumps(rejax_worker(args.worker_seed, args.rejax_own_eval, args.eval_episodes)))
+        result = rejax_worker(args.worker_seed, args.rejax_own_eval, args.eval_episodes, args.smoke)
+        print(json.dumps(result))
+        return
+    if args.smoke:
+        smoke(args.rejax_python)
         return
     if args.out and os.path.exists(args.out):
         raise SystemExit(f"error: {args.out} exists; refusing to overwrite it")

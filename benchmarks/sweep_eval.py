@@ -23,6 +23,7 @@ Acrobot -1 per step but 0 on the terminal one.
     python benchmarks/sweep_eval.py --runs reproduction/runs   # the BENCHMARKS.md numbers
     python benchmarks/sweep_eval.py                            # fresh networks
     python benchmarks/sweep_eval.py --runs reproduction/runs --skip-per-setting
+    python benchmarks/sweep_eval.py --smoke      # one fresh dqn, 2 episodes: check it runs
 """
 
 from __future__ import annotations
@@ -44,16 +45,20 @@ from robust_options.evaluate import evaluate_grid
 
 AGENTS = ("dqn", "odqn", "rodqn")
 TASKS = ("CartPole", "Acrobot")
+# --smoke: a small fresh network and buffer (the sweep does not depend on either's size).
+SMOKE_CONFIG = {"hidden_size": 16, "buffer_size": 200, "batch_size": 8, "learning_starts": 50}
 
 
-def load_agents(runs: str | None, seeds: int) -> dict[str, tuple[Any, Any]]:
+def load_agents(
+    runs: str | None, seeds: int, agents: tuple[str, ...] = AGENTS, config: dict | None = None
+) -> dict[str, tuple[Any, Any]]:
     """``agent -> (built, batched state)``: saved runs, or fresh networks of ``seeds`` seeds."""
     out = {}
-    for agent in AGENTS:
+    for agent in agents:
         if runs:
             built, state, _ = algorithms.restore(os.path.join(runs, agent))
         else:
-            built = algorithms.build(agent, {})
+            built = algorithms.build(agent, dict(config or {}))
             keys = jax.random.split(jax.random.key(0), seeds)
             state = jax.jit(jax.vmap(built.trainer.init))(keys)
         out[agent] = (built, state)
@@ -62,9 +67,10 @@ def load_agents(runs: str | None, seeds: int) -> dict[str, tuple[Any, Any]]:
 
 def episode_steps(task: str, returns: np.ndarray) -> np.ndarray:
     """Steps of each episode from its return (see the module docstring)."""
-    if task == "CartPole":
+    if envs.TASKS[task].reward_per_step > 0:
         return returns
-    return np.where(returns <= -500, 500, 1 - returns)
+    horizon = int(envs.TASKS[task].params_type().max_steps_in_episode)
+    return np.where(returns <= -horizon, horizon, 1 - returns)
 
 
 def ours(
@@ -176,10 +182,15 @@ def main() -> None:
         "--max-batch", type=int, default=1 << 18, help="eval_sweep.py's --max-batch for ours"
     )
     parser.add_argument("--skip-per-setting", action="store_true", help="skip that reference")
+    parser.add_argument("--smoke", action="store_true", help="one fresh dqn, tiny: check it runs")
     args = parser.parse_args()
     print(machine())
     print(f"load average at start: {os.getloadavg()}")
-    agents = load_agents(args.runs, args.seeds)
+    if args.smoke:
+        args.runs, args.seeds, args.episodes, args.gym_episodes = None, 1, 2, 1
+        agents = load_agents(None, 1, ("dqn",), SMOKE_CONFIG)
+    else:
+        agents = load_agents(args.runs, args.seeds)
     times: dict[str, list[float]] = {"ours": [], "per-setting jit": []}
     for _ in range(args.repeats):
         seconds, returns = timed(ours, agents, args.episodes, args.max_batch)

@@ -20,6 +20,7 @@ ratios of the interleaved repeats are printed.
 
     python benchmarks/vmapped_configs.py
     python benchmarks/vmapped_configs.py --configs 8 --max-steps 2000 --algo odqn --repeats 3
+    python benchmarks/vmapped_configs.py --smoke      # 2 tiny dqn configs, once: check it runs
 """
 
 from __future__ import annotations
@@ -60,32 +61,37 @@ def configs_of(args: argparse.Namespace) -> list[deep.DQNConfig]:
     ]
 
 
-def compile_then_run(fn: Callable, *args: Any) -> float:
-    """Compiles ``fn`` for ``args`` (ahead of time), runs it; returns the compile seconds."""
+def compile_then_run(fn: Callable, *args: Any) -> tuple[float, Callable]:
+    """Compiles ``fn`` for ``args`` (ahead of time) and runs it; the compile seconds and
+    the compiled function."""
     tic = time.perf_counter()
     compiled = jax.jit(fn).lower(*args).compile()
     seconds = time.perf_counter() - tic
     jax.device_get(compiled(*args)[0].params)
-    return seconds
+    return seconds, compiled
+
+
+def agent_of(config: deep.DQNConfig) -> deep.DQN:
+    """The agent of ``config`` against its own (the paper's) uncertainty sets."""
+    return deep.make_train(config, config.uncertainty_sets())
 
 
 def sequential(configs: list[deep.DQNConfig], key: jax.Array) -> float:
-    return sum(compile_then_run(deep.make_train(c, c.uncertainty_sets()).train, key) for c in configs)
+    return sum(compile_then_run(agent_of(c).train, key)[0] for c in configs)
 
 
 def sequential_shared(configs: list[deep.DQNConfig], key: jax.Array) -> float:
-    train = jax.jit(deep.make_train(configs[0], configs[0].uncertainty_sets()).train)
-    seconds = compile_then_run(train, key, configs[0].hyperparams())
-    for c in configs[1:]:  # the compilation is cached
+    seconds, train = compile_then_run(agent_of(configs[0]).train, key, configs[0].hyperparams())
+    for c in configs[1:]:  # the same compiled function (a fresh jit would compile again)
         jax.device_get(train(key, c.hyperparams())[0].params)
     return seconds
 
 
 def vmapped(configs: list[deep.DQNConfig], key: jax.Array, axis_name: str | None = "runs") -> float:
-    agent = dataclasses.replace(deep.make_train(configs[0], configs[0].uncertainty_sets()), axis_name=axis_name)
+    agent = dataclasses.replace(agent_of(configs[0]), axis_name=axis_name)
     keys = jnp.stack([key] * len(configs))  # the same seed as the sequential runs
     train = jax.vmap(agent.train, axis_name=axis_name)
-    return compile_then_run(train, keys, deep.stack_hyperparams(configs))
+    return compile_then_run(train, keys, deep.stack_hyperparams(configs))[0]
 
 
 def vmapped_plain(configs: list[deep.DQNConfig], key: jax.Array) -> float:
@@ -107,7 +113,11 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--hidden-size", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes: check that it runs")
     args = parser.parse_args()
+    if args.smoke:
+        args.algo, args.configs, args.max_steps, args.repeats = "dqn", 2, 200, 1
+        args.hidden_size = 16
     configs = configs_of(args)
     key = jax.random.key(0)
     ways = {

@@ -22,22 +22,25 @@ learning artefact rather than the true robust value.
 
 ``--set`` gives nature another set than the run's own (any set of
 experiments/rodqn_sets.py), to see how wide a set the per-step adversary needs.
+``--smoke`` trains a tiny run in a temporary directory and describes it.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import tempfile
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from deep_runs import restore_deep
+from deep_runs import restore_deep, smoke_run
 from rodqn_sets import make_set
 
 from robust_options import deep
+from robust_options.deep.targets import greedy_value
 from robust_options.robust import per_model_backups
 
 # chooser(params, key, state, action) -> index of the model nature uses for this step
@@ -55,7 +58,7 @@ def rollout(agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array)
     def body(t, carry):
         s, ret, done = carry
         obs = agent.observe(task, s, nominal)
-        a = jnp.argmax(agent.q_values(params, task, obs))
+        a = jnp.argmax(agent.policy_q(params, task, obs))
         m = choose(params, jax.random.fold_in(nature_key, t), s, a)
         p = jax.tree.map(lambda x: x[m], models)
         s_next = env.transition(s, a, p)
@@ -67,7 +70,9 @@ def rollout(agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array)
     return ret
 
 
-def mean_returns(agent: deep.DQN, task: int, choose: Chooser, params, keys: jax.Array) -> np.ndarray:
+def mean_returns(
+    agent: deep.DQN, task: int, choose: Chooser, params, keys: jax.Array
+) -> np.ndarray:
     """Mean :func:`rollout` return per seed (``params`` have a leading seed axis), one
     compiled call for every seed and episode."""
     per_seed = jax.vmap(functools.partial(rollout, agent, task, choose), in_axes=(None, 0))
@@ -81,8 +86,8 @@ def choosers(agent: deep.DQN, task: int) -> dict[str, Chooser]:
     n = len(model_set)
 
     def value(params, key, s, a):
-        def next_value(s_next, p):
-            return agent.next_value(params, task, agent.observe(task, s_next, p), params)
+        def next_value(s_next, p):  # the online network's max_a Q(s'_p, a)
+            return greedy_value(agent.policy_q(params, task, agent.observe(task, s_next, p)))
 
         backups = per_model_backups(env, s, a, model_set.params, next_value, agent.config.gamma)
         return jnp.argmin(backups)
@@ -97,7 +102,10 @@ def choosers(agent: deep.DQN, task: int) -> dict[str, Chooser]:
 
 def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
     config, state, record = restore_deep(run_dir)
-    sets = None if set_name is None else [make_set(set_name, t) for t in config.tasks]
+    if set_name is None:
+        sets = config.uncertainty_sets()
+    else:
+        sets = [make_set(set_name, t) for t in config.tasks]
     agent = deep.make_train(config, sets)
     print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
     keys = jax.random.split(jax.random.key(1), episodes)
@@ -113,10 +121,17 @@ def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", nargs="+", help="deep run directories written by train.py")
+    parser.add_argument("runs", nargs="*", help="deep run directories written by train.py")
     parser.add_argument("--episodes", type=int, default=50, help="episodes per row and seed")
     parser.add_argument("--set", default=None, help="nature's set (default: the run's own)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run of its own, 2 episodes")
     args = parser.parse_args()
+    if args.smoke:
+        with tempfile.TemporaryDirectory() as tmp:
+            describe(smoke_run(tmp), 2, args.set)
+        return
+    if not args.runs:
+        parser.error("give run directories (or --smoke)")
     for run_dir in args.runs:
         describe(run_dir, args.episodes, args.set)
 

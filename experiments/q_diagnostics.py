@@ -8,19 +8,22 @@ two actions' values, the mean TD target, and how often each model of the task's 
 the lowest backup (the model the robust min picks).
 
     python experiments/q_diagnostics.py reproduction/runs/rodqn reproduction/runs/odqn
+    python experiments/q_diagnostics.py --smoke     # a tiny run of its own
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from deep_runs import restore_deep
+from deep_runs import restore_deep, smoke_run
 
 from robust_options import deep
 from robust_options.deep import replay
+from robust_options.deep.targets import greedy_value
 from robust_options.robust import per_model_backups
 
 
@@ -29,7 +32,8 @@ def worst_model_shares(agent: deep.DQN, target_params, task: int, batch) -> np.n
     env, models = agent.envs[task], agent.uncertainty[task].params
 
     def next_value(s_next: jax.Array, params) -> jax.Array:
-        return agent.next_value(target_params, task, agent.observe(task, s_next, params))
+        q = agent.policy_q(target_params, task, agent.observe(task, s_next, params))
+        return greedy_value(q)
 
     def backups(s: jax.Array, a: jax.Array) -> jax.Array:
         return per_model_backups(env, s, a, models, next_value, agent.config.gamma)
@@ -51,9 +55,10 @@ def describe(run_dir: str, samples: int) -> None:
         for k, env in enumerate(agent.envs):
             b = jax.tree.map(lambda x, k=k: x[k], batch)
             q = np.asarray(
-                agent.q_values(one.params, k, agent.observe(k, b.state, agent.nominal(k)))
+                agent.policy_q(one.params, k, agent.observe(k, b.state, agent.nominal(k)))
             )
-            target = float(agent.td_target(one.target_params, k, b).mean())
+            y = agent.td_target(one.target_params, k, b, one.hyperparams, one.params)
+            target = float(y.mean())
             gap = np.abs(q.max(axis=-1) - q.min(axis=-1)).mean()
             shares = worst_model_shares(agent, one.target_params, k, b)
             print(
@@ -65,9 +70,16 @@ def describe(run_dir: str, samples: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", nargs="+", help="deep run directories written by train.py")
+    parser.add_argument("runs", nargs="*", help="deep run directories written by train.py")
     parser.add_argument("--samples", type=int, default=2000, help="transitions per task")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run of its own, 50 samples")
     args = parser.parse_args()
+    if args.smoke:
+        with tempfile.TemporaryDirectory() as tmp:
+            describe(smoke_run(tmp), 50)
+        return
+    if not args.runs:
+        parser.error("give run directories (or --smoke)")
     for run_dir in args.runs:
         describe(run_dir, args.samples)
 

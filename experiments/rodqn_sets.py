@@ -10,6 +10,7 @@ every seed's greedy policy evaluated on 5 pole half-lengths and 5 link-1 masses.
     python experiments/rodqn_sets.py --set paper+nominal --flag nominal_reward_termination=true
     python experiments/rodqn_sets.py --set paper+nominal --flag exploration_steps=50000
     python experiments/rodqn_sets.py --set upto:0.25    # nominal to a quarter of the range
+    python experiments/rodqn_sets.py --smoke            # tiny budgets, seconds
 """
 
 from __future__ import annotations
@@ -27,13 +28,18 @@ from robust_options.envs import uncertainty
 from robust_options.envs.uncertainty import TruncatedNormal, UncertaintySet
 from robust_options.evaluate import evaluate_grid
 
-# A normal centred on the nominal model (0.5 m, 1 kg), a quarter range wide.
+# A normal centred on the nominal model (0.5 m, 1 kg) over the paper's range, a quarter
+# range wide.
 CENTRED = {
-    "CartPole": TruncatedNormal(0.5, 1.125, 0.5, 5.0),
-    "Acrobot": TruncatedNormal(1.0, 1.0, 1.0, 5.0),
+    name: TruncatedNormal(t.nominal, (t.range[1] - t.range[0]) / 4, *t.range)
+    for name, t in envs.TASKS.items()
 }
-FIELDS = {"CartPole": "length", "Acrobot": "link_mass_1"}
+FIELDS = {name: t.field for name, t in envs.TASKS.items()}
+# A few models of each task's paper grid (its ends included).
 EVALUATION = {"CartPole": [0.5, 1.0, 2.0, 3.0, 5.0], "Acrobot": [1.0, 2.0, 3.0, 4.0, 5.5]}
+# DQNConfig fields of --smoke: a run of seconds.
+SMOKE = dict(max_steps=200, chunk_steps=100, learning_starts=50, buffer_size=200,
+             batch_size=8, hidden_size=16, num_models=2)  # fmt: skip
 
 
 def centred(task: str, num_models: int, seed: int, nominal_first: bool) -> UncertaintySet:
@@ -47,16 +53,13 @@ def centred(task: str, num_models: int, seed: int, nominal_first: bool) -> Uncer
     return uncertainty.from_values(nominal, **{field: values})
 
 
-PAPER_RANGE = {"CartPole": (0.5, 5.0), "Acrobot": (1.0, 5.0)}
-
-
 def up_to(task: str, fraction: float, num_models: int = 6) -> UncertaintySet:
     """``num_models`` evenly spaced values from the nominal to ``fraction`` of the range.
 
     ``fraction=1`` spans the paper's whole range (0.5-5 m, 1-5 kg); smaller fractions
     give narrower sets, to see how wide a set RO-DQN still learns against.
     """
-    low, high = PAPER_RANGE[task]
+    low, high = envs.TASKS[task].range
     values = np.linspace(low, low + fraction * (high - low), num_models).tolist()
     return uncertainty.from_values(envs.make(task).default_params, **{FIELDS[task]: values})
 
@@ -105,8 +108,12 @@ def main() -> None:
     parser.add_argument("--max-steps", type=int, default=150_000, help="env steps per task")
     parser.add_argument("--episodes", type=int, default=20, help="per evaluated model")
     parser.add_argument("--flag", action="append", default=[], help="DQNConfig field=value")
+    parser.add_argument("--smoke", action="store_true", help="tiny budgets, 1 seed, 2 episodes")
     args = parser.parse_args()
     fields = {"algo": "rodqn", "max_steps": args.max_steps, "chunk_steps": args.max_steps // 10}
+    if args.smoke:
+        fields.update(SMOKE)
+        args.seeds, args.episodes = 1, 2
     fields.update(parse_flag(f) for f in args.flag)
     config = deep.DQNConfig(**fields)
     sets = tuple(
@@ -125,7 +132,7 @@ def main() -> None:
         grid = uncertainty.from_values(trainer.nominal(k), **{field: values}).params
 
         def returns(r: deep.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
-            policy = trainer.greedy_policy(r, k)
+            policy = trainer.greedy_policy(r.params, k)
             return evaluate_grid(env, policy, grid, jax.random.key(1), args.episodes)[0].mean(-1)
 
         table = np.asarray(jax.jit(jax.vmap(returns))(runner))
