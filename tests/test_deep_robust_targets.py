@@ -216,3 +216,23 @@ def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup
         item.next_state, agent.envs[0].transition(state.physics, item.action, worst), rtol=1e-6
     )
     assert int(item.action) in (0, 1) and np.ptp(backups) > 1e-3
+
+
+@pytest.mark.parametrize("task, bounds", [(0, (0.0, 10.0)), (1, (-10.0, 0.0))])
+def test_bounded_targets_clip_to_the_tasks_possible_values(task, bounds):
+    plain, bounded = agent_of(config("rodqn")), agent_of(config("rodqn", bounded_targets=True))
+    params = jax.tree.map(lambda w: 4.0 * w, params_of(plain, 7))  # values past the bounds
+    batch = transitions(plain, task, jax.random.key(8), 32)
+    y = target(plain, params, task, batch)
+    assert (y < bounds[0]).any() or (y > bounds[1]).any()  # 1 / (1 - 0.9) = 10
+    np.testing.assert_allclose(target(bounded, params, task, batch), np.clip(y, *bounds), 1e-6)
+
+
+def test_the_even_set_spans_the_papers_range_with_the_nominal_first():
+    lengths = uncertainty.even_set("CartPole", 4).values["length"]
+    np.testing.assert_allclose(lengths, [0.5, 2.0, 3.5, 5.0])
+    masses = uncertainty.even_set("Acrobot", 3, envs.AcrobotParams(link_mass_1=2.5)).values
+    np.testing.assert_allclose(masses["link_mass_1"], [2.5, 1.0, 3.0, 5.0])
+    assert deep.DQNConfig(uncertainty_kind="even").uncertainty_sets()[1].num_models == 5
+    with pytest.raises(ValueError, match="uncertainty_kind"):
+        deep.DQNConfig(uncertainty_kind="wide")

@@ -84,6 +84,14 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) ->
             u,
             f"a set of {env.params_type.__name__} for task {env.name}",
         )
+    if config.bounded_targets:
+        for task in config.tasks:
+            require(
+                task in envs.TASKS,
+                "bounded_targets",
+                True,
+                f"used with tasks that have a TaskSpec ({task!r} has none)",
+            )
     actions = {env.num_actions(u.nominal) for env, u in zip(task_envs, sets, strict=True)}
     require(len(actions) == 1, "tasks", config.tasks, "tasks with equal numbers of actions")
     network = QNetwork(

@@ -28,7 +28,7 @@ from robust_options.config import (
     require_positive_real,
     traced_fields,
 )
-from robust_options.envs.uncertainty import UncertaintySet, paper_set
+from robust_options.envs.uncertainty import UncertaintySet, even_set, paper_set
 
 TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
 
@@ -70,6 +70,9 @@ ALGORITHMS: dict[str, Switches] = {
     "rodqn-double": Switches(option_heads=True, target="double"),
     "static-robust": Switches(option_heads=True, target="per-model", model_input=True),
     "odqn-adversary": Switches(option_heads=True, target="nominal", adversary=True),
+    "static-robust-dr": Switches(
+        option_heads=True, target="per-model", randomise=True, model_input=True
+    ),
 }
 
 
@@ -92,8 +95,16 @@ class DQNConfig:
     chunk_steps: int = field(15_000, "env steps per task between checkpoints")
     num_models: int = field(5, "sampled models in each task's set (the paper: 5), plus nominal")
     uncertainty_seed: int = field(0, "seed of the sampled uncertainty sets")
+    uncertainty_kind: str = field(
+        "sampled",
+        "'sampled': num_models draws from the paper's distribution; 'even': num_models "
+        "evenly spaced values over the paper's range (both with the nominal model first)",
+    )
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
+    )
+    bounded_targets: bool = field(
+        False, "clip TD targets to the task's possible values, 0 to reward_per_step/(1-gamma)"
     )
     num_envs: int = field(1, "parallel environments per task, stepped together")
     hidden_size: int = field(128, "width of the three hidden layers")
@@ -129,6 +140,9 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
+        kinds = ("sampled", "even")
+        kind = self.uncertainty_kind
+        require(kind in kinds, "uncertainty_kind", kind, f"one of {list(kinds)}")
         self._check_tasks()
         require_positive_int(
             self, "max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"
@@ -136,7 +150,8 @@ class DQNConfig:
         require_positive_int(self, "learning_starts", "train_every", "target_update_every")
         require_positive_int(self, "num_envs", "updates_per_step")
         require_positive_int(self, "exploration_steps", "return_window", "batch_size")
-        for name in ("dueling", "double_dqn", "anneal_lr", "nominal_reward_termination"):
+        flags = ("dueling", "double_dqn", "anneal_lr", "nominal_reward_termination")
+        for name in (*flags, "bounded_targets"):
             value = getattr(self, name)
             require(isinstance(value, bool), name, value, "a bool")
         self._check_layout()
@@ -218,7 +233,9 @@ class DQNConfig:
         return self.chunk_steps // self.num_envs
 
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
-        """The paper's uncertainty set of each task (sampled pole lengths / link masses)."""
+        """Each task's uncertainty set (``uncertainty_kind``: the paper's samples, or even)."""
+        if self.uncertainty_kind == "even":
+            return tuple(even_set(t, self.num_models) for t in self.tasks)
         return tuple(paper_set(t, self.uncertainty_seed, self.num_models) for t in self.tasks)
 
     def hyperparams(self) -> Hyperparams:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options import robust
+from robust_options import envs, robust
 from robust_options.deep import targets
 from robust_options.deep.config import Hyperparams
 from robust_options.deep.layout import task_slice
@@ -117,7 +117,20 @@ class TDLearner(QLearner):
             if double_model:  # the online network's backups choose the worst model
                 chooser = robust.backup(reward, terminated, targets.greedy_value(qo), hp.gamma)
             out.append(self.reduce(y, chooser, hp))
+        if self.config.bounded_targets:
+            out = [self.bounded(k, y, hp) for k, y in zip(tasks, out, strict=True)]
         return out
+
+    def bounded(self, task: int, target: jax.Array, hp: Hyperparams) -> jax.Array:
+        """``target`` clipped to the values a return of ``task`` can take: between 0 and
+        ``reward_per_step / (1 - gamma)`` (its :class:`~robust_options.envs.TaskSpec`).
+
+        A Q-value outside that range is an estimation error; clipping the target stops
+        bootstrapped errors from compounding (values at models never acted in are
+        learnt from one-step backups alone).
+        """
+        ceiling = envs.TASKS[self.envs[task].name].reward_per_step / (1.0 - hp.gamma)
+        return jnp.clip(target, jnp.minimum(0.0, ceiling), jnp.maximum(0.0, ceiling))
 
     def td_target(
         self,
