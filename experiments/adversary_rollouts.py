@@ -47,8 +47,11 @@ from robust_options.robust import per_model_backups
 Chooser = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
-def rollout(agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array) -> jax.Array:
-    """Undiscounted return of one greedy episode with nature's model chosen by ``choose``."""
+def rollout(
+    agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Undiscounted return of one greedy episode with nature's model chosen by ``choose``,
+    and whether it terminated before the time limit (Acrobot: reached the goal)."""
     env, models = agent.envs[task], agent.uncertainty[task].params
     nominal = agent.nominal(task)
     reset_key, nature_key = jax.random.split(key)
@@ -66,18 +69,18 @@ def rollout(agent: deep.DQN, task: int, choose: Chooser, params, key: jax.Array)
         ret = ret + jnp.where(done, 0.0, env.reward(s_next, terminated, p))
         return jnp.where(done, s, s_next), ret, done | terminated
 
-    _, ret, _ = jax.lax.fori_loop(0, horizon, body, (s, jnp.zeros(()), jnp.zeros((), bool)))
-    return ret
+    _, ret, done = jax.lax.fori_loop(0, horizon, body, (s, jnp.zeros(()), jnp.zeros((), bool)))
+    return ret, done
 
 
 def mean_returns(
     agent: deep.DQN, task: int, choose: Chooser, params, keys: jax.Array
-) -> np.ndarray:
-    """Mean :func:`rollout` return per seed (``params`` have a leading seed axis), one
-    compiled call for every seed and episode."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean :func:`rollout` return and terminated fraction per seed (``params`` have a
+    leading seed axis), one compiled call for every seed and episode."""
     per_seed = jax.vmap(functools.partial(rollout, agent, task, choose), in_axes=(None, 0))
-    returns = jax.jit(jax.vmap(per_seed, in_axes=(0, None)))(params, keys)
-    return np.asarray(returns, np.float64).mean(axis=1)
+    returns, ended = jax.jit(jax.vmap(per_seed, in_axes=(0, None)))(params, keys)
+    return np.asarray(returns, np.float64).mean(axis=1), np.asarray(ended).mean(axis=1)
 
 
 def choosers(agent: deep.DQN, task: int) -> dict[str, Chooser]:
@@ -112,10 +115,11 @@ def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
     for k, model_set in enumerate(agent.uncertainty):
         print(f"  {agent.envs[k].name}: models {model_set}")
         for name, choose in choosers(agent, k).items():
-            per_seed = mean_returns(agent, k, choose, state.params, keys)
+            per_seed, ended = mean_returns(agent, k, choose, state.params, keys)
             print(
                 f"    {name:8s} mean over seeds {np.mean(per_seed):8.1f}  per seed "
-                f"{np.round(per_seed, 1).tolist()}"
+                f"{np.round(per_seed, 1).tolist()}  terminated early in "
+                f"{100 * np.mean(ended):.0f}% of episodes"
             )
 
 
