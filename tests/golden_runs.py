@@ -26,6 +26,7 @@ RUNS: dict[str, dict] = {
     "rodqn-double": DEEP,
     "static-robust": DEEP,
     "odqn-adversary": DEEP,
+    "static-robust-dr": DEEP,
     "misspecified": dict(chunk_steps=1_000, num_chunks=2),
     "asap": dict(chunk_steps=1_000, num_chunks=2),
     "robust-asap": dict(chunk_steps=1_000, num_chunks=2),

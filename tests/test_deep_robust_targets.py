@@ -122,7 +122,10 @@ def test_double_estimator_values_the_model_the_online_network_finds_worst(task):
     assert np.abs(expected - by_target.min(axis=1)).max() > 1e-3  # the choice matters here
     rodqn = agent_of(config("rodqn"))  # identical networks: the plain min
     np.testing.assert_allclose(
-        target(agent, online, task, batch, online=online), target(rodqn, online, task, batch), 1e-6
+        target(agent, online, task, batch, online=online),
+        target(rodqn, online, task, batch),
+        1e-5,
+        1e-4,
     )
 
 

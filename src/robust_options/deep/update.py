@@ -74,17 +74,35 @@ class TDLearner(QLearner):
             terminated = jnp.concatenate([terminated, batch.terminated[:, None]], axis=1)
         return obs, reward, terminated
 
-    def reduce(self, y: jax.Array, chooser: jax.Array | None, hp: Hyperparams) -> jax.Array:
+    def chosen_by_online(
+        self, online_params: Any, tasks: Sequence[int], outcomes: list[Outcome], hp: Hyperparams
+    ) -> tuple[list[Outcome], list[jax.Array]]:
+        """The double estimator's choice: per transition, the outcome of the model whose
+        backup under the online network is lowest, and the online Q-values there.
+
+        The target network then values only the chosen outcomes (one row per transition),
+        so the double estimator costs one online pass over every model, not two.
+        """
+        q_online = self.q_grouped(online_params, tasks, [o for o, _, _ in outcomes])
+        chosen, q_chosen = [], []
+        for (obs, reward, terminated), qo in zip(outcomes, q_online, strict=True):
+            by_online = robust.backup(reward, terminated, targets.greedy_value(qo), hp.gamma)
+            worst = jnp.argmin(by_online, axis=-1)[:, None, None]
+            pick = lambda x, worst=worst: jnp.take_along_axis(x, worst, axis=1)[:, 0]
+            r, d = (robust.chosen_by(by_online, x) for x in (reward, terminated))
+            chosen.append((pick(obs), r, d))
+            q_chosen.append(pick(qo))
+        return chosen, q_chosen
+
+    def reduce(self, y: jax.Array, hp: Hyperparams) -> jax.Array:
         """The target from the per-model backups ``y`` (last axis models), as ``target`` says."""
         kind = self.config.switches.target
-        if kind in ("nominal", "per-model"):
+        if kind in ("nominal", "per-model", "double"):  # one backup per transition already
             return y
         if kind == "cvar":
             return robust.cvar(y, hp.cvar_alpha)
         if kind == "contamination":
             return robust.contaminated(y[..., -1], y[..., :-1], hp.contamination)
-        if kind == "double":
-            return robust.chosen_by(chooser, y)
         return robust.REDUCTIONS[kind](y, axis=-1)
 
     def td_targets(
@@ -104,19 +122,18 @@ class TDLearner(QLearner):
         outcomes = [
             self.next_outcomes(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)
         ]
-        obs = [o for o, _, _ in outcomes]
-        q_target = self.q_grouped(target_params, tasks, obs)
-        double_model = self.config.switches.target == "double"
-        needs_online = self.config.double_dqn or double_model
-        q_online = self.q_grouped(online_params, tasks, obs) if needs_online else [None] * len(obs)
+        if self.config.switches.target == "double":
+            outcomes, q_online = self.chosen_by_online(online_params, tasks, outcomes, hp)
+        elif self.config.double_dqn:
+            q_online = self.q_grouped(online_params, tasks, [o for o, _, _ in outcomes])
+        else:
+            q_online = [None] * len(outcomes)
+        q_target = self.q_grouped(target_params, tasks, [o for o, _, _ in outcomes])
         out = []
         for (_, reward, terminated), qt, qo in zip(outcomes, q_target, q_online, strict=True):
             picked = qo if self.config.double_dqn else None
             y = robust.backup(reward, terminated, targets.greedy_value(qt, picked), hp.gamma)
-            chooser = None
-            if double_model:  # the online network's backups choose the worst model
-                chooser = robust.backup(reward, terminated, targets.greedy_value(qo), hp.gamma)
-            out.append(self.reduce(y, chooser, hp))
+            out.append(self.reduce(y, hp))
         if self.config.bounded_targets:
             out = [self.bounded(k, y, hp) for k, y in zip(tasks, out, strict=True)]
         return out
