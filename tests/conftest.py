@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
-from robust_options import deep
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options import deep, envs
 from robust_options.envs.uncertainty import UncertaintySet
 
 # A CartPole-only deep config small enough to compile and run in a second or two.
@@ -22,6 +27,8 @@ SMALL_DEEP: dict[str, Any] = dict(
     hidden_size=32,
 )
 
+GAMMA = 0.9  # far from 1, so a dropped or spurious bootstrap changes the target a lot
+
 
 def small_deep(**changes: Any) -> deep.DQNConfig:
     """:data:`SMALL_DEEP` with ``changes``."""
@@ -31,3 +38,64 @@ def small_deep(**changes: Any) -> deep.DQNConfig:
 def agent_of(config: deep.DQNConfig, sets: Sequence[UncertaintySet] | None = None) -> deep.DQN:
     """The agent of ``config`` against ``sets`` (default: the config's own, built once)."""
     return deep.make_train(config, config.uncertainty_sets() if sets is None else sets)
+
+
+def small_two_models(**changes: Any) -> deep.DQNConfig:
+    """A smaller CartPole-only config with two models per set (``gamma`` :data:`GAMMA`)."""
+    base = dict(
+        target_update_every=1,
+        max_steps=80,
+        chunk_steps=40,
+        buffer_size=256,
+        batch_size=8,
+        learning_starts=20,
+        exploration_steps=100,
+        hidden_size=16,
+        gamma=GAMMA,
+        num_models=2,
+    )
+    return small_deep(**{**base, **changes})
+
+
+@functools.cache
+def two_task_trainer(algo: str, **changes: Any) -> deep.DQN:
+    """The agent of ``algo`` on both tasks (the defaults otherwise, ``gamma`` :data:`GAMMA`)."""
+    return agent_of(deep.DQNConfig(algo=algo, gamma=GAMMA, **changes))
+
+
+def scaled_params(trainer: deep.DQN, seed: int) -> Any:
+    """Initial parameters of ``seed`` times 3: Q-values of varied sign, distinct argmaxes."""
+    params = jax.jit(trainer.init)(jax.random.key(seed)).params
+    return jax.tree.map(lambda w: 3.0 * w, params)
+
+
+def random_states(env: Any, key: jax.Array, n: int) -> jax.Array:
+    """``n`` physical states of ``env`` far from the reset distribution."""
+    if env.name == "CartPole":  # near the thresholds, so some steps terminate
+        low, high = jnp.array([-2.6, -2.0, -0.24, -2.0]), jnp.array([2.6, 2.0, 0.24, 2.0])
+    else:  # every angle, so some steps reach the goal height
+        low, high = jnp.array([-np.pi, -np.pi, -3.0, -3.0]), jnp.array([np.pi, np.pi, 3.0, 3.0])
+    return jax.random.uniform(key, (n, 4), minval=low, maxval=high)
+
+
+def transitions_from(env: Any, nominal: Any, s: jax.Array, key: jax.Array) -> deep.Transition:
+    """The nominal model's transitions from states ``s`` under random actions."""
+    a = jax.random.randint(key, s.shape[:1], 0, env.num_actions(nominal))
+    step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
+    _, next_state, reward, terminated, _ = step(s, a)
+    return deep.Transition(s, a, reward, terminated, next_state.physics)
+
+
+def random_transitions(env: Any, nominal: Any, key: jax.Array, n: int) -> deep.Transition:
+    """``n`` transitions of the nominal model from :func:`random_states`."""
+    return transitions_from(env, nominal, random_states(env, key, n), jax.random.fold_in(key, 1))
+
+
+def random_batch(trainer: deep.DQN, key: jax.Array, n: int) -> deep.Transition:
+    """``n`` CartPole transitions from wide random states under random actions."""
+    env, nominal = trainer.envs[0], trainer.nominal(0)
+    s = jax.random.uniform(key, (n, 4), minval=-2.0, maxval=2.0) * jnp.array([1, 1, 0.1, 1])
+    a = jax.random.randint(jax.random.fold_in(key, 1), (n,), 0, 2)
+    step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
+    _, next_state, reward, terminated, _ = step(s, a)
+    return deep.Transition(s, a, reward, terminated, next_state.physics)

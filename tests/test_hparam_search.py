@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import chex
 import jax
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ import train
 from robust_options import config as cfg
 from robust_options import deep
 from robust_options.deep import search
+from robust_options.deep.search import driver
 
 TINY = dict(
     tasks=("CartPole",),
@@ -45,16 +47,15 @@ def variants() -> list[deep.DQNConfig]:
     """The base config and one that differs from it in every traced field."""
     changed = dict(learning_rate=1e-3, gamma=0.95, epsilon_end=0.2, exploration_steps=60)
     changed |= dict(target_tau=0.1, huber_delta=1.0, max_grad_norm=0.5, adam_eps=1e-5)
+    changed |= dict(cvar_alpha=0.3, contamination=0.2)
     assert set(changed) | {"epsilon_start"} == set(deep.TRACED)
     return [tiny(), tiny(epsilon_start=0.5, **changed)]
 
 
 def assert_runs_equal(batched, metrics, i, alone, alone_metrics):
     np.testing.assert_array_equal(batched.buffer.data.action[i], alone.buffer.data.action)
-    for got, want in zip(
-        jax.tree.leaves(batched.params), jax.tree.leaves(alone.params), strict=True
-    ):
-        np.testing.assert_allclose(got[i], want, rtol=1e-5, atol=1e-6)
+    mine = jax.tree.map(lambda x: x[i], batched.params)
+    chex.assert_trees_all_close(mine, alone.params, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(metrics["loss"][i], alone_metrics["loss"], rtol=1e-5)
     np.testing.assert_array_equal(metrics["episodes"][i], alone_metrics["episodes"])
 
@@ -82,7 +83,8 @@ SHARDED = textwrap.dedent(
     """
     import jax, numpy as np
     from robust_options import deep
-from robust_options.deep import search
+    from robust_options.deep import search
+    from robust_options.deep.search import members
     import test_hparam_search as t
     assert jax.device_count() == 4
     configs = t.variants()
@@ -90,11 +92,22 @@ from robust_options.deep import search
     member = search.member_fn(agent, search.Evaluation({"CartPole": {"length": [0.5, 2.0]}}, 2, 0))
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2)))
     hps = deep.stack_hyperparams(configs)
+    on_device = []  # what each call computed, before it is copied to the host
+    real_to_host = members.to_host
+    members.to_host = lambda tree: on_device.append(tree) or real_to_host(tree)
     one = search.run_members(member, keys, hps)
     four = search.run_members(member, keys, hps, jax.devices())
     for name in one:
         np.testing.assert_array_equal(one[name], four[name])
-    print("sharded equals unsharded", one["CartPole"].shape)
+    single, sharded = on_device
+    for name, x in sharded.items():  # every device computed its own member
+        assert x.sharding.device_set == set(jax.devices()), (name, x.sharding)
+        shards = x.addressable_shards
+        assert sorted(s.device.id for s in shards) == [0, 1, 2, 3], (name, x.sharding)
+        assert [s.data.shape[0] for s in shards] == [1, 1, 1, 1], (name, x.sharding)
+        assert len(single[name].sharding.device_set) == 1
+    devices = set().union(*(x.sharding.device_set for x in sharded.values()))
+    print("sharded equals unsharded", one["CartPole"].shape, "on", len(devices), "devices")
     """
 )
 
@@ -109,7 +122,112 @@ def test_sharded_over_four_cpu_devices_equals_unsharded():
         [sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=300
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "sharded equals unsharded (2, 3, 2)" in done.stdout  # 2 runs padded to 4
+    # 2 runs padded to 4, one per device
+    assert "sharded equals unsharded (2, 3, 2) on 4 devices" in done.stdout
+
+
+def test_the_objective_of_two_tasks_with_a_diverged_seed_by_hand():
+    """Three configs x two seeds x (nominal + 2 settings) x two episodes, on both tasks.
+
+    Config 1's seed 1 diverged, and both of config 2's (their returns are a falling pole
+    and a timed-out swing-up); their returns still count. CartPole alone ranks config 1
+    first, Acrobot alone config 0: the ranking is the tasks' mean.
+    """
+    cartpole = np.array(
+        [
+            [  # config 0: seed x (nominal, setting 1, setting 2) x episode
+                [[200, 200], [100, 120], [60, 80]],
+                [[150, 170], [140, 160], [0, 20]],
+            ],
+            [
+                [[200, 200], [200, 200], [180, 200]],
+                [[9, 9], [9, 9], [9, 9]],  # diverged
+            ],
+            np.full((2, 3, 2), 9),  # config 2: both seeds diverged
+        ],
+        np.float64,
+    )
+    acrobot = np.array(
+        [
+            [
+                [[-100, -120], [-100, -200], [-500, -500]],
+                [[-80, -100], [-150, -250], [-300, -400]],
+            ],
+            [
+                [[-90, -110], [-100, -100], [-200, -200]],
+                [[-500, -500], [-500, -500], [-500, -500]],  # diverged
+            ],
+            np.full((2, 3, 2), -500),
+        ],
+        np.float64,
+    )
+    results = {
+        "CartPole": cartpole,
+        "Acrobot": acrobot,
+        "diverged": np.array([[False, False], [False, True], [True, True]]),
+    }
+    spans = {"CartPole": search.return_range("CartPole", 200), "Acrobot": (-500.0, 0.0)}
+    assert spans["CartPole"] == (0.0, 200.0)
+    assert search.return_range("Acrobot", 500) == (-500.0, 0.0)
+    values = [{"learning_rate": 2.5e-4}, {"learning_rate": 1e-3}, {"learning_rate": 1.0}]
+    rows = search.summarise(values, results, spans)
+    # Per config and task, by hand: setting means per seed, their mean over seeds (the
+    # curve), and everything from those.
+    #   config 0 CartPole: seeds (110, 70), (150, 10): grid mean 85, curve (130, 40),
+    #     seed means 90, 80 (sd 5, IQM of two: 85), worst episode 0, nominal 180.
+    #   config 0 Acrobot: (-150, -500), (-200, -350): grid mean -300, curve (-175, -425),
+    #     seed means -325, -275 (sd 25), worst episode -500, nominal -100.
+    #   config 1 CartPole: (200, 190), (9, 9): grid mean 102, curve (104.5, 99.5),
+    #     seed means 195, 9 (sd 93), worst 9, nominal 104.5.
+    #   config 1 Acrobot: (-100, -200), (-500, -500): grid mean -325, curve (-300, -350),
+    #     seed means -150, -500 (sd 175), worst -500, nominal -300.
+    #   config 2: 9 and -500 everywhere, sd 0.
+    # Scores: grid mean scaled by the span, worst scores the curve's minimum scaled:
+    #   config 0: CartPole 85/200 = 0.425, 40/200 = 0.2; Acrobot 200/500 = 0.4, 75/500 = 0.15
+    #   config 1: CartPole 102/200 = 0.51, 99.5/200 = 0.4975; Acrobot 0.35, 150/500 = 0.3
+    expected = [
+        {
+            "rank": 1,
+            "config": 1,
+            "is_base": False,
+            "learning_rate": 1e-3,
+            "objective": (0.51 + 0.35) / 2,
+            "worst_score": (0.4975 + 0.3) / 2,
+            **task_row("CartPole", 104.5, 102.0, 93.0, 99.5, 9.0, 102.0),
+            **task_row("Acrobot", -300.0, -325.0, 175.0, -350.0, -500.0, -325.0),
+            "diverged_seeds": 1,
+        },
+        {
+            "rank": 2,
+            "config": 0,
+            "is_base": True,
+            "learning_rate": 2.5e-4,
+            "objective": (0.425 + 0.4) / 2,
+            "worst_score": (0.2 + 0.15) / 2,
+            **task_row("CartPole", 180.0, 85.0, 5.0, 40.0, 0.0, 85.0),
+            **task_row("Acrobot", -100.0, -300.0, 25.0, -425.0, -500.0, -300.0),
+            "diverged_seeds": 0,
+        },
+        {
+            "rank": 3,
+            "config": 2,
+            "is_base": False,
+            "learning_rate": 1.0,
+            "objective": (9 / 200 + 0.0) / 2,
+            "worst_score": (9 / 200 + 0.0) / 2,
+            **task_row("CartPole", 9.0, 9.0, 0.0, 9.0, 9.0, 9.0),
+            **task_row("Acrobot", -500.0, -500.0, 0.0, -500.0, -500.0, -500.0),
+            "diverged_seeds": 2,
+        },
+    ]
+    assert [list(r) for r in rows] == [list(r) for r in expected]  # the columns, in order
+    assert rows == [pytest.approx(r, rel=1e-12, abs=1e-12) for r in expected]
+
+
+def task_row(task, nominal, grid_mean, seed_std, worst, cvar, iqm):
+    names = ["nominal", "grid_mean", "grid_mean_seed_std", "worst_case", "cvar_10", "iqm"]
+    values = [nominal, grid_mean, seed_std, worst, cvar, iqm]
+    return {f"{task}/{n}": v for n, v in zip(names, values, strict=True)}
 
 
 @pytest.fixture(scope="module")
@@ -131,8 +249,8 @@ def test_resume_runs_only_the_chunks_a_kill_lost(finished, monkeypatch, capsys):
     os.remove(out / "chunks" / chunks[1])  # as if killed while running config 1
     mtimes = {c: os.stat(out / "chunks" / c).st_mtime_ns for c in (chunks[0], chunks[2])}
     calls = []
-    real = search.run_members
-    monkeypatch.setattr(search, "run_members", lambda *a, **k: calls.append(1) or real(*a, **k))
+    real = driver.run_members
+    monkeypatch.setattr(driver, "run_members", lambda *a, **k: calls.append(1) or real(*a, **k))
     assert hparam_search.main([*argv, "--resume"]) == 0
     assert len(calls) == 1 and "2 configs done before, 1 to run" in capsys.readouterr().out
     assert {c: os.stat(out / "chunks" / c).st_mtime_ns for c in mtimes} == mtimes

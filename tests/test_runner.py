@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from robust_options import runner
+from robust_options.envs import uncertainty
 
 
 def toy_trainer(num_chunks=6, nan_at=None):
@@ -25,9 +26,16 @@ def toy_trainer(num_chunks=6, nan_at=None):
         if nan_at is not None:
             loss = jnp.where((chunk == nan_at) & odd_key(state["key"]), jnp.nan, loss)
         metrics = {"env_steps": chunk * 100, "return": x, "loss": loss}
+        metrics |= {"nonfinite_loss": ~jnp.isfinite(loss), "done": jnp.bool_(False)}
         return {"key": key, "x": x, "chunk": chunk}, metrics
 
-    return runner.Trainer(init=init, run_chunk=run_chunk, num_chunks=num_chunks)
+    return toy(init, run_chunk, num_chunks)
+
+
+def toy(init, run_chunk, num_chunks, tasks=()):
+    """A :class:`~robust_options.trainer.Trainer` of ``tasks`` (their paper sets), no policy."""
+    sets = {task: uncertainty.paper_set(task) for task in tasks}
+    return runner.Trainer(init, run_chunk, num_chunks, policy=None, uncertainty=sets)
 
 
 def odd_key(key):
@@ -62,7 +70,7 @@ def read_csv(path):
 def test_fresh_run_writes_config_metrics_curves_and_checkpoints(tmp_path, capsys):
     out = tmp_path / "run"
     state = runner.run(toy_trainer(), out, seed=0, num_seeds=3, record=RECORD)
-    assert json.loads((out / "config.json").read_text()) == RECORD
+    assert json.loads((out / "config.json").read_text()) == {"format": 2, **RECORD}
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 6 * 3 and {r["seed"] for r in rows} == {"0", "1", "2"}
     assert (out / "curves.png").stat().st_size > 0
@@ -139,7 +147,7 @@ def test_vector_metrics_get_one_column_per_label_and_done_stops_early(tmp_path):
         }
         return {"t": t, "flag": state["flag"]}, metrics
 
-    trainer = runner.Trainer(init, run_chunk, num_chunks=5, labels=("CartPole", "Acrobot"))
+    trainer = toy(init, run_chunk, num_chunks=5, tasks=("CartPole", "Acrobot"))
     state = runner.run(trainer, tmp_path / "v", seed=0, num_seeds=2, record=RECORD)
     rows = read_csv(tmp_path / "v" / "metrics.csv")
     assert [r["chunk"] for r in rows] == ["1", "1", "2", "2"]  # stopped once done
@@ -151,8 +159,18 @@ def test_vector_metrics_get_one_column_per_label_and_done_stops_early(tmp_path):
 def test_nonfinite_loss_flag_is_what_stops_a_run(tmp_path):
     def run_chunk(state):
         metrics = {"loss": jnp.float32(1.0), "nonfinite_loss": state["t"] >= 1}
+        metrics |= {"env_steps": state["t"] * 10, "done": jnp.bool_(False)}
         return {"t": state["t"] + 1}, metrics
 
-    trainer = runner.Trainer(lambda key: {"t": jnp.int32(0)}, run_chunk, num_chunks=4)
+    trainer = toy(lambda key: {"t": jnp.int32(0)}, run_chunk, num_chunks=4)
     with pytest.raises(runner.NonFiniteLossError, match=r"seed\(s\) \[0, 1\] in chunk 2"):
         runner.run(trainer, tmp_path / "f", seed=0, num_seeds=2, record=RECORD)
+
+
+def test_a_chunk_without_the_required_metrics_is_refused_naming_them(tmp_path):
+    def run_chunk(state):
+        return {"t": state["t"] + 1}, {"loss": jnp.float32(1.0), "env_steps": state["t"]}
+
+    trainer = toy(lambda key: {"t": jnp.int32(0)}, run_chunk, num_chunks=2)
+    with pytest.raises(ValueError, match=r"lack \['nonfinite_loss', 'done'\]"):
+        runner.run(trainer, tmp_path / "m", seed=0, num_seeds=1, record=RECORD)

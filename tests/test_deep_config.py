@@ -1,0 +1,145 @@
+"""The deep agents' config: validation, algorithm switches, traced fields, the CLI."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import agent_of, small_two_models
+
+import train
+from robust_options import config as cfg
+from robust_options import deep
+from robust_options.envs import uncertainty
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"learning_rate": -1e-3}, "learning_rate"),
+        ({"learning_rate": float("nan")}, "learning_rate"),
+        ({"batch_size": 128, "buffer_size": 32}, "batch_size"),
+        ({"batch_size": 63}, "batch_size"),
+        ({"num_models": 0}, "num_models"),
+        ({"algo": "ppo"}, "algo"),
+        ({"tasks": ("CartPole", "Pendulum")}, "tasks"),
+        ({"tasks": ()}, "tasks"),
+        ({"gamma": 1.5}, "gamma"),
+        ({"max_steps": 1000, "chunk_steps": 300}, "max_steps"),
+        ({"total_episodes": 3001}, "total_episodes"),
+        ({"target_tau": 0.0}, "target_tau"),
+        ({"epsilon_end": -0.1}, "epsilon_end"),
+        ({"train_every": 0}, "train_every"),
+    ],
+)
+def test_bad_config_values_fail_naming_the_field(changes, field):
+    with pytest.raises(ValueError, match=rf"^{field} must be .*got"):
+        deep.DQNConfig(**changes)
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": 3, "chunk_steps": 40}, "chunk_steps"),
+        ({"num_envs": 40, "return_window": 20}, "num_envs"),
+        ({"updates_per_step": 0}, "updates_per_step"),
+        ({"dueling": "yes"}, "dueling"),
+        ({"double_dqn": 1}, "double_dqn"),
+    ],
+)
+def test_bad_feature_values_fail_naming_the_field(changes, field):
+    with pytest.raises(ValueError, match=rf"^{field} must be .*got"):
+        small_two_models(**changes)
+
+
+def test_the_paper_budget_is_one_field():
+    config = deep.DQNConfig(total_episodes=3000)
+    assert deep.make_train(config, config.uncertainty_sets()).episodes_per_task == 1500
+
+
+def test_make_train_rejects_a_set_of_the_wrong_environment():
+    config = deep.DQNConfig()
+    swapped = tuple(reversed(config.uncertainty_sets()))
+    with pytest.raises(ValueError, match="uncertainty_sets must be a set of CartPoleParams"):
+        deep.make_train(config, swapped)
+
+
+def test_algorithms_are_switches_of_one_code_path():
+    heads = {a: agent_of(deep.DQNConfig(algo=a)).network.num_heads for a in deep.ALGORITHMS}
+    assert heads == {a: 1 if a == "dqn" else 2 for a in deep.ALGORITHMS}
+    assert {a: s.target for a, s in deep.ALGORITHMS.items()} == {
+        "dqn": "nominal",
+        "odqn": "nominal",
+        "rodqn": "min",
+        "soft-robust": "mean",
+        "dr": "nominal",
+        "rodqn-cvar": "cvar",
+        "rodqn-eps": "contamination",
+        "rodqn-double": "double",
+        "static-robust": "per-model",
+        "odqn-adversary": "nominal",
+        "static-robust-dr": "per-model",
+    }
+    assert [a for a, s in deep.ALGORITHMS.items() if s.randomise] == ["dr", "static-robust-dr"]
+
+
+def test_defaults_keep_the_paper_agent():
+    config = deep.DQNConfig()
+    assert (config.num_envs, config.updates_per_step) == (1, 1)
+    assert not config.double_dqn and not config.dueling
+    trainer = deep.make_train(config, config.uncertainty_sets())
+    runner = jax.jit(trainer.init)(jax.random.key(0))
+    assert set(runner.params["params"]["heads"]) == {"hidden", "q"}
+    assert runner.env_state.time.shape == (2,)  # one environment per task, as before
+
+
+def test_uncertainty_sets_come_from_the_config():
+    sets = deep.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
+    assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
+    expected = uncertainty.paper_set("CartPole", 4, 3).values["length"]
+    np.testing.assert_array_equal(sets[0].values["length"], expected)
+
+
+# Fields that set array shapes, loop lengths or code paths: they cannot be traced.
+SHAPING = ("tasks", "max_steps", "chunk_steps", "num_models", "num_envs", "hidden_size",
+           "buffer_size", "batch_size", "updates_per_step", "return_window")  # fmt: skip
+
+
+def test_traced_fields_and_hyperparams_are_derived_from_the_field_marks():
+    marked = tuple(f.name for f in dataclasses.fields(deep.DQNConfig) if f.metadata.get("traced"))
+    assert marked == deep.TRACED and "learning_rate" in marked
+    assert not set(SHAPING) & set(marked)
+    assert tuple(f.name for f in dataclasses.fields(deep.Hyperparams)) == deep.TRACED
+    config = deep.DQNConfig(learning_rate=1e-3, gamma=0.95, exploration_steps=7)
+    hp = config.hyperparams()
+    assert len(jax.tree.leaves(hp)) == len(deep.TRACED)  # every field a leaf, nothing else
+    for name in deep.TRACED:
+        leaf = getattr(hp, name)
+        assert leaf.shape == () and leaf.dtype == jnp.float32
+        assert float(leaf) == float(np.float32(getattr(config, name))), name
+    stacked = deep.stack_hyperparams([config, deep.DQNConfig()])
+    assert all(leaf.shape == (2,) for leaf in jax.tree.leaves(stacked))
+
+    # One mark is the whole declaration of a traced field.
+    @dataclasses.dataclass(frozen=True)
+    class Marked:
+        a: float = cfg.field(1.0, "traced", traced=True)
+        b: int = cfg.field(2, "static")
+        c: float = cfg.field(3.0, "traced too", traced=True)
+
+    assert cfg.traced_fields(Marked) == ("a", "c")
+
+
+def test_the_cli_has_the_feature_flags():
+    flags = ["--num-envs", "10", "--updates-per-step", "5", "--double-dqn", "--dueling"]
+    args, family = train.parse_args(["--algo", "dqn", *flags])
+    overrides = cfg.overrides_from(args, family.config_cls)
+    assert overrides == {
+        "algo": "dqn",
+        "num_envs": 10,
+        "updates_per_step": 5,
+        "double_dqn": True,
+        "dueling": True,
+    }

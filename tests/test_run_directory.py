@@ -1,0 +1,191 @@
+"""Run directories of real agents (``train.py``): resume through orbax, the uncertainty sets
+they save, and the refusal of directories written in another format."""
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+
+import chex
+import jax
+import numpy as np
+import pytest
+from conftest import random_batch
+
+import train
+from robust_options import algorithms, deep
+from robust_options.checkpoint import Checkpoints
+from robust_options.envs import uncertainty
+
+# Tiny runs of two chunks each (2 seeds, no final evaluation).
+FLAGS = {
+    "rodqn": "--algo rodqn --tasks CartPole --max-steps 200 --chunk-steps 100 --num-models 2 "
+    "--buffer-size 128 --batch-size 8 --learning-starts 50 --exploration-steps 100 "
+    "--hidden-size 16",
+    "asap": "--algo asap --chunk-steps 200 --num-chunks 2",
+    "robust-asap": "--algo robust-asap --chunk-steps 200 --num-chunks 2",
+    "ropi": "--algo ropi --num-envs 2 --rollout-steps 20 --chunk-iterations 1 --num-chunks 2",
+}
+
+
+def argv(algo, out, *extra):
+    return [*FLAGS[algo].split(), "--seeds", "2", "--eval-episodes", "0", "--out", str(out), *extra]
+
+
+def trained(algo, out, *extra):
+    """``train.py``'s run of ``algo`` into ``out``; the ``Built`` (config, trainer) it ran."""
+    family, built = algorithms.ALGO_FAMILY[algo], []
+    spy = dataclasses.replace(
+        family, build=lambda a, o: built.append(family.build(a, o)) or built[0]
+    )
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setitem(algorithms.ALGO_FAMILY, algo, spy)
+        assert train.main(argv(algo, out, *extra)) == 0
+    return built[0]
+
+
+@pytest.fixture(scope="module")
+def run_of(tmp_path_factory):
+    """``run_of(algo) -> (run directory, Built)``: each algo trained once for the module."""
+    runs = {}
+
+    def run(algo):
+        if algo not in runs:
+            out = tmp_path_factory.mktemp("runs") / algo
+            runs[algo] = out, trained(algo, out)
+        return runs[algo]
+
+    return run
+
+
+def plain(tree):
+    """``tree`` with typed PRNG keys as their raw data, for exact comparisons."""
+    is_key = lambda x: jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+    return jax.tree.map(lambda x: jax.random.key_data(x) if is_key(x) else x, tree)
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("algo", ["rodqn", "asap"])
+def test_a_killed_run_resumes_through_orbax_to_the_uninterrupted_state(
+    algo, run_of, tmp_path, capsys
+):
+    whole, _ = run_of(algo)
+    killed = tmp_path / "killed"
+    shutil.copytree(whole, killed)
+    # As if killed during chunk 2: chunk 1's checkpoint and metrics are all that is left.
+    shutil.rmtree(killed / "checkpoints" / "2")
+    rows = read_csv(whole / "metrics.csv")
+    with open(killed / "metrics.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(r for r in rows if r["chunk"] == "1")
+    capsys.readouterr()
+    trained(algo, killed, "--resume")
+    lines = capsys.readouterr().out.splitlines()
+    assert f"resumed {killed} after chunk 1/2" in lines
+    assert [line.split("]")[0] for line in lines if line.startswith("[chunk")] == ["[chunk 2/2"]
+    _, resumed, _ = algorithms.restore(killed)
+    _, expected, _ = algorithms.restore(whole)
+    chex.assert_trees_all_equal(plain(resumed), plain(expected))  # bit for bit
+    assert read_csv(killed / "metrics.csv") == rows
+    # The resume did continue from chunk 1's state: that state is not the final one.
+    checkpoints = Checkpoints(whole / "checkpoints")
+    try:
+        halfway = checkpoints.restore(1, resumed)
+    finally:
+        checkpoints.close()
+    changed = jax.tree.map(lambda a, b: bool(np.any(a != b)), plain(halfway), plain(resumed))
+    assert any(jax.tree.leaves(changed))
+
+
+def saved_sets(out):
+    folder = out / "uncertainty"
+    return {name[: -len(".json")]: uncertainty.load(folder / name) for name in os.listdir(folder)}
+
+
+def assert_same_set(got, want):
+    """Exactly the same models, nominal and provenance (as JSON holds them)."""
+    as_json = lambda u: json.loads(json.dumps(u.to_dict()))
+    assert as_json(got) == as_json(want)
+    chex.assert_trees_all_equal(got.params, want.params)
+
+
+def constants_of(trainer):
+    """The float32 arrays one seed's ``run_chunk`` closes over (the sets it steps, say)."""
+    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    consts = jax.make_jaxpr(trainer.run_chunk)(state).consts
+    return [np.asarray(c) for c in consts if getattr(c, "dtype", None) == np.float32]
+
+
+@pytest.mark.parametrize("algo", ["rodqn", "robust-asap", "ropi"])
+def test_the_saved_uncertainty_sets_are_the_ones_the_run_trained_on(algo, run_of):
+    out, built = run_of(algo)
+    saved = saved_sets(out)
+    assert set(saved) == set(built.trainer.tasks)
+    restored, state, _ = algorithms.restore(out)
+    consts = constants_of(built.trainer)  # the run's own chunk, as it was compiled
+    for task, model_set in saved.items():
+        assert_same_set(model_set, built.trainer.uncertainty[task])  # the run's own trainer
+        assert_same_set(model_set, restored.trainer.uncertainty[task])  # what restore rebuilds
+        for name, values in model_set.values.items():  # the models its chunks step
+            want = values.astype(np.float32)
+            found = [c for c in consts if c.shape == want.shape and np.array_equal(c, want)]
+            assert found, (task, name, want, [c.shape for c in consts])
+    if algo == "rodqn":  # the agent that ran, and its robust target on the saved models
+        sets = [saved[t] for t in built.trainer.tasks]
+        agent = built.trainer.run_chunk.__self__
+        assert isinstance(agent, deep.DQN)
+        for mine, model_set in zip(agent.uncertainty, sets, strict=True):
+            assert_same_set(mine, model_set)
+        params = jax.tree.map(lambda x: x[0], state.params)
+        batch = random_batch(agent, jax.random.key(0), 16)
+
+        def target(a):
+            hp = a.config.hyperparams()
+            return np.asarray(jax.jit(a.td_target, static_argnums=1)(params, 0, batch, hp, None))
+
+        np.testing.assert_array_equal(target(agent), target(deep.make_train(built.config, sets)))
+
+
+def snapshot(folder):
+    """Every file under ``folder``: its bytes and modification time."""
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(root, name)
+            with open(path, "rb") as f:
+                out[os.path.relpath(path, folder)] = (f.read(), os.stat(path).st_mtime_ns)
+    return out
+
+
+@pytest.mark.parametrize("found, version", [(None, "0.1"), (3, "unknown")])
+def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
+    found, version, run_of, tmp_path, capsys
+):
+    """Format 1 (robust-options 0.1) wrote no ``format`` key; 3 is a future one."""
+    out, _ = run_of("asap")
+    old = tmp_path / "old"
+    shutil.copytree(out, old)
+    record = json.loads((old / "config.json").read_text())
+    assert record.pop("format") == 2
+    if found is not None:
+        record["format"] = found
+    (old / "config.json").write_text(json.dumps(record, indent=2))
+    before = snapshot(old)
+    number = 1 if found is None else found
+    message = rf"format {number} \(robust-options {version}\); this version reads format 2"
+    with pytest.raises(ValueError, match=message):
+        algorithms.restore(old)
+    with pytest.raises(ValueError, match=message):
+        algorithms.read_record(old)
+    capsys.readouterr()
+    assert train.main(argv("asap", old, "--resume")) == 1
+    err = capsys.readouterr().err
+    assert f"run-directory format {number} (robust-options {version})" in err
+    assert "reads format 2" in err
+    assert snapshot(old) == before  # nothing written, moved or removed
