@@ -33,6 +33,22 @@ RUNS: dict[str, dict] = {
     "ropi": dict(num_envs=4, rollout_steps=50, chunk_iterations=2, num_chunks=2),
 }
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
+MACHINE_KEY = "_machine"
+
+
+def machine() -> dict[str, str]:
+    """What decides the bits of a run besides the code: the CPU's vector units and jax.
+
+    XLA compiles for the host's instruction set, so another CPU (or jaxlib) may sum in
+    another order; the record is compared bit for bit only where these match.
+    """
+    flags = ""
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            line = next((x for x in f if x.startswith("flags")), "")
+        wanted = ("avx", "avx2", "avx512f", "fma", "sse4_2", "neon", "asimd")
+        flags = " ".join(x for x in wanted if x in line.split())
+    return {"jax": jax.__version__, "jaxlib": jax.lib.__version__, "cpu_flags": flags}
 
 
 def leaf_sum(x: jax.Array) -> float:
@@ -64,10 +80,13 @@ def fingerprint(algo: str) -> dict[str, list]:
 def main() -> None:
     algos = sys.argv[1:] or list(RUNS)
     record = {}
-    if os.path.exists(PATH):  # re-recording some algos keeps the others
+    if sys.argv[1:] and os.path.exists(PATH):  # re-recording some algos keeps the others
         with open(PATH) as f:
             record = json.load(f)
+    if record.get(MACHINE_KEY, machine()) != machine():
+        raise SystemExit(f"{PATH} was recorded on {record[MACHINE_KEY]}; re-record all algos")
     record.update({algo: fingerprint(algo) for algo in algos})
+    record[MACHINE_KEY] = machine()
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
         json.dump(record, f, indent=1)
