@@ -10,25 +10,21 @@ For a replayed transition ``(s, a, r, terminated, s')`` of one task:
 
 Both bootstrap through truncation (a time limit) and never through termination.
 ``V(s') = max_a' Q_target(s', a')``, or with double DQN (van Hasselt et al. 2016)
-``Q_target(s', argmax_a' Q_online(s', a'))``. The robust reduction is
-:func:`robust_options.robust.robust_target`, the operator both families share.
+``Q_target(s', argmax_a' Q_online(s', a'))``. The outcomes in every model and their
+reductions are :mod:`robust_options.robust`'s, the operator both families share; the
+agent's :class:`~robust_options.deep.update.TDLearner` puts these pieces together.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from robust_options import robust
 from robust_options.deep.replay import Transition
-from robust_options.robust import robust_target
-
-# ``value_fn(s_next, params) -> V(s')``: the bootstrap value of physical next states
-# (batched or not) in model ``params``.
-ValueFn = Callable[[jax.Array, Any], jax.Array]
 
 
 def greedy_value(q_target: jax.Array, q_online: jax.Array | None = None) -> jax.Array:
@@ -43,35 +39,53 @@ def greedy_value(q_target: jax.Array, q_online: jax.Array | None = None) -> jax.
     return jnp.take_along_axis(q_target, greedy[..., None], axis=-1)[..., 0]
 
 
-def nominal_target(
-    batch: Transition, value_fn: ValueFn, nominal: Any, gamma: jax.Array
-) -> jax.Array:
-    """``r + gamma (1 - terminated) V(s')`` of every stored transition of ``batch``."""
-    bootstrap = value_fn(batch.next_state, nominal)
-    alive = 1.0 - batch.terminated.astype(jnp.float32)
-    return batch.reward + gamma * alive * bootstrap
+def set_outcomes(
+    env: Any, batch: Transition, models: Any, observed: tuple | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(s'_p, r_p, terminated_p)`` of every stored ``(s, a)`` in every model, ``(B, K, ...)``."""
+    outcomes = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, None, 0))
+    return outcomes(env, batch.state, batch.action, models, observed)
 
 
-def model_target(
-    batch: Transition,
-    env: Any,
-    models: Any,
-    value_fn: ValueFn,
-    gamma: jax.Array,
-    reduce: str,
-    observed_outcome: bool = False,
-) -> jax.Array:
-    """The ``reduce`` (``"min"``, ``"mean"``) over ``models`` of each transition's backups.
+def drawn_outcomes(
+    env: Any, batch: Transition, chosen: Any, observed: tuple | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(s'_w, r_w, terminated_w)`` of each stored ``(s, a)`` in its own model ``chosen[b]``
+    (params with a leading batch axis), ``(B, ...)``."""
+    one = jax.tree.map(lambda x: x[:, None], chosen)  # a set of one model per transition
+    outcome = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, 0, 0))
+    s_next, reward, terminated = outcome(env, batch.state, batch.action, one, observed)
+    return s_next[:, 0], reward[:, 0], terminated[:, 0]
 
-    Every model steps the stored physical state; ``observed_outcome`` uses the stored
-    reward and termination in every model's backup instead of each model's own.
+
+def worst_by(
+    outcome: tuple[jax.Array, jax.Array, jax.Array], q: jax.Array, gamma: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The double estimator's choice: per transition, the outcome ``(obs, r, terminated)``
+    (leaves ``(B, K, ...)``) of the model whose backup under ``q`` (the online network's
+    Q-values there) is lowest, and ``q`` at it; leaves ``(B, ...)``.
+
+    The target network then values only the chosen outcomes (one row per transition), so
+    the double estimator costs one online pass over every model, not two target passes.
     """
-    observed = (batch.reward, batch.terminated) if observed_outcome else None
+    obs, reward, terminated = outcome
+    by_q = robust.backup(reward, terminated, greedy_value(q), gamma)
+    worst = jnp.argmin(by_q, axis=-1)[:, None, None]
+    pick = lambda x: jnp.take_along_axis(x, worst, axis=1)[:, 0]
+    r, d = (robust.chosen_by(by_q, x) for x in (reward, terminated))
+    return pick(obs), r, d, pick(q)
 
-    def one(s: jax.Array, a: jax.Array, outcome: Any) -> jax.Array:
-        return robust_target(env, s, a, models, value_fn, gamma, reduce, outcome)
 
-    return jax.vmap(one)(batch.state, batch.action, observed)
+def bounded(target: jax.Array, reward_per_step: float, gamma: jax.Array) -> jax.Array:
+    """``target`` clipped to the values a return can take: between 0 and
+    ``reward_per_step / (1 - gamma)`` (a task's :class:`~robust_options.envs.TaskSpec`).
+
+    A Q-value outside that range is an estimation error; clipping the target stops
+    bootstrapped errors from compounding (values at models never acted in are learnt from
+    one-step backups alone).
+    """
+    ceiling = reward_per_step / (1.0 - gamma)
+    return jnp.clip(target, jnp.minimum(0.0, ceiling), jnp.maximum(0.0, ceiling))
 
 
 def q_of_actions(q: jax.Array, actions: jax.Array) -> jax.Array:

@@ -56,43 +56,18 @@ class TDLearner(QLearner):
         observed = (batch.reward, batch.terminated) if c.nominal_reward_termination else None
         if kind == "per-model":
             chosen = jax.tree.map(lambda x: x[drawn], models)  # one model per transition
-            outcome = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, 0, 0))
-            one = jax.tree.map(lambda x: x[:, None], chosen)
-            s_next, reward, terminated = (
-                x[:, 0] for x in outcome(env, batch.state, batch.action, one, observed)
-            )
+            s_next, reward, terminated = targets.drawn_outcomes(env, batch, chosen, observed)
             obs = jax.vmap(lambda s, p: self.observe(task, s, p))(s_next, chosen)
             return jnp.concatenate([obs, self.omega(task, chosen)], -1), reward, terminated
-        outcomes = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, None, 0))
-        s_next, reward, terminated = outcomes(env, batch.state, batch.action, models, observed)
+        s_next, reward, terminated = targets.set_outcomes(env, batch, models, observed)
         observe = lambda s, p: self.observe(task, s, p)
         obs = jax.vmap(observe, in_axes=(1, 0), out_axes=1)(s_next, models)
-        if kind == "contamination":
+        if kind == "contamination":  # the stored outcome, last
             stored = self.observe(task, batch.next_state, self.nominal(task))
-            obs = jnp.concatenate([obs, stored[:, None]], axis=1)
-            reward = jnp.concatenate([reward, batch.reward[:, None]], axis=1)
-            terminated = jnp.concatenate([terminated, batch.terminated[:, None]], axis=1)
+            last = lambda x, y: jnp.concatenate([x, y[:, None]], axis=1)
+            obs, reward = last(obs, stored), last(reward, batch.reward)
+            terminated = last(terminated, batch.terminated)
         return obs, reward, terminated
-
-    def chosen_by_online(
-        self, online_params: Any, tasks: Sequence[int], outcomes: list[Outcome], hp: Hyperparams
-    ) -> tuple[list[Outcome], list[jax.Array]]:
-        """The double estimator's choice: per transition, the outcome of the model whose
-        backup under the online network is lowest, and the online Q-values there.
-
-        The target network then values only the chosen outcomes (one row per transition),
-        so the double estimator costs one online pass over every model, not two.
-        """
-        q_online = self.q_grouped(online_params, tasks, [o for o, _, _ in outcomes])
-        chosen, q_chosen = [], []
-        for (obs, reward, terminated), qo in zip(outcomes, q_online, strict=True):
-            by_online = robust.backup(reward, terminated, targets.greedy_value(qo), hp.gamma)
-            worst = jnp.argmin(by_online, axis=-1)[:, None, None]
-            pick = lambda x, worst=worst: jnp.take_along_axis(x, worst, axis=1)[:, 0]
-            r, d = (robust.chosen_by(by_online, x) for x in (reward, terminated))
-            chosen.append((pick(obs), r, d))
-            q_chosen.append(pick(qo))
-        return chosen, q_chosen
 
     def reduce(self, y: jax.Array, hp: Hyperparams) -> jax.Array:
         """The target from the per-model backups ``y`` (last axis models), as ``target`` says."""
@@ -122,8 +97,12 @@ class TDLearner(QLearner):
         outcomes = [
             self.next_outcomes(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)
         ]
-        if self.config.switches.target == "double":
-            outcomes, q_online = self.chosen_by_online(online_params, tasks, outcomes, hp)
+        if self.config.switches.target == "double":  # one online pass over every model
+            q_all = self.q_grouped(online_params, tasks, [o for o, _, _ in outcomes])
+            chosen = [
+                targets.worst_by(o, q, hp.gamma) for o, q in zip(outcomes, q_all, strict=True)
+            ]
+            outcomes, q_online = [c[:3] for c in chosen], [c[3] for c in chosen]
         elif self.config.double_dqn:
             q_online = self.q_grouped(online_params, tasks, [o for o, _, _ in outcomes])
         else:
@@ -135,19 +114,9 @@ class TDLearner(QLearner):
             y = robust.backup(reward, terminated, targets.greedy_value(qt, picked), hp.gamma)
             out.append(self.reduce(y, hp))
         if self.config.bounded_targets:
-            out = [self.bounded(k, y, hp) for k, y in zip(tasks, out, strict=True)]
+            per_step = [envs.TASKS[self.envs[k].name].reward_per_step for k in tasks]
+            out = [targets.bounded(y, r, hp.gamma) for y, r in zip(out, per_step, strict=True)]
         return out
-
-    def bounded(self, task: int, target: jax.Array, hp: Hyperparams) -> jax.Array:
-        """``target`` clipped to the values a return of ``task`` can take: between 0 and
-        ``reward_per_step / (1 - gamma)`` (its :class:`~robust_options.envs.TaskSpec`).
-
-        A Q-value outside that range is an estimation error; clipping the target stops
-        bootstrapped errors from compounding (values at models never acted in are
-        learnt from one-step backups alone).
-        """
-        ceiling = envs.TASKS[self.envs[task].name].reward_per_step / (1.0 - hp.gamma)
-        return jnp.clip(target, jnp.minimum(0.0, ceiling), jnp.maximum(0.0, ceiling))
 
     def td_target(
         self,
