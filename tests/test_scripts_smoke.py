@@ -58,6 +58,7 @@ SLOW_SCRIPTS = {
     "benchmarks/vmapped_configs.py",
     "benchmarks/dqn_update.py",
     "reproduce.py",  # tests/test_reproduce.py runs it in the suite
+    "hparam_search.py",  # tests/test_hparam_search.py runs its command line in the suite
 }
 HELPERS = {"experiments/deep_runs.py"}  # imported by the experiments, no command line
 # What a script prints when it leaves out rejax or flashbax (reported as a skip; gymnax's
