@@ -149,7 +149,11 @@ def main() -> None:
     parser.add_argument("--ropi", action="store_true", help="also batch ROPI, robust and not")
     parser.add_argument("--plot", default=None, help="write the learned partitions (PNG)")
     parser.add_argument("--out", default=None, help="write the results as JSON")
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes, to check it runs")
     args = parser.parse_args()
+    if args.smoke:
+        args.seeds, args.lengths, args.episodes = 2, 2, 2
+        args.chunk_steps, args.num_chunks = 200, 1
 
     env = envs.make("CartPole")
     lengths = np.linspace(0.5, 5.0, args.lengths)

@@ -53,7 +53,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20_000, help="steps per timed chunk")
     parser.add_argument("--seeds", type=int, default=5, help="vmapped seeds of the 2nd row")
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes, to check it runs")
     args = parser.parse_args()
+    if args.smoke:
+        args.steps, args.seeds, args.repeats = 200, 2, 1
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {args.steps} steps per chunk")
     print(f"{'seeds':>5} {'agent':>12} {'us/step':>9}   ratio robust/non-robust (median)")
     for seeds in (1, args.seeds):
