@@ -29,8 +29,8 @@ import numpy as np
 
 from robust_options import algorithms, envs, runner
 from robust_options import config as cfg
-from robust_options.trainer import Built
 from robust_options.evaluate import evaluate_grid
+from robust_options.trainer import Built
 
 # The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
 # 3 seeds, the config's defaults (150k env steps per task). README.md gives its measured
