@@ -32,6 +32,19 @@ RUNS: dict[str, dict] = {
     "robust-asap": dict(chunk_steps=1_000, num_chunks=2),
     "ropi": dict(num_envs=4, rollout_steps=50, chunk_iterations=2, num_chunks=2),
 }
+# The agents of main before the deep/ move: the suite replays these; the later ones are
+# recorded too (``python tests/golden_runs.py``) and tested by their own brute-force tests.
+ORIGINAL = (
+    "dqn",
+    "odqn",
+    "rodqn",
+    "soft-robust",
+    "dr",
+    "misspecified",
+    "asap",
+    "robust-asap",
+    "ropi",
+)
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
 MACHINE_KEY = "_machine"
 

@@ -5,13 +5,13 @@ import json
 
 import numpy as np
 import pytest
-from golden_runs import MACHINE_KEY, PATH, RUNS, fingerprint, machine
+from golden_runs import MACHINE_KEY, ORIGINAL, PATH, fingerprint, machine
 
 with open(PATH) as f:
     GOLDEN = json.load(f)
 
 
-@pytest.mark.parametrize("algo", sorted(RUNS))
+@pytest.mark.parametrize("algo", ORIGINAL)
 def test_short_run_matches_the_recorded_one(algo):
     if GOLDEN[MACHINE_KEY] != machine():
         pytest.skip(f"recorded on {GOLDEN[MACHINE_KEY]}, this is {machine()}: the bits differ")

@@ -59,6 +59,10 @@ SLOW_SCRIPTS = {
     "benchmarks/dqn_update.py",
     "reproduce.py",  # tests/test_reproduce.py runs it in the suite
     "hparam_search.py",  # tests/test_hparam_search.py runs its command line in the suite
+    "benchmarks/linear_cartpole.py",  # the linear agents train in tests/test_linear_*.py
+    "benchmarks/linear_step.py",
+    "benchmarks/paper_budget.py",  # the same tiny run as the experiments, trained again
+    "benchmarks/sweep_eval.py",  # eval_sweep.py --smoke sweeps the same way
 }
 HELPERS = {"experiments/deep_runs.py"}  # imported by the experiments, no command line
 # What a script prints when it leaves out rejax or flashbax (reported as a skip; gymnax's
