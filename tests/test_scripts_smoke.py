@@ -85,8 +85,6 @@ def cache(tmp_path_factory):
     "script", [pytest.param(s, marks=SLOW) if s in SLOW_SCRIPTS else s for s in SCRIPTS]
 )
 def test_script_runs(script, cache, tmp_path):
-    if "--smoke" in SCRIPTS[script] and "--smoke" not in (ROOT / script).read_text():
-        pytest.skip(f"{script} has no --smoke flag yet")
     args = [a.format(tmp=tmp_path) for a in SCRIPTS[script]]
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache), "MPLBACKEND": "Agg"}
     done = subprocess.run(
