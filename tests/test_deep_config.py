@@ -81,8 +81,17 @@ def test_algorithms_are_switches_of_one_code_path():
         "static-robust": "per-model",
         "odqn-adversary": "nominal",
         "static-robust-dr": "per-model",
+        "dr-worst": "nominal",
+        "oracle": "nominal",
     }
-    assert [a for a, s in deep.ALGORITHMS.items() if s.randomise] == ["dr", "static-robust-dr"]
+    natures = {a: s.nature for a, s in deep.ALGORITHMS.items() if s.nature != "nominal"}
+    assert natures == {
+        "dr": "uniform",
+        "static-robust-dr": "uniform",
+        "dr-worst": "worst",
+        "oracle": "fixed",
+        "odqn-adversary": "per-step",
+    }
 
 
 def test_defaults_keep_the_paper_agent():

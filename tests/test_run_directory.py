@@ -163,22 +163,25 @@ def snapshot(folder):
     return out
 
 
-@pytest.mark.parametrize("found, version", [(None, "0.1"), (3, "unknown")])
+@pytest.mark.parametrize(
+    "found, version",
+    [(None, "robust-options 0.1, before"), (2, "robust-options 0.1, before"), (4, "a newer")],
+)
 def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     found, version, run_of, tmp_path, capsys
 ):
-    """Format 1 (robust-options 0.1) wrote no ``format`` key; 3 is a future one."""
+    """Format 1 (robust-options 0.1) wrote no ``format`` key; 4 is a future one."""
     out, _ = run_of("asap")
     old = tmp_path / "old"
     shutil.copytree(out, old)
     record = json.loads((old / "config.json").read_text())
-    assert record.pop("format") == 2
+    assert record.pop("format") == 3
     if found is not None:
         record["format"] = found
     (old / "config.json").write_text(json.dumps(record, indent=2))
     before = snapshot(old)
     number = 1 if found is None else found
-    message = rf"format {number} \(robust-options {version}\); this version reads format 2"
+    message = rf"format {number} \({version}.*\); this version reads format 3"
     with pytest.raises(ValueError, match=message):
         algorithms.restore(old)
     with pytest.raises(ValueError, match=message):
@@ -186,6 +189,6 @@ def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     capsys.readouterr()
     assert train.main(argv("asap", old, "--resume")) == 1
     err = capsys.readouterr().err
-    assert f"run-directory format {number} (robust-options {version})" in err
-    assert "reads format 2" in err
+    assert f"run-directory format {number} ({version}" in err
+    assert "reads format 3" in err
     assert snapshot(old) == before  # nothing written, moved or removed

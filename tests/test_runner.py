@@ -70,7 +70,7 @@ def read_csv(path):
 def test_fresh_run_writes_config_metrics_curves_and_checkpoints(tmp_path, capsys):
     out = tmp_path / "run"
     state = runner.run(toy_trainer(), out, seed=0, num_seeds=3, record=RECORD)
-    assert json.loads((out / "config.json").read_text()) == {"format": 2, **RECORD}
+    assert json.loads((out / "config.json").read_text()) == {"format": 3, **RECORD}
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 6 * 3 and {r["seed"] for r in rows} == {"0", "1", "2"}
     assert (out / "curves.png").stat().st_size > 0

@@ -36,19 +36,24 @@ from robust_options.trainer import REQUIRED_METRICS, Trainer
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 CURVES_FILE = "curves.png"
-# The layout of run directories (config.json and the checkpointed state). Format 1 (no
-# "format" key) is robust-options 0.1, before the deep/ package renamed state fields.
-FORMAT_VERSION = 2
+# The layout of run directories (config.json and the checkpointed state), and who wrote
+# the older ones. Format 1 has no "format" key.
+FORMAT_VERSION = 3
+_WRITTEN_BY = {
+    1: "robust-options 0.1, before the deep/ package renamed state fields",
+    2: "robust-options 0.1, before the deep runner state kept per-model returns",
+}
 
 
 def check_format(record: Mapping[str, Any], run_dir: str | os.PathLike) -> None:
     """Refuses a run directory written in another format, naming both versions."""
     found = record.get("format", 1)
     if found != FORMAT_VERSION:
+        writer = _WRITTEN_BY.get(found, "a newer robust-options")
         raise ValueError(
-            f"{run_dir} was written in run-directory format {found} (robust-options "
-            f"{'0.1' if found == 1 else 'unknown'}); this version reads format "
-            f"{FORMAT_VERSION}: retrain it, or read it with the version that wrote it"
+            f"{run_dir} was written in run-directory format {found} ({writer}); this "
+            f"version reads format {FORMAT_VERSION}: retrain it, or read it with the "
+            "version that wrote it"
         )
 
 

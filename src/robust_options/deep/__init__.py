@@ -11,8 +11,14 @@ dqn           no (1 head)   nominal           nominal (the misspecified agent)
 odqn          yes           nominal           nominal
 rodqn         yes           robust (min)      nominal (the paper's RO-DQN)
 soft-robust   yes           mean over models  nominal
-dr            yes           nominal           sampled from the uncertainty set
+dr            yes           nominal           drawn from the set each episode
+dr-worst      yes           nominal           often the set's worst recent model
+oracle        yes           nominal           one fixed model of the set
 ============  ============  ================  ===========================
+
+and the further robust variants (CVaR, contamination and double-estimator targets, the
+episode-static ``static-robust`` agents, ``odqn-adversary``) listed in
+:data:`~robust_options.deep.config.ALGORITHMS`.
 
 The modules, in reading order:
 
@@ -84,6 +90,14 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) ->
             u,
             f"a set of {env.params_type.__name__} for task {env.name}",
         )
+    if config.switches.nature == "fixed":
+        for task, u in zip(config.tasks, sets, strict=True):
+            require(
+                config.acting_model < len(u),
+                "acting_model",
+                config.acting_model,
+                f"an index into {task}'s set of {len(u)} models",
+            )
     if config.bounded_targets:
         for task in config.tasks:
             require(

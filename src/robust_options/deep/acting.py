@@ -1,10 +1,10 @@
 """Acting: every task's environments, epsilon-greedy, in the nominal or a drawn model.
 
-Each task steps ``num_envs`` environments per scan step. They act in the task's nominal
-model, or (domain randomisation, ``dr``) in a model drawn uniformly from its uncertainty
-set at every reset, or (``odqn-adversary``) in the model a per-step adversary picks.
-Each step's transitions go to the task's replay buffer with the physical state, so a
-robust target can step every model from it.
+Each task steps ``num_envs`` environments per scan step, in the model of its uncertainty
+set that the config's nature picks (:class:`~robust_options.deep.config.Switches`): the
+nominal one, one drawn at every reset (uniformly, or the worst recent one), a fixed one,
+or the one a per-step adversary picks. Each step's transitions go to the task's replay
+buffer with the physical state, so a robust target can step every model from it.
 """
 
 from __future__ import annotations
@@ -21,29 +21,83 @@ from robust_options.deep.replay import Transition
 
 if TYPE_CHECKING:
     from robust_options.deep.agent import DQN, RunnerState
+    from robust_options.deep.config import Hyperparams
 
 
 def acting_params(agent: DQN, task: int, model: jax.Array) -> tuple[Any, int | None]:
     """The models ``task``'s environments act in, and their ``vmap`` axis.
 
-    ``model`` holds one index per environment. Nominal: the one unbatched nominal model
-    (axis ``None``); ``dr``: model ``model[j]`` of the set for environment ``j``.
+    ``model`` holds one index per environment. The nominal nature (and the per-step one,
+    which swaps models inside the step): the one unbatched nominal model (axis ``None``);
+    the others: model ``model[j]`` of the set for environment ``j``.
     """
-    if not agent.config.switches.randomise:
+    if not agent.config.switches.randomised:
         return agent.nominal(task), None
     return jax.tree.map(lambda x: x[model], agent.uncertainty[task].params), 0
 
 
-def draw_models(agent: DQN, key: jax.Array) -> jax.Array:
-    """A uniformly drawn model index per environment, task-major (only ``dr`` acts in it)."""
-    n = agent.config.num_envs
-    draw = lambda size: jax.vmap(lambda k: jax.random.randint(k, (), 0, size))
-    return jnp.concatenate(
-        [
-            draw(len(u))(split_keys(jax.random.fold_in(key, k), n))
-            for k, u in enumerate(agent.uncertainty)
-        ]
-    )
+def draw_models(
+    agent: DQN,
+    key: jax.Array,
+    model_return: jax.Array,
+    model_episodes: jax.Array,
+    hp: Hyperparams,
+) -> jax.Array:
+    """The model index each environment acts in next, task-major, by the config's nature.
+
+    ``model_return`` and ``model_episodes`` (``(num_tasks, max set size)``, from
+    :func:`record_returns`) are what the ``"worst"`` nature knows of each model.
+    """
+    nature, n = agent.config.switches.nature, agent.config.num_envs
+    size = agent.num_tasks * n
+    if not agent.config.switches.randomised:
+        return jnp.zeros((size,), jnp.int32)  # the nominal model is the set's first
+    if nature == "fixed":
+        return jnp.full((size,), hp.acting_model.astype(jnp.int32))
+    draws = []
+    for k, u in enumerate(agent.uncertainty):
+        task_key = jax.random.fold_in(key, k)
+        m = len(u)
+        draw = jax.vmap(lambda k, m=m: jax.random.randint(k, (), 0, m))(split_keys(task_key, n))
+        if nature == "worst":
+            worst_key, pick_key = jax.random.split(jax.random.fold_in(task_key, 1))
+            worst = worst_model(model_return[k, :m], model_episodes[k, :m], worst_key)
+            picked = jax.random.uniform(pick_key, (n,)) < hp.worst_model_rate
+            draw = jnp.where(picked, worst, draw)
+        draws.append(draw)
+    return jnp.concatenate(draws)
+
+
+def worst_model(mean_return: jax.Array, episodes: jax.Array, key: jax.Array) -> jax.Array:
+    """The model with the lowest recent mean return; unvisited ones count as worst; ties
+    are broken uniformly at random (``key``)."""
+    score = jnp.where(episodes > 0, mean_return, -jnp.inf)
+    order = jax.random.permutation(key, score.shape[0])
+    return order[jnp.argmin(score[order])]
+
+
+def record_returns(
+    mean_return: jax.Array,
+    episodes: jax.Array,
+    model: jax.Array,
+    ret: jax.Array,
+    finished: jax.Array,
+    window: int,
+) -> tuple[jax.Array, jax.Array]:
+    """Each task's per-model recent mean return, after the episodes that just finished.
+
+    ``mean_return``, ``episodes``: ``(num_tasks, K)``; ``model``, ``ret``, ``finished``:
+    ``(num_tasks, num_envs)``, the model each environment acted in, its episode's return
+    and whether it finished. The mean is exact over a model's first ``window`` episodes,
+    then an exponential average of rate ``1 / window`` (episodes finishing together count
+    as their mean, weighted by their number).
+    """
+    hits = jax.nn.one_hot(model, mean_return.shape[1]) * finished[..., None]  # (T, n, K)
+    count = jnp.sum(hits, axis=1)
+    batch_mean = jnp.sum(hits * ret[..., None], axis=1) / jnp.maximum(count, 1.0)
+    episodes = episodes + count.astype(episodes.dtype)
+    rate = jnp.minimum(count / jnp.maximum(jnp.minimum(episodes, window), 1), 1.0)
+    return mean_return + rate * (batch_mean - mean_return), episodes
 
 
 def reset(agent: DQN, key: jax.Array, model: jax.Array) -> envs.EnvState:
@@ -73,7 +127,7 @@ def env_step(
     model :func:`adversarial_model` picks."""
     obs = agent.observe(task, state.physics, params)
     action = agent.act(q_params, task, obs, act_key, eps)
-    if agent.config.switches.adversary:
+    if agent.config.switches.nature == "per-step":
         params = adversarial_model(agent, task, q_params, state.physics, action, gamma)
     _, new_state, reward, done, info = agent.envs[task].step(env_key, state, action, params)
     item = Transition(
@@ -138,10 +192,16 @@ def collect(agent: DQN, runner: RunnerState, key: jax.Array, active: jax.Array) 
     slot = jnp.where(finished, nth % c.return_window, c.return_window)  # else dropped
     running = jnp.where(active[:, None], ret, before)
     tasks = jnp.arange(num_tasks)[:, None]
+    model_return, model_episodes = record_returns(
+        runner.model_return, runner.model_episodes, model, ret, finished, c.return_window
+    )
+    drawn = draw_models(agent, model_key, model_return, model_episodes, runner.hyperparams)
     return runner.replace(
         buffer=replay.extend(runner.buffer, items, active),
         env_state=_where_rows(jnp.repeat(active, c.num_envs), rows(new_state), runner.env_state),
-        model=jnp.where(rows(finished), draw_models(agent, model_key), runner.model),
+        model=jnp.where(rows(finished), drawn, runner.model),
+        model_return=model_return,
+        model_episodes=model_episodes,
         running_return=rows(jnp.where(finished, 0.0, running)),
         recent_returns=runner.recent_returns.at[tasks, slot].set(ret, mode="drop"),
         episodes=runner.episodes + jnp.sum(finished, axis=1),

@@ -1,12 +1,13 @@
 """The deep agents' run: a PureJaxRL-shaped ``init`` / ``run_chunk`` over a runner state.
 
-Training acts in every task *at once*, ``num_envs`` environments per task stepped in
-lockstep, rather than in alternating episodes as the paper does: under ``jit``/``vmap`` an
-alternation is a ``lax.cond`` whose branches both run, so it would pay for both tasks'
-steps and keep one; in lockstep each update trains every head on a batch of its own
-task's transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale
-while the other task plays. The episode budget is split equally between the tasks: a
-task stops acting after its share, and training stops when every task has.
+By default training acts in every task *at once*, ``num_envs`` environments per task
+stepped in lockstep, and each update trains every head on a batch of its own task's
+transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale while
+another task plays. ``schedule="alternate"`` is the paper's alternating optimisation: the
+tasks take turns, one episode each; only the acting task steps (the others are masked,
+so a step costs as much as in lockstep) and only its head learns. The episode budget is
+split equally between the tasks: a task stops acting after its share, and training stops
+when every task has.
 
 :meth:`DQN.init` builds a pytree of arrays, :meth:`DQN.run_chunk` is a ``lax.scan`` over
 ``chunk_steps`` env steps, and :meth:`DQN.train` is ``init`` plus every chunk; all three
@@ -48,7 +49,10 @@ class RunnerState:
     opt_state: Any
     buffer: replay.ReplayBuffer
     env_state: envs.EnvState  # leaves (num_tasks * num_envs, ...)
-    model: jax.Array  # (num_tasks * num_envs,) index of the model acted in (``dr``)
+    model: jax.Array  # (num_tasks * num_envs,) index of the set's model acted in
+    model_return: jax.Array  # (num_tasks, max set size) recent mean return per model
+    model_episodes: jax.Array  # (num_tasks, max set size) finished episodes per model
+    acting_task: jax.Array  # () the task whose turn it is (``schedule="alternate"``)
     running_return: jax.Array  # (num_tasks * num_envs,) return of the episode in progress
     recent_returns: jax.Array  # (num_tasks, return_window) returns of the last episodes
     episodes: jax.Array  # (num_tasks,) finished episodes, over the task's environments
@@ -89,6 +93,28 @@ class DQN(TDLearner):
         quota = self.episodes_per_task
         return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
 
+    @property
+    def alternating(self) -> bool:
+        """Whether the tasks take turns (``schedule="alternate"``) rather than lockstep."""
+        return self.config.schedule == "alternate"
+
+    def acting(self, runner: RunnerState) -> jax.Array:
+        """Per task: it acts (and learns) this step: within its budget, and its turn."""
+        active = self.active(runner)
+        if not self.alternating:
+            return active
+        return active & (jnp.arange(self.num_tasks) == runner.acting_task)
+
+    def next_turn(self, runner: RunnerState, episodes_before: jax.Array) -> jax.Array:
+        """The task acting next: after the acting task's episode ends, the next task (in
+        order, cyclically) still within its budget; else the same one."""
+        turn = runner.acting_task
+        ended = runner.episodes[turn] > episodes_before[turn]
+        after = (turn + 1 + jnp.arange(self.num_tasks)) % self.num_tasks
+        active = self.active(runner)
+        following = after[jnp.argmax(active[after])]
+        return jnp.where(ended & jnp.any(active), following, turn)
+
     def init(self, key: jax.Array, hyperparams: Hyperparams | None = None) -> RunnerState:
         """A fresh run: network, optimiser, empty buffers, and one reset per environment.
 
@@ -99,7 +125,10 @@ class DQN(TDLearner):
         net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
         dummy = jnp.zeros((self.input_size + self.omega_size,), jnp.float32)
         params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
-        model = acting.draw_models(self, model_key)
+        num_models = max(len(u) for u in self.uncertainty)
+        model_return = jnp.zeros((self.num_tasks, num_models), jnp.float32)
+        model_episodes = jnp.zeros((self.num_tasks, num_models), jnp.int32)
+        model = acting.draw_models(self, model_key, model_return, model_episodes, hp)
         env_state = acting.reset(self, reset_key, model)
         s = env_state.physics[0]
         example = Transition(
@@ -113,6 +142,9 @@ class DQN(TDLearner):
             buffer=replay.init(example, self.num_tasks, self.config.buffer_size),
             env_state=env_state,
             model=model,
+            model_return=model_return,
+            model_episodes=model_episodes,
+            acting_task=jnp.int32(0),
             running_return=jnp.zeros((self.num_tasks * self.config.num_envs,), jnp.float32),
             recent_returns=jnp.zeros((self.num_tasks, self.config.return_window), jnp.float32),
             episodes=zeros,
@@ -125,7 +157,9 @@ class DQN(TDLearner):
 
     def learn(self, runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
         """``updates_per_step`` updates, each on a fresh batch (each task's share from its
-        own buffer), against the same target network; their mean loss."""
+        own buffer), against the same target network; their mean loss. When alternating,
+        only the acting task's loss and head learn."""
+        training = self.acting(runner) if self.alternating else None
 
         def one(runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
             batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
@@ -137,6 +171,7 @@ class DQN(TDLearner):
                 batch,
                 runner.hyperparams,
                 model_key,
+                training,
             )
             return runner.replace(
                 params=params, opt_state=opt_state, updates=runner.updates + 1
@@ -175,12 +210,15 @@ class DQN(TDLearner):
         every seed is done.
         """
         c = self.config
-        active = self.active(runner)
-        alive = jnp.any(active)
+        active = self.acting(runner)
+        alive = jnp.any(self.active(runner))
         key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
         t = runner.step + 1
         steps, before = t * c.num_envs, runner.step * c.num_envs  # env steps per task
+        episodes_before = runner.episodes
         runner = acting.collect(self, runner, collect_key, active)
+        if self.alternating:
+            runner = runner.replace(acting_task=self.next_turn(runner, episodes_before))
         learning = alive & (steps >= c.learning_starts)
         updated = learning & crossed(steps, before, c.train_every)
         runner, loss = self.learn_if(runner, sample_key, updated)

@@ -31,6 +31,7 @@ from robust_options.config import (
 from robust_options.envs.uncertainty import UncertaintySet, even_set, paper_set
 
 TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
+NATURES = ("nominal", "uniform", "worst", "fixed", "per-step")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,19 +45,27 @@ class Switches:
         ``"cvar"``, ``"contamination"`` and ``"double"`` reduce the backups of every model
         (:mod:`robust_options.robust`); ``"per-model"`` backs each transition up in one
         model drawn from the set, with no reduction (the episode-static agent).
-      randomise: act in a model drawn uniformly from the uncertainty set each episode
-        (domain randomisation) instead of the nominal model.
+      nature: which model of the uncertainty set the agent acts in (:data:`NATURES`):
+        ``"nominal"`` the nominal model, as the paper's agents do; ``"uniform"`` one drawn
+        uniformly at every reset (domain randomisation); ``"worst"`` at every reset, with
+        probability ``worst_model_rate`` the model with the lowest recent episode return,
+        else a uniform draw (an episode-static adversary, after EPOpt, Rajeswaran et al.
+        2017); ``"fixed"`` model ``acting_model`` in every episode (the per-setting
+        oracle); ``"per-step"`` at every step the model minimising the agent's own backup
+        (the robust min's choice, in the loop: an (s,a)-rectangular adversary).
       model_input: the Q-network also takes the model's normalised params ``omega`` and
         acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
-      adversary: act against a per-step nature that picks, at every step, the model of
-        the set minimising the agent's own backup (the robust min's choice, in the loop).
     """
 
     option_heads: bool
     target: str
-    randomise: bool = False
+    nature: str = "nominal"
     model_input: bool = False
-    adversary: bool = False
+
+    @property
+    def randomised(self) -> bool:
+        """Whether episodes act in models of the set other than the nominal."""
+        return self.nature in ("uniform", "worst", "fixed")
 
 
 ALGORITHMS: dict[str, Switches] = {
@@ -64,14 +73,16 @@ ALGORITHMS: dict[str, Switches] = {
     "odqn": Switches(option_heads=True, target="nominal"),
     "rodqn": Switches(option_heads=True, target="min"),
     "soft-robust": Switches(option_heads=True, target="mean"),
-    "dr": Switches(option_heads=True, target="nominal", randomise=True),
+    "dr": Switches(option_heads=True, target="nominal", nature="uniform"),
+    "dr-worst": Switches(option_heads=True, target="nominal", nature="worst"),
+    "oracle": Switches(option_heads=True, target="nominal", nature="fixed"),
     "rodqn-cvar": Switches(option_heads=True, target="cvar"),
     "rodqn-eps": Switches(option_heads=True, target="contamination"),
     "rodqn-double": Switches(option_heads=True, target="double"),
     "static-robust": Switches(option_heads=True, target="per-model", model_input=True),
-    "odqn-adversary": Switches(option_heads=True, target="nominal", adversary=True),
+    "odqn-adversary": Switches(option_heads=True, target="nominal", nature="per-step"),
     "static-robust-dr": Switches(
-        option_heads=True, target="per-model", randomise=True, model_input=True
+        option_heads=True, target="per-model", nature="uniform", model_input=True
     ),
 }
 
@@ -106,6 +117,12 @@ class DQNConfig:
     bounded_targets: bool = field(
         False, "clip TD targets to the task's possible values, 0 to reward_per_step/(1-gamma)"
     )
+    schedule: str = field(
+        "lockstep",
+        "'lockstep': every task acts and learns at every step; 'alternate': the paper's "
+        "alternating episodes, one task at a time acting and training its own head (step "
+        "counts then count the acting task's steps: each task gets about half of them)",
+    )
     num_envs: int = field(1, "parallel environments per task, stepped together")
     hidden_size: int = field(128, "width of the three hidden layers")
     dueling: bool = field(False, "dueling output layers: Q = V + A - mean(A)")
@@ -133,6 +150,15 @@ class DQNConfig:
     contamination: float = field(
         0.5, "rodqn-eps: (1 - eps) nominal backup + eps worst backup", traced=True
     )
+    worst_model_rate: float = field(
+        0.5,
+        "dr-worst: fraction of episodes acted in the model with the lowest recent return "
+        "(the others in a uniformly drawn one)",
+        traced=True,
+    )
+    acting_model: int = field(
+        0, "oracle: index of the set's model every episode acts in (0: nominal)", traced=True
+    )
     epsilon_start: float = field(1.0, "exploration rate at the start", traced=True)
     epsilon_end: float = field(0.05, "exploration rate after the decay", traced=True)
     exploration_steps: int = field(20_000, "env steps of the linear epsilon decay", traced=True)
@@ -140,6 +166,9 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
+        schedules = ("lockstep", "alternate")
+        schedule = self.schedule
+        require(schedule in schedules, "schedule", schedule, f"one of {list(schedules)}")
         kinds = ("sampled", "even")
         kind = self.uncertainty_kind
         require(kind in kinds, "uncertainty_kind", kind, f"one of {list(kinds)}")
@@ -163,6 +192,10 @@ class DQNConfig:
         require(is_real(alpha) and 0 < alpha <= 1, "cvar_alpha", alpha, "in (0, 1]")
         eps = self.contamination
         require(is_real(eps) and 0 <= eps <= 1, "contamination", eps, "in [0, 1]")
+        rate = self.worst_model_rate
+        require(is_real(rate) and 0 <= rate <= 1, "worst_model_rate", rate, "in [0, 1]")
+        index = self.acting_model
+        require(is_int(index) and index >= 0, "acting_model", index, "an integer >= 0")
         for name in ("epsilon_start", "epsilon_end"):
             value = getattr(self, name)
             require(is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
@@ -208,6 +241,13 @@ class DQNConfig:
             f"({self.return_window}): one step's transitions and finished episodes go to "
             "distinct rows",
         )
+        if self.schedule == "alternate":
+            require(
+                self.num_envs == 1,
+                "num_envs",
+                self.num_envs,
+                "1 with schedule='alternate' (tasks take turns one episode at a time)",
+            )
         require(self.batch_size % n == 0, "batch_size", self.batch_size, f"divisible by {n}")
         require(
             self.batch_size // n <= self.buffer_size,
@@ -219,7 +259,7 @@ class DQNConfig:
 
     @property
     def switches(self) -> Switches:
-        """What ``algo`` switches on (heads, target, randomised acting)."""
+        """What ``algo`` switches on (heads, target, the models acted in)."""
         return ALGORITHMS[self.algo]
 
     @property

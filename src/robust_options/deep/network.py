@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -153,3 +154,18 @@ class QNetwork(nn.Module):
 def head_params(params: dict, head: int) -> dict:
     """Head ``head``'s slice of a :class:`QNetwork`'s ``params``: its layers' weights."""
     return jax.tree.map(lambda x: x[head], params["heads"])
+
+
+def keep_heads(new: Any, old: Any, kept: jax.Array) -> Any:
+    """``new`` with the option heads where ``kept`` (one bool per head) taken from ``old``.
+
+    Works on params and on any tree that mirrors them (Adam's moments): every leaf under a
+    ``"heads"`` key has the head axis first.
+    """
+
+    def pick(path: tuple, n: jax.Array, o: jax.Array) -> jax.Array:
+        if not any(getattr(k, "key", None) == "heads" for k in path):
+            return n
+        return jnp.where(kept.reshape(kept.shape + (1,) * (n.ndim - 1)), o, n)
+
+    return jax.tree_util.tree_map_with_path(pick, new, old)

@@ -29,6 +29,7 @@ from robust_options.deep import targets
 from robust_options.deep.config import Hyperparams
 from robust_options.deep.layout import task_slice
 from robust_options.deep.learner import QLearner
+from robust_options.deep.network import keep_heads
 from robust_options.deep.replay import Transition
 
 Outcome = tuple[jax.Array, jax.Array, jax.Array]  # network inputs of s', reward, terminated
@@ -145,13 +146,16 @@ class TDLearner(QLearner):
         actions: jax.Array,
         target: jax.Array,
         hp: Hyperparams,
+        training: jax.Array | None = None,
     ) -> jax.Array:
-        """Sum over tasks of each head's mean Huber TD loss (one trunk pass for all)."""
+        """Sum over tasks (those ``training``, one bool per task, if given) of each head's
+        mean Huber TD loss (one trunk pass for all)."""
         tasks = range(self.num_tasks)
         q = self.q_grouped(params, tasks, inputs)
-        return sum(
-            targets.huber_td_loss(q[k], actions[k], target[k], hp.huber_delta) for k in tasks
-        )
+        losses = [targets.huber_td_loss(q[k], actions[k], target[k], hp.huber_delta) for k in tasks]
+        if training is None:
+            return sum(losses)
+        return sum(jnp.where(training[k], loss, 0.0) for k, loss in enumerate(losses))
 
     def task_loss(
         self, params: Any, task: int, batch: Transition, target: jax.Array, hp: Hyperparams
@@ -168,12 +172,16 @@ class TDLearner(QLearner):
         batch: Transition,
         hp: Hyperparams,
         key: jax.Array | None = None,
+        training: jax.Array | None = None,
     ) -> tuple[Any, Any, jax.Array]:
         """One gradient step: ``(params, opt_state, loss)``; ``key`` draws the per-model
         target's models (unused otherwise).
 
         The targets are computed first, outside the differentiated function: no gradient
         flows into them and autodiff never traces the (robust) target computation.
+        ``training`` (one bool per task; default all) restricts the step to those tasks'
+        losses, and leaves the heads no training task uses (their weights and Adam
+        moments) exactly as they were: the alternating schedule trains the acting head.
         """
         tasks = range(self.num_tasks)
         batches = [task_slice(batch, k) for k in tasks]
@@ -187,6 +195,17 @@ class TDLearner(QLearner):
             ]
         target = jnp.stack(self.td_targets(target_params, tasks, batches, hp, params, drawn))
         inputs = [self.loss_inputs(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)]
-        loss, grads = jax.value_and_grad(self.loss)(params, inputs, batch.action, target, hp)
-        updates, opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, loss
+        loss, grads = jax.value_and_grad(self.loss)(
+            params, inputs, batch.action, target, hp, training
+        )
+        updates, new_opt_state = self.make_optimizer(hp).update(grads, opt_state, params)
+        new_params = optax.apply_updates(params, updates)
+        if training is None:
+            return new_params, new_opt_state, loss
+        heads = jnp.array([self.head(k) for k in tasks])
+        used = jnp.zeros((self.network.num_heads,), bool).at[heads].max(training)
+        return (
+            keep_heads(new_params, params, ~used),
+            keep_heads(new_opt_state, opt_state, ~used),
+            loss,
+        )

@@ -1,0 +1,178 @@
+"""Which models the deep agents act in (the natures) and the alternating-task schedule."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import small_deep
+
+from robust_options import deep, envs
+from robust_options.deep import acting
+from robust_options.deep.layout import task_slice
+from robust_options.deep.network import head_params
+from robust_options.envs import uncertainty
+
+CARTPOLE_SET = (uncertainty.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 3.0, 4.5]),)
+
+# The per-model return estimates -------------------------------------------------------
+
+
+def test_record_returns_is_the_exact_mean_then_an_average_of_rate_one_over_window():
+    mean, count = jnp.zeros((1, 3)), jnp.zeros((1, 3), jnp.int32)
+    record = lambda m, c, model, ret, done: acting.record_returns(
+        m, c, jnp.array([model]), jnp.array([ret], jnp.float32), jnp.array([done]), window=2
+    )
+    mean, count = record(mean, count, [1], [10.0], [True])
+    np.testing.assert_allclose(mean, [[0, 10, 0]])
+    mean, count = record(mean, count, [1], [99.0], [False])  # unfinished: no change
+    np.testing.assert_allclose(mean, [[0, 10, 0]])
+    mean, count = record(mean, count, [1], [20.0], [True])
+    np.testing.assert_allclose(mean, [[0, 15, 0]])  # the exact mean of two
+    mean, count = record(mean, count, [1], [30.0], [True])
+    np.testing.assert_allclose(mean, [[0, 22.5, 0]])  # then 15 + (30 - 15) / 2
+    # Two environments finishing together in models 0 and 2, and two in model 2.
+    mean, count = record(mean, count, [0, 2], [4.0, 8.0], [True, True])
+    np.testing.assert_allclose(mean, [[4, 22.5, 8]])
+    mean, count = record(mean, count, [2, 2], [2.0, 6.0], [True, True])
+    np.testing.assert_allclose(mean, [[4, 22.5, 8 + (4 - 8) * 2 / 2]])
+    np.testing.assert_array_equal(count, [[1, 3, 3]])
+
+
+def test_the_worst_model_is_an_unvisited_one_else_the_lowest_with_ties_broken_at_random():
+    keys = jax.random.split(jax.random.key(0), 200)
+    pick = jax.vmap(acting.worst_model, in_axes=(None, None, 0))
+    unvisited = pick(jnp.array([1.0, -5.0, 3.0, 2.0]), jnp.array([1, 1, 0, 0]), keys)
+    assert set(np.asarray(unvisited).tolist()) == {2, 3}  # both, never a visited one
+    lowest = pick(jnp.array([1.0, -5.0, 3.0]), jnp.array([4, 4, 4]), keys)
+    assert set(np.asarray(lowest).tolist()) == {1}
+    tied = pick(jnp.array([2.0, 7.0, 2.0]), jnp.array([4, 4, 4]), keys)
+    assert set(np.asarray(tied).tolist()) == {0, 2}
+
+
+# The natures' draws -------------------------------------------------------------------
+
+
+def draws(algo, **changes):
+    """The models drawn for 64 environments, for stats where model 2 has the lowest return."""
+    config = small_deep(
+        algo=algo, num_envs=64, return_window=64, max_steps=128, chunk_steps=64, **changes
+    )
+    agent = deep.make_train(config, CARTPOLE_SET)
+    mean = jnp.array([[200.0, 150.0, 20.0, 90.0]])
+    count = jnp.full((1, 4), 5, jnp.int32)
+    return np.asarray(
+        acting.draw_models(agent, jax.random.key(1), mean, count, config.hyperparams())
+    )
+
+
+def test_dr_worst_at_rate_zero_draws_what_dr_draws_and_at_rate_one_the_worst_model():
+    np.testing.assert_array_equal(draws("dr-worst", worst_model_rate=0.0), draws("dr"))
+    assert (draws("dr-worst", worst_model_rate=1.0) == 2).all()
+    half = draws("dr-worst", worst_model_rate=0.5)
+    assert 0.5 < (half == 2).mean() < 0.85  # about 1/2 + 1/2 * 1/4
+    assert set(half.tolist()) == {0, 1, 2, 3}
+
+
+def test_the_nominal_natures_draw_the_nominal_model_and_the_oracle_its_fixed_one():
+    assert (draws("odqn") == 0).all() and (draws("odqn-adversary") == 0).all()
+    assert (draws("oracle", acting_model=3) == 3).all()
+
+
+def steps_match(trainer, runner, params):
+    """Whether every stored CartPole transition is a step of model ``params``."""
+    rows = jax.tree.map(lambda x: x[0, : int(runner.buffer.size[0])], runner.buffer.data)
+    step = jax.vmap(envs.cartpole.transition, in_axes=(0, 0, None))
+    error = np.abs(np.asarray(step(rows.state, rows.action, params) - rows.next_state)).max(1)
+    return error < 1e-6
+
+
+def test_the_oracle_acts_in_its_model_in_every_episode():
+    config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=200)
+    trainer = deep.make_train(config, CARTPOLE_SET)
+    runner, metrics = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
+    assert int(metrics["episodes"][0]) > 3
+    assert steps_match(trainer, runner, CARTPOLE_SET[0].model(2)).all()
+    assert not steps_match(trainer, runner, CARTPOLE_SET[0].model(0)).all()
+    with pytest.raises(ValueError, match="acting_model.*4 models"):
+        deep.make_train(small_deep(algo="oracle", acting_model=4), CARTPOLE_SET)
+
+
+def test_dr_worst_acts_most_in_the_model_where_it_does_worst():
+    """Early in training the shortest pole falls first: its episodes return least."""
+    sets = (uncertainty.from_values(envs.CartPoleParams(), length=[5.0, 0.5, 3.0, 4.0]),)
+    config = small_deep(algo="dr-worst", worst_model_rate=0.9, max_steps=2000, chunk_steps=2000)
+    trainer = deep.make_train(config, sets)
+    runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
+    episodes = np.asarray(runner.model_episodes[0])
+    assert episodes.argmax() == 1 and episodes[1] > 0.6 * episodes.sum()
+    returns = np.asarray(runner.model_return[0])
+    assert returns.argmin() == 1
+
+
+# The alternating schedule ---------------------------------------------------------------
+
+
+def alternating(algo="odqn"):
+    """Two tasks taking turns; Acrobot's episodes cut at 30 steps so turns come often."""
+    config = small_deep(
+        algo=algo,
+        tasks=("CartPole", "Acrobot"),
+        schedule="alternate",
+        learning_starts=10,
+        max_steps=200,
+        chunk_steps=200,
+        anneal_lr=False,
+    )
+    short = envs.AcrobotParams(max_steps_in_episode=30)
+    acrobot = uncertainty.from_values(short, link_mass_1=[1.0])
+    cartpole = uncertainty.from_values(envs.CartPoleParams(), length=[0.5])
+    return deep.make_train(config, (cartpole, acrobot))
+
+
+def test_alternating_tasks_take_turns_by_episode_and_only_the_acting_head_learns():
+    trainer = alternating()
+    step = jax.jit(trainer.step)
+    runner = trainer.init(jax.random.key(0))
+    turns, trained = [], 0
+    for _ in range(200):
+        before = runner
+        runner, (_, updated) = step(before)
+        turn = int(runner.acting_task)  # the task trained in this step's update
+        other = 1 - turn
+        acted = int(before.acting_task)
+        idle = 1 - acted
+        turns.append(acted)
+        # Only the acting task stepped: the other's environment and buffer are untouched.
+        chex.assert_trees_all_equal(
+            task_slice(before.env_state, idle), task_slice(runner.env_state, idle)
+        )
+        assert int(runner.buffer.size[idle]) == int(before.buffer.size[idle])
+        ended = int(runner.episodes[acted]) > int(before.episodes[acted])
+        assert turn == (1 - acted if ended else acted)  # the turn passes at an episode's end
+        if bool(updated):
+            trained += 1
+            old, new = before.params["params"], runner.params["params"]
+            chex.assert_trees_all_equal(head_params(old, other), head_params(new, other))
+            assert any(
+                bool(jnp.any(a != b))
+                for a, b in zip(
+                    jax.tree.leaves(head_params(old, turn)),
+                    jax.tree.leaves(head_params(new, turn)),
+                    strict=True,
+                )
+            )
+    switches = np.flatnonzero(np.diff(turns))
+    assert len(switches) >= 4 and trained > 150
+    np.testing.assert_array_equal(np.asarray(runner.env_steps).sum(), 200)
+
+
+def test_alternating_needs_one_environment_per_task_and_a_known_schedule():
+    with pytest.raises(ValueError, match="num_envs.*schedule='alternate'"):
+        small_deep(schedule="alternate", num_envs=2)
+    with pytest.raises(ValueError, match="schedule must be one of"):
+        small_deep(schedule="round-robin")
+    with pytest.raises(ValueError, match="worst_model_rate"):
+        small_deep(worst_model_rate=1.5)
+    with pytest.raises(ValueError, match="acting_model"):
+        small_deep(acting_model=-1)
