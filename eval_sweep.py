@@ -10,20 +10,26 @@ Default grids are the paper's (each task's ``envs.TASKS[task].grid``): pole half
 ``--out``: ``sweep.csv`` (one row per agent, seed, task and setting), ``summary.csv`` and
 ``summary.md`` (per agent and task: nominal return, grid mean, worst case, CVaR 10%,
 fraction solved, IQM over seeds with a 95% bootstrap interval), and figures (return vs
-parameter for 1-D grids, heatmaps for 2-D grids). Everything is checked before anything
-runs, and the outputs appear together at the end: a failed sweep leaves nothing behind.
+parameter for 1-D grids, heatmaps for 2-D grids). ``--reference`` (a table written by
+``experiments/oracle.py``, e.g. ``docs/oracle.json``) adds each setting's reference
+return and the agent's fraction of it to ``sweep.csv`` and draws it on the figures.
+Everything is checked before anything runs, and the outputs appear together at the end:
+a failed sweep leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import shutil
 import sys
 import tempfile
 import time
 from collections.abc import Sequence
+
+import numpy as np
 
 from robust_options import algorithms, envs, plots, sweep
 
@@ -47,7 +53,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--episodes", type=int, default=100, help="episodes per setting")
     parser.add_argument("--seed", type=int, default=0, help="key of the episodes (shared: CRN)")
-    parser.add_argument("--out", default="sweeps/latest", help="output directory")
+    parser.add_argument(
+        "--out", default="sweeps/latest", help="output directory (default: sweeps/latest)"
+    )
+    parser.add_argument(
+        "--reference", default=None, help="a per-setting reference table (experiments/oracle.py)"
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
         "--max-batch", type=int, default=1 << 18, help="most episodes in one compiled call"
@@ -72,6 +83,40 @@ def agent_names(runs: Sequence[str]) -> list[str]:
     return [n if names.count(n) == 1 else os.path.normpath(r) for n, r in pairs]
 
 
+def read_reference(path: str) -> dict[str, tuple[str, dict[float, float]]]:
+    """``task -> (field, {value: mean return})`` from an ``experiments/oracle.py`` table."""
+    try:
+        with open(path) as f:
+            tasks = json.load(f)["tasks"]
+        return {
+            task: (
+                t["field"],
+                dict(zip(map(float, t["values"]), map(float, t["mean"]), strict=True)),
+            )
+            for task, t in tasks.items()
+        }
+    except (OSError, KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"--reference {path} is not a reference table ({err!r})") from None
+
+
+def with_reference(rows: list[dict], reference: dict) -> list[dict]:
+    """``rows`` plus, where a row's 1-D setting is in the reference, its reference return
+    and the row's mean return as a fraction of it (of its distance from the worst return
+    where returns are negative: ``fraction = ref / mean`` for Acrobot's step costs)."""
+    out = []
+    for row in rows:
+        field, table = reference.get(row["task"], (None, {}))
+        value = row.get(field)
+        ref = table.get(round(float(value), 6)) if value not in (None, "") else None
+        if ref is None:
+            out.append(row)
+            continue
+        mean = row["mean_return"]
+        fraction = mean / ref if ref > 0 else ref / mean
+        out.append({**row, "reference_return": ref, "fraction_of_reference": fraction})
+    return out
+
+
 def write_csv(path: str, rows: list[dict]) -> None:
     fields = list(dict.fromkeys(k for row in rows for k in row))
     with open(path, "w", newline="") as f:
@@ -94,7 +139,9 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figures(out: str, sweeps: dict[str, list[sweep.TaskSweep]]) -> None:
+def figures(
+    out: str, sweeps: dict[str, list[sweep.TaskSweep]], reference: dict | None = None
+) -> None:
     by_task: dict[tuple[str, tuple[str, ...]], dict[str, sweep.TaskSweep]] = {}
     for agent, task_sweeps in sweeps.items():
         for s in task_sweeps:
@@ -105,7 +152,11 @@ def figures(out: str, sweeps: dict[str, list[sweep.TaskSweep]]) -> None:
             path = os.path.join(out, f"{task}_{fields[0]}.png")
             spec = envs.TASKS[task]
             label = spec.axis_label if fields[0] == spec.field else fields[0]
-            plots.sweep_curves(curves, label, task, path, spec.solved)
+            field, table = (reference or {}).get(task, (None, {}))
+            line = None
+            if field == fields[0] and table:
+                line = (np.array(list(table)), np.array(list(table.values())), "oracle")
+            plots.sweep_curves(curves, label, task, path, spec.solved, line)
         elif len(fields) == 2:
             for agent, s in agents.items():
                 shape = (len(s.axes[fields[0]]), len(s.axes[fields[1]]))
@@ -136,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
         grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
         if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
             raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
+        reference = read_reference(args.reference) if args.reference else None
         names = agent_names(args.runs)
         restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
     except (ValueError, FileNotFoundError, FileExistsError) as err:
@@ -170,11 +222,13 @@ def run(args: argparse.Namespace) -> int:
     parent = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(parent, exist_ok=True)
     staging = tempfile.mkdtemp(prefix=".sweep-", dir=parent)
+    if reference:
+        tidy = with_reference(tidy, reference)
     write_csv(os.path.join(staging, "sweep.csv"), tidy)
     write_csv(os.path.join(staging, "summary.csv"), table)
     with open(os.path.join(staging, "summary.md"), "w") as f:
         f.write(markdown_table(table))
-    figures(staging, sweeps)
+    figures(staging, sweeps, reference)
     if os.path.exists(args.out):
         shutil.rmtree(args.out)
     os.replace(staging, args.out)

@@ -32,6 +32,7 @@ SCRIPTS = {
     "benchmarks/linear_cartpole.py": ["--smoke"],
     "benchmarks/linear_step.py": ["--smoke"],
     "experiments/adversary_rollouts.py": ["--smoke"],
+    "experiments/oracle.py": ["--smoke", "--out", "{tmp}/oracle.json"],
     "experiments/q_diagnostics.py": ["--smoke"],
     "experiments/rodqn_sets.py": ["--smoke"],
     "eval_sweep.py": ["--smoke"],

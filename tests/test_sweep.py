@@ -1,6 +1,7 @@
 """Robustness sweeps: parity with a plain loop, outputs, and bad input that writes nothing."""
 
 import csv
+import json
 import os
 
 import jax
@@ -151,6 +152,34 @@ def test_cli_writes_the_csv_schema_tables_and_figures(tiny_run, tmp_path):
     assert "| asap | CartPole |" in summary and "iqm_95_ci" in summary
     assert (out / "CartPole_length.png").stat().st_size > 0
     assert (out / "CartPole_length_x_masspole_asap.png").stat().st_size > 0
+
+
+def test_a_reference_table_adds_each_settings_reference_and_fraction(tiny_run, tmp_path):
+    cartpole = {"field": "length", "values": [0.5, 2.0], "mean": [200, 160]}
+    acrobot = {"field": "link_mass_1", "values": [5.5], "mean": [-126]}
+    table = {"tasks": {"CartPole": cartpole, "Acrobot": acrobot}}
+    path = tmp_path / "oracle.json"
+    path.write_text(json.dumps(table))
+    reference = eval_sweep.read_reference(str(path))
+    rows = [
+        {"task": "CartPole", "length": 2.0, "mean_return": 120.0},
+        {"task": "CartPole", "length": 3.0, "mean_return": 120.0},  # not in the table
+        {"task": "Acrobot", "link_mass_1": 5.5, "mean_return": -144.0},
+    ]
+    got = eval_sweep.with_reference(rows, reference)
+    assert got[0]["reference_return"] == 160 and got[0]["fraction_of_reference"] == 0.75
+    assert got[1] == rows[1]
+    assert got[2]["fraction_of_reference"] == pytest.approx(126 / 144)
+    out = tmp_path / "sweep"
+    argv = [str(tiny_run), "--episodes", "2", "--out", str(out), "--reference", str(path)]
+    assert eval_sweep.main(argv) == 0
+    with open(out / "sweep.csv", newline="") as f:
+        swept = {float(r["length"]): r for r in csv.DictReader(f) if r["seed"] == "0"}
+    assert float(swept[0.5]["reference_return"]) == 200
+    assert swept[1.0]["reference_return"] == ""  # the paper grid's 1.0 m is not in the table
+    path.write_text("{}")
+    with pytest.raises(ValueError, match="oracle.json is not a reference table"):
+        eval_sweep.read_reference(str(path))
 
 
 @pytest.mark.parametrize(

@@ -45,11 +45,13 @@ def sweep_curves(
     task: str,
     out_png: str | os.PathLike,
     solved: float | None = None,
+    reference: tuple[np.ndarray, np.ndarray, str] | None = None,
 ) -> None:
     """Return against one parameter, one line per agent (mean over seeds, min-max band).
 
     ``curves`` maps an agent to ``(values, per_seed_returns)`` with ``per_seed_returns``
-    of shape ``(seeds, len(values))`` (the paper's Figures 2a and 2b).
+    of shape ``(seeds, len(values))`` (the paper's Figures 2a and 2b). ``reference``,
+    ``(values, returns, label)``, is drawn as a grey dashed line (e.g. the oracle).
     """
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     for agent, (values, per_seed) in curves.items():
@@ -57,6 +59,11 @@ def sweep_curves(
         x, y = values[order], per_seed[:, order]
         ax.plot(x, y.mean(0), marker="o", ms=3, label=agent)
         ax.fill_between(x, y.min(0), y.max(0), alpha=0.2)
+    if reference is not None:
+        x, y, label = reference
+        order = np.argsort(x)
+        ax.plot(np.asarray(x)[order], np.asarray(y)[order], color="0.4", ls="--", marker="x",
+                ms=4, lw=1, label=label)  # fmt: skip
     if solved is not None:
         ax.axhline(solved, color="k", lw=0.8, ls="--", label="solved")
     ax.set_xlabel(field)

@@ -1,0 +1,138 @@
+"""The oracle reference: Option-DQN trained *in* each setting of the paper's grids.
+
+For grid point ``i``, one two-task Option-DQN acts and learns in CartPole with the grid's
+``i``-th pole half-length and Acrobot with its ``i``-th link-1 mass (both grids have 10
+points), then its greedy policy is scored in that setting. It is the best a non-robust
+learner reaches there with the agents' budget: a reference for each setting, not an upper
+bound. The acting model is a traced hyperparameter (``acting_model`` of
+``--algo oracle``), so every setting and seed trains in one compiled call.
+
+    python experiments/oracle.py --seeds 3 --out docs/oracle.json   # the committed table
+    python experiments/oracle.py --settings 9 --seeds 2              # the heavy end only
+    python experiments/oracle.py --smoke                             # tiny budgets, seconds
+
+Writes a JSON table (per task: the grid, the return per setting and seed, and their mean
+and standard deviation), read by ``eval_sweep.py --reference``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options import deep, envs
+from robust_options.envs import uncertainty
+from robust_options.evaluate import evaluate_grid
+
+# DQNConfig fields of --smoke: a run of seconds.
+SMOKE = dict(max_steps=200, chunk_steps=100, learning_starts=50, buffer_size=200,
+             batch_size=8, hidden_size=16)  # fmt: skip
+
+
+def grid_sets(tasks: tuple[str, ...]) -> tuple[uncertainty.UncertaintySet, ...]:
+    """Each task's paper grid as a set: model ``i`` is the grid's ``i``-th setting."""
+    sizes = {len(envs.TASKS[t].grid) for t in tasks}
+    if len(sizes) != 1:
+        raise SystemExit(f"error: the tasks' grids differ in length ({sizes}); pair them first")
+    return tuple(
+        uncertainty.from_values(
+            envs.make(t).default_params, **{envs.TASKS[t].field: envs.TASKS[t].grid}
+        )
+        for t in tasks
+    )
+
+
+def parse_settings(text: str | None, size: int) -> list[int]:
+    """``"0,4,9"`` as grid indices (default: all), each checked against the grid's size."""
+    if text is None:
+        return list(range(size))
+    try:
+        picked = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"error: --settings wants comma-separated indices, got {text!r}") from None
+    bad = [i for i in picked if not 0 <= i < size]
+    if bad or len(set(picked)) != len(picked):
+        raise SystemExit(f"error: --settings {text!r}: indices must be distinct, in 0..{size - 1}")
+    return picked
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--settings", default=None, help="grid indices, e.g. 0,9 (default: all)")
+    parser.add_argument("--max-steps", type=int, default=150_000, help="env steps per task")
+    parser.add_argument("--episodes", type=int, default=100, help="greedy episodes per setting")
+    parser.add_argument("--out", default="oracle.json", help="the JSON table written")
+    parser.add_argument("--smoke", action="store_true", help="tiny budgets, 1 seed, 2 episodes")
+    args = parser.parse_args(argv)
+    if args.seeds < 1 or args.episodes < 1:
+        raise SystemExit(
+            f"error: --seeds and --episodes must be >= 1, got {args.seeds}, {args.episodes}"
+        )
+    if os.path.exists(args.out):
+        raise SystemExit(f"error: {args.out} exists; remove it or give another --out")
+    fields = {"algo": "oracle", "max_steps": args.max_steps, "chunk_steps": args.max_steps // 10}
+    if args.smoke:
+        fields.update(SMOKE)
+        args.seeds, args.episodes = 1, 2
+    config = deep.DQNConfig(**fields)
+    sets = grid_sets(config.tasks)
+    settings = parse_settings(args.settings, len(sets[0]))
+    trainer = deep.make_train(config, sets)
+    runs = [(i, s) for i in settings for s in range(args.seeds)]
+    configs = [deep.DQNConfig(**{**fields, "acting_model": i}) for i, _ in runs]
+    hyperparams = deep.stack_hyperparams(configs)
+    keys = jnp.stack([jax.random.key(s) for _, s in runs])
+    print(f"oracle: {len(settings)} settings x {args.seeds} seeds = {len(runs)} runs in one call")
+    start = time.perf_counter()
+    runner = jax.jit(jax.vmap(trainer.init))(keys, hyperparams)
+    chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    for n in range(config.num_chunks):
+        runner, metrics = chunk(runner)
+        recent = np.asarray(metrics["episode_return"])  # (runs, tasks)
+        shown = ", ".join(f"{t} {np.nanmean(recent[:, k]):.1f}" for k, t in enumerate(config.tasks))
+        print(f"[chunk {n + 1}/{config.num_chunks}] mean recent return {shown} "
+              f"({time.perf_counter() - start:.0f} s)", flush=True)  # fmt: skip
+    table = {"algo": "oracle", "seeds": args.seeds, "episodes": args.episodes,
+             "max_steps": config.max_steps, "tasks": {}}  # fmt: skip
+    for k, task in enumerate(config.tasks):
+        spec = envs.TASKS[task]
+        grid = sets[k].params
+
+        def score(r: deep.RunnerState, index: jax.Array, k: int = k, grid=grid) -> jax.Array:
+            policy = trainer.greedy_policy(r.params, k)
+            setting = jax.tree.map(lambda x: x[index][None], grid)
+            returns, _ = evaluate_grid(
+                trainer.envs[k], policy, setting, jax.random.key(0), args.episodes
+            )
+            return returns.mean()
+
+        index = jnp.array([i for i, _ in runs])
+        got = np.asarray(jax.jit(jax.vmap(score))(runner, index)).reshape(len(settings), args.seeds)
+        table["tasks"][task] = {
+            "field": spec.field,
+            "values": [spec.grid[i] for i in settings],
+            "per_seed": got.round(2).tolist(),
+            "mean": got.mean(1).round(2).tolist(),
+            "std": got.std(1).round(2).tolist(),
+        }
+        print(
+            f"{task}: "
+            + ", ".join(
+                f"{spec.grid[i]:g} {m:.1f}" for i, m in zip(settings, got.mean(1), strict=True)
+            )
+        )
+    with open(args.out, "w") as f:
+        json.dump(table, f, indent=2)
+    print(f"done in {time.perf_counter() - start:.0f} s; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
