@@ -28,6 +28,7 @@ SCRIPTS = {
     "benchmarks/replay_buffer.py": ["--smoke"],
     "benchmarks/sweep_eval.py": ["--smoke"],
     "benchmarks/dqn_update.py": ["--smoke"],
+    "benchmarks/training_throughput.py": ["--smoke"],
     "benchmarks/vmapped_configs.py": ["--smoke"],
     "benchmarks/linear_cartpole.py": ["--smoke"],
     "benchmarks/linear_step.py": ["--smoke"],
