@@ -1,6 +1,6 @@
 """Train an agent of robust-options, seeds vmapped, into a run directory.
 
-    python train.py                          # the main job: RO-DQN, CartPole + Acrobot, 3 seeds
+    python train.py                          # the main job: dr-worst, CartPole + Acrobot, 5 seeds
     python train.py --algo odqn --seeds 5 --out runs/odqn
     python train.py --algo rodqn --total-episodes 3000 --max-steps 750000   # the paper's budget
     python train.py --out runs/rodqn --resume                                # continue a killed run
@@ -32,10 +32,11 @@ from robust_options import config as cfg
 from robust_options.evaluate import evaluate_grid
 from robust_options.trainer import Built
 
-# The main job, what `python train.py` with no arguments runs: RO-DQN on both tasks,
-# 3 seeds, the config's defaults (150k env steps per task). README.md gives its measured
-# wall time, memory and result.
-MAIN_JOB = {"algo": "rodqn", "seeds": 3}
+# The main job, what `python train.py` with no arguments runs: the robust agent that holds
+# across the paper's ranges (dr-worst: evenly spaced sets, bounded targets) on both tasks,
+# 5 seeds, the config's defaults (150k env steps per task). README.md gives its measured
+# wall time, memory and result; `--algo rodqn` is the paper's RO-DQN.
+MAIN_JOB = {"algo": "dr-worst", "seeds": 5}
 
 
 def versions() -> dict[str, str]:

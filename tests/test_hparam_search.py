@@ -47,7 +47,7 @@ def variants() -> list[deep.DQNConfig]:
     """The base config and one that differs from it in every traced field."""
     changed = dict(learning_rate=1e-3, gamma=0.95, epsilon_end=0.2, exploration_steps=60)
     changed |= dict(target_tau=0.1, huber_delta=1.0, max_grad_norm=0.5, adam_eps=1e-5)
-    changed |= dict(cvar_alpha=0.3, contamination=0.2)
+    changed |= dict(cvar_alpha=0.3, contamination=0.2, worst_model_rate=0.7, acting_model=1)
     assert set(changed) | {"epsilon_start"} == set(deep.TRACED)
     return [tiny(), tiny(epsilon_start=0.5, **changed)]
 

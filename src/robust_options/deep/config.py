@@ -55,12 +55,14 @@ class Switches:
         (the robust min's choice, in the loop: an (s,a)-rectangular adversary).
       model_input: the Q-network also takes the model's normalised params ``omega`` and
         acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
+      defaults: config fields this algorithm sets when they are not given (``None``).
     """
 
     option_heads: bool
     target: str
     nature: str = "nominal"
     model_input: bool = False
+    defaults: tuple[tuple[str, object], ...] = ()
 
     @property
     def randomised(self) -> bool:
@@ -74,7 +76,12 @@ ALGORITHMS: dict[str, Switches] = {
     "rodqn": Switches(option_heads=True, target="min"),
     "soft-robust": Switches(option_heads=True, target="mean"),
     "dr": Switches(option_heads=True, target="nominal", nature="uniform"),
-    "dr-worst": Switches(option_heads=True, target="nominal", nature="worst"),
+    "dr-worst": Switches(
+        option_heads=True,
+        target="nominal",
+        nature="worst",
+        defaults=(("uncertainty_kind", "even"), ("bounded_targets", True)),
+    ),
     "oracle": Switches(option_heads=True, target="nominal", nature="fixed"),
     "rodqn-cvar": Switches(option_heads=True, target="cvar"),
     "rodqn-eps": Switches(option_heads=True, target="contamination"),
@@ -85,6 +92,10 @@ ALGORITHMS: dict[str, Switches] = {
         option_heads=True, target="per-model", nature="uniform", model_input=True
     ),
 }
+
+
+# The values of the fields that default to the algorithm's, for algorithms that set none.
+GENERAL_DEFAULTS = (("uncertainty_kind", "sampled"), ("bounded_targets", False))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,16 +117,19 @@ class DQNConfig:
     chunk_steps: int = field(15_000, "env steps per task between checkpoints")
     num_models: int = field(5, "sampled models in each task's set (the paper: 5), plus nominal")
     uncertainty_seed: int = field(0, "seed of the sampled uncertainty sets")
-    uncertainty_kind: str = field(
-        "sampled",
+    uncertainty_kind: str | None = field(
+        None,
         "'sampled': num_models draws from the paper's distribution; 'even': num_models "
-        "evenly spaced values over the paper's range (both with the nominal model first)",
+        "evenly spaced values over the paper's range (both with the nominal model first); "
+        "none: the algorithm's ('even' for dr-worst, else 'sampled')",
     )
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
     )
-    bounded_targets: bool = field(
-        False, "clip TD targets to the task's possible values, 0 to reward_per_step/(1-gamma)"
+    bounded_targets: bool | None = field(
+        None,
+        "clip TD targets to the task's possible values, 0 to reward_per_step/(1-gamma); "
+        "none: the algorithm's (on for dr-worst, else off)",
     )
     schedule: str = field(
         "lockstep",
@@ -166,6 +180,7 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
+        self._resolve_algorithm_defaults()
         schedules = ("lockstep", "alternate")
         schedule = self.schedule
         require(schedule in schedules, "schedule", schedule, f"one of {list(schedules)}")
@@ -199,6 +214,14 @@ class DQNConfig:
         for name in ("epsilon_start", "epsilon_end"):
             value = getattr(self, name)
             require(is_real(value) and 0 <= value <= 1, name, value, "in [0, 1]")
+
+    def _resolve_algorithm_defaults(self) -> None:
+        """Fields left ``None`` take the algorithm's value (:attr:`Switches.defaults`), else
+        the library's; the config then holds (and saves) the values it runs with."""
+        chosen = dict(GENERAL_DEFAULTS) | dict(ALGORITHMS[self.algo].defaults)
+        for name, value in chosen.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
 
     def _check_tasks(self) -> None:
         tasks = self.tasks
