@@ -38,7 +38,9 @@ import optax
 from robust_options import deep
 
 ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
-ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust")
+# ``odqn-alternate``: Option-DQN's update under the alternating schedule (one task's loss,
+# the other head and its Adam moments kept).
+ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust", "odqn-alternate")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
@@ -128,8 +130,15 @@ def compiled_updates(
     algo: str, batch_size: int, inner: int, num_models: int
 ) -> Callable[[], float]:
     """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
-    config = deep.DQNConfig(algo=algo, batch_size=batch_size, num_models=num_models)
+    alternate = algo.endswith("-alternate")
+    config = deep.DQNConfig(
+        algo=algo.removesuffix("-alternate"),
+        batch_size=batch_size,
+        num_models=num_models,
+        schedule="alternate" if alternate else "lockstep",
+    )
     trainer = deep.make_train(config, config.uncertainty_sets())
+    training = jnp.arange(trainer.num_tasks) == 0 if alternate else None
     runner = trainer.init(jax.random.key(0))
     keys = jax.random.split(jax.random.key(1), BANK)
     bank = jax.vmap(lambda k: random_batch(trainer, k, batch_size // trainer.num_tasks))(keys)
@@ -138,7 +147,7 @@ def compiled_updates(
     def update(params, opt_state, i):
         batch = jax.tree.map(lambda x: x[i % BANK], bank)
         key = jax.random.fold_in(jax.random.key(2), i)  # the per-model target's draws
-        return trainer.update(params, target_params, opt_state, batch, hp, key)
+        return trainer.update(params, target_params, opt_state, batch, hp, key, training)
 
     return timed(update, runner.params, runner.opt_state, inner)
 
