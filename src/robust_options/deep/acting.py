@@ -58,7 +58,8 @@ def draw_models(
     for k, u in enumerate(agent.uncertainty):
         task_key = jax.random.fold_in(key, k)
         m = len(u)
-        draw = jax.vmap(lambda k, m=m: jax.random.randint(k, (), 0, m))(split_keys(task_key, n))
+        uniform = lambda env_key, m=m: jax.random.randint(env_key, (), 0, m)
+        draw = jax.vmap(uniform)(split_keys(task_key, n))
         if nature == "worst":
             worst_key, pick_key = jax.random.split(jax.random.fold_in(task_key, 1))
             worst = worst_model(model_return[k, :m], model_episodes[k, :m], worst_key)
