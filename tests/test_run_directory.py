@@ -165,7 +165,7 @@ def snapshot(folder):
 
 @pytest.mark.parametrize(
     "found, version",
-    [(None, "robust-options 0.1, before"), (2, "robust-options 0.1, before"), (4, "a newer")],
+    [(None, "robust-options 0.1, before"), (4, "a newer")],
 )
 def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     found, version, run_of, tmp_path, capsys
@@ -181,7 +181,7 @@ def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     (old / "config.json").write_text(json.dumps(record, indent=2))
     before = snapshot(old)
     number = 1 if found is None else found
-    message = rf"format {number} \({version}.*\); this version reads format 3"
+    message = rf"format {number} \({version}.*\); this version reads format 3: retrain it"
     with pytest.raises(ValueError, match=message):
         algorithms.restore(old)
     with pytest.raises(ValueError, match=message):
@@ -192,3 +192,40 @@ def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     assert f"run-directory format {number} ({version}" in err
     assert "reads format 3" in err
     assert snapshot(old) == before  # nothing written, moved or removed
+
+
+NEW_IN_FORMAT_3 = ("model_return", "model_episodes", "acting_task")
+
+
+def test_a_format_2_deep_run_is_read_with_the_new_leaves_initial_but_not_resumed(
+    run_of, tmp_path, capsys
+):
+    """A format-2 run, made from a format-3 one by saving its state without the leaves
+    format 3 added (and without the new traced hyperparameters), reads back equal to it
+    except those leaves, which take a fresh init's values."""
+    out, _ = run_of("rodqn")
+    built, state, record = algorithms.restore(out)
+    old = tmp_path / "old"
+    shutil.copytree(out, old, ignore=shutil.ignore_patterns("checkpoints"))
+    record = json.loads((old / "config.json").read_text())
+    record["format"] = 2
+    (old / "config.json").write_text(json.dumps(record, indent=2))
+    saved = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    for name in NEW_IN_FORMAT_3:
+        del saved[name]
+    hp = dict(vars(saved.pop("hyperparams")))
+    del hp["worst_model_rate"], hp["acting_model"]
+    checkpoints = Checkpoints(old / "checkpoints")
+    checkpoints.save(2, {**saved, "hyperparams": hp})
+    checkpoints.close()
+    _, read, _ = algorithms.restore(old)
+    fresh = jax.vmap(built.trainer.init)(jax.random.split(jax.random.key(0), 2))
+    expected = state.replace(
+        **{n: getattr(fresh, n) for n in NEW_IN_FORMAT_3},
+        hyperparams=fresh.hyperparams,
+    )
+    chex.assert_trees_all_equal(plain(read), plain(expected))
+    capsys.readouterr()
+    assert train.main(argv("rodqn", old, "--resume")) == 1
+    err = capsys.readouterr().err
+    assert "format 2" in err and "resumes only format 3" in err and "evaluate and sweep" in err

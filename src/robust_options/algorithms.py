@@ -39,28 +39,37 @@ def build(algo: str, overrides: dict[str, Any]) -> Built:
 
 
 def read_record(run_dir: str | os.PathLike) -> dict[str, Any]:
-    """A run directory's ``config.json``, refused when another format version wrote it."""
+    """A run directory's ``config.json``, refused when a format this version cannot read
+    (:data:`~robust_options.runner.READABLE_FORMATS`) wrote it."""
     path = os.path.join(run_dir, runner.CONFIG_FILE)
     if not os.path.exists(path):
         raise FileNotFoundError(f"{run_dir} is not a run directory: {path} does not exist")
     with open(path) as f:
         record = json.load(f)
-    runner.check_format(record, run_dir)
+    runner.check_format(record, run_dir, runner.READABLE_FORMATS)
     return record
 
 
 def restore(run_dir: str | os.PathLike) -> tuple[Built, Any, dict[str, Any]]:
-    """A saved run: ``(built, state of every seed at its latest checkpoint, record)``."""
+    """A saved run: ``(built, state of every seed at its latest checkpoint, record)``.
+
+    A run of an older readable format is read into the current state structure: a leaf
+    added since takes its value in a fresh ``init`` of the run's seeds.
+    """
     record = read_record(run_dir)
     built = build(record["algo"], from_json(record["algo"], record["config"]))
     keys = jax.random.split(jax.random.key(record["seed"]), record["seeds"])
-    like = jax.eval_shape(jax.vmap(built.trainer.init), keys)
+    older = record.get("format", 1) != runner.FORMAT_VERSION
+    init = jax.vmap(built.trainer.init)
+    like = init(keys) if older else jax.eval_shape(init, keys)
     checkpoints = Checkpoints(os.path.join(run_dir, "checkpoints"))
     try:
         latest = checkpoints.latest()
         if latest is None:
             raise FileNotFoundError(f"{run_dir} has no checkpoint yet")
-        state = checkpoints.restore(latest, like)
+        state = (
+            checkpoints.restore_into(latest, like) if older else checkpoints.restore(latest, like)
+        )
     finally:
         checkpoints.close()
     return built, state, record

@@ -43,17 +43,29 @@ _WRITTEN_BY = {
     1: "robust-options 0.1, before the deep/ package renamed state fields",
     2: "robust-options 0.1, before the deep runner state kept per-model returns",
 }
+# Formats whose runs this version still reads (evaluates, sweeps) but does not resume: a
+# state leaf added since takes its initial value (:meth:`Checkpoints.restore_into`).
+READABLE_FORMATS = (2, FORMAT_VERSION)
 
 
-def check_format(record: Mapping[str, Any], run_dir: str | os.PathLike) -> None:
-    """Refuses a run directory written in another format, naming both versions."""
+def check_format(
+    record: Mapping[str, Any],
+    run_dir: str | os.PathLike,
+    accepted: tuple[int, ...] = (FORMAT_VERSION,),
+) -> None:
+    """Refuses a run directory written in a format not ``accepted``, naming both versions."""
     found = record.get("format", 1)
-    if found != FORMAT_VERSION:
+    if found not in accepted:
         writer = _WRITTEN_BY.get(found, "a newer robust-options")
+        readable = found in READABLE_FORMATS
         raise ValueError(
             f"{run_dir} was written in run-directory format {found} ({writer}); this "
-            f"version reads format {FORMAT_VERSION}: retrain it, or read it with the "
-            "version that wrote it"
+            f"version {'resumes only' if readable else 'reads'} format {FORMAT_VERSION}"
+            + (
+                " (it can still evaluate and sweep this run)"
+                if readable
+                else ": retrain it, or read it with the version that wrote it"
+            )
         )
 
 
