@@ -168,6 +168,58 @@ def grid(nominal: Any, **fields: Sequence[float]) -> UncertaintySet:
     return UncertaintySet(nominal, values, provenance)
 
 
+def parse_spec(spec: str) -> tuple[str, dict[str, np.ndarray]]:
+    """``"TASK:field=lo:hi:n[,field=v1/v2/...]"`` -> ``(task, {field: values})``.
+
+    ``lo:hi:n`` is ``n`` evenly spaced values (rounded to 6 decimals); ``v1/v2/...`` an
+    explicit list. The syntax of sweep grids and of ``--uncertainty``.
+    """
+    from robust_options.envs import REGISTRY
+
+    task, sep, axes_text = spec.partition(":")
+    if not sep or task not in REGISTRY:
+        raise ValueError(
+            f"{spec!r} must look like 'TASK:field=lo:hi:n' with TASK one of {sorted(REGISTRY)}"
+        )
+    axes: dict[str, np.ndarray] = {}
+    for axis in axes_text.split(","):
+        name, eq, values = axis.partition("=")
+        if not eq or not name:
+            raise ValueError(f"axis {axis!r} of {spec!r} must look like 'field=lo:hi:n'")
+        try:
+            if "/" in values or ":" not in values:
+                axes[name] = np.array([float(v) for v in values.split("/")])
+            else:
+                lo, hi, n = values.split(":")
+                axes[name] = np.round(np.linspace(float(lo), float(hi), int(n)), 6)
+        except ValueError as err:
+            raise ValueError(f"cannot read the values {values!r} of axis {name!r}") from err
+        if axes[name].size == 0:
+            raise ValueError(f"axis {name!r} of {spec!r} is empty")
+    return task, axes
+
+
+def from_spec(spec: str, nominal: Any = None) -> tuple[str, UncertaintySet]:
+    """A task's set from ``"TASK:field=v1/v2/..."`` (or ``lo:hi:n``; several fields: their
+    product), with the nominal model first when the grid does not hold it."""
+    from robust_options.envs import make
+
+    task, axes = parse_spec(spec)
+    nominal = make(task).default_params if nominal is None else nominal
+    names = list(axes)
+    traced = _params.traced_fields(nominal)
+    unknown = [n for n in names if n not in traced]
+    if unknown:
+        raise ValueError(f"{type(nominal).__name__} has no traced field {unknown[0]!r}")
+    combos = list(itertools.product(*(axes[n].tolist() for n in names)))
+    centre = tuple(float(getattr(nominal, n)) for n in names)
+    if not any(np.allclose(c, centre) for c in combos):
+        combos.insert(0, centre)
+    values = {n: [c[i] for c in combos] for i, n in enumerate(names)}
+    provenance = {"kind": "spec", "spec": spec, "nominal_included": True}
+    return task, UncertaintySet(nominal, values, provenance)
+
+
 def paper_set(
     env_name: str,
     seed: int = 0,

@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import os
+import re
 import shutil
 
 import chex
@@ -150,6 +151,38 @@ def test_the_saved_uncertainty_sets_are_the_ones_the_run_trained_on(algo, run_of
             return np.asarray(jax.jit(a.td_target, static_argnums=1)(params, 0, batch, hp, None))
 
         np.testing.assert_array_equal(target(agent), target(deep.make_train(built.config, sets)))
+
+
+def test_a_set_given_on_the_command_line_is_the_one_saved_and_trained_on(tmp_path):
+    out = tmp_path / "spec"
+    built = trained("rodqn", out, "--uncertainty", "CartPole:length=1/2.5/4")
+    (model_set,) = saved_sets(out).values()
+    assert model_set.values["length"].tolist() == [0.5, 1.0, 2.5, 4.0]  # the nominal first
+    assert model_set.provenance == {"kind": "spec", "spec": "CartPole:length=1/2.5/4",
+                                    "nominal_included": True}  # fmt: skip
+    assert_same_set(model_set, built.trainer.uncertainty["CartPole"])
+    want = model_set.values["length"].astype(np.float32)
+    assert any(
+        c.shape == want.shape and np.array_equal(c, want) for c in constants_of(built.trainer)
+    )
+    restored, _, _ = algorithms.restore(out)
+    assert_same_set(model_set, restored.trainer.uncertainty["CartPole"])
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ("CartPole:length=-1/2", "length must be > 0"),
+        ("CartPole:lenght=1/2", "no traced field 'lenght'"),
+        ("Acrobot:link_mass_1=2/3", "a set of one of \\('CartPole',\\)"),
+        ("CartPole:length=1:2", "cannot read the values"),
+    ],
+)
+def test_a_bad_set_on_the_command_line_fails_before_any_work(spec, message, tmp_path, capsys):
+    out = tmp_path / "never"
+    assert train.main(argv("rodqn", out, "--uncertainty", spec)) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not out.exists()
 
 
 def snapshot(folder):

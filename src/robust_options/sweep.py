@@ -34,30 +34,9 @@ def parse_grid(spec: str) -> tuple[str, dict[str, np.ndarray]]:
     """``"TASK:field=lo:hi:n[,field=v1/v2/...]"`` -> ``(task, {field: values})``.
 
     ``lo:hi:n`` is ``n`` evenly spaced values; ``v1/v2/...`` an explicit list; several
-    fields make the product grid.
+    fields make the product grid (:func:`robust_options.envs.uncertainty.parse_spec`).
     """
-    task, sep, axes_text = spec.partition(":")
-    if not sep or task not in envs.REGISTRY:
-        raise ValueError(
-            f"grid {spec!r} must look like 'TASK:field=lo:hi:n' with TASK one of "
-            f"{sorted(envs.REGISTRY)}"
-        )
-    axes: dict[str, np.ndarray] = {}
-    for axis in axes_text.split(","):
-        name, eq, values = axis.partition("=")
-        if not eq or not name:
-            raise ValueError(f"grid axis {axis!r} of {spec!r} must look like 'field=lo:hi:n'")
-        try:
-            if "/" in values or ":" not in values:
-                axes[name] = np.array([float(v) for v in values.split("/")])
-            else:
-                lo, hi, n = values.split(":")
-                axes[name] = np.round(np.linspace(float(lo), float(hi), int(n)), 6)
-        except ValueError as err:
-            raise ValueError(f"cannot read the values {values!r} of grid axis {name!r}") from err
-        if axes[name].size == 0:
-            raise ValueError(f"grid axis {name!r} of {spec!r} is empty")
-    return task, axes
+    return uncertainty.parse_spec(spec)
 
 
 @dataclasses.dataclass(frozen=True)

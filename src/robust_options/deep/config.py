@@ -28,7 +28,7 @@ from robust_options.config import (
     require_positive_real,
     traced_fields,
 )
-from robust_options.envs.uncertainty import UncertaintySet, even_set, paper_set
+from robust_options.envs.uncertainty import UncertaintySet, even_set, from_spec, paper_set
 
 TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
 NATURES = ("nominal", "uniform", "worst", "fixed", "per-step")
@@ -123,6 +123,12 @@ class DQNConfig:
         "evenly spaced values over the paper's range (both with the nominal model first); "
         "none: the algorithm's ('even' for dr-worst, else 'sampled')",
     )
+    uncertainty: tuple[str, ...] = field(
+        (),
+        "a task's own set, 'Task:field=v1/v2/...' or 'Task:field=lo:hi:n' (several fields: "
+        "their product; the nominal model added first if missing); replaces that task's "
+        "uncertainty_kind set",
+    )
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
     )
@@ -188,6 +194,7 @@ class DQNConfig:
         kind = self.uncertainty_kind
         require(kind in kinds, "uncertainty_kind", kind, f"one of {list(kinds)}")
         self._check_tasks()
+        self._check_uncertainty()
         require_positive_int(
             self, "max_steps", "chunk_steps", "num_models", "hidden_size", "buffer_size"
         )
@@ -240,6 +247,21 @@ class DQNConfig:
             require(
                 total % n == 0, "total_episodes", total, f"divisible by the number of tasks ({n})"
             )
+
+    def _check_uncertainty(self) -> None:
+        """Each ``uncertainty`` spec parses, builds a valid set, and names a task of the run
+        once."""
+        specs = self.uncertainty
+        require(isinstance(specs, tuple), "uncertainty", specs, "a tuple of set specs")
+        seen = []
+        for spec in specs:
+            try:
+                task, _ = from_spec(spec)
+            except (TypeError, ValueError) as err:
+                raise ValueError(f"uncertainty {spec!r} is not a valid set: {err}") from None
+            require(task in self.tasks, "uncertainty", spec, f"a set of one of {self.tasks}")
+            require(task not in seen, "uncertainty", spec, f"the only set given for {task}")
+            seen.append(task)
 
     def _check_layout(self) -> None:
         """Chunks, parallel environments and batches fit together."""
@@ -296,10 +318,14 @@ class DQNConfig:
         return self.chunk_steps // self.num_envs
 
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
-        """Each task's uncertainty set (``uncertainty_kind``: the paper's samples, or even)."""
+        """Each task's uncertainty set: its ``uncertainty`` spec if given, else by
+        ``uncertainty_kind`` (the paper's samples, or evenly spaced)."""
+        given = dict(from_spec(spec) for spec in self.uncertainty)
         if self.uncertainty_kind == "even":
-            return tuple(even_set(t, self.num_models) for t in self.tasks)
-        return tuple(paper_set(t, self.uncertainty_seed, self.num_models) for t in self.tasks)
+            default = lambda t: even_set(t, self.num_models)
+        else:
+            default = lambda t: paper_set(t, self.uncertainty_seed, self.num_models)
+        return tuple(given[t] if t in given else default(t) for t in self.tasks)
 
     def hyperparams(self) -> Hyperparams:
         """The traced fields (:data:`TRACED`) as float32 scalars."""
