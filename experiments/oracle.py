@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
             return returns.mean()
 
         index = jnp.array([i for i, _ in runs])
-        got = np.asarray(jax.jit(jax.vmap(score))(runner, index)).reshape(len(settings), args.seeds)
+        got = np.asarray(jax.jit(jax.vmap(score))(runner, index), np.float64)
+        got = got.reshape(len(settings), args.seeds)
         table["tasks"][task] = {
             "field": spec.field,
             "values": [spec.grid[i] for i in settings],
