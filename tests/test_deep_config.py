@@ -83,6 +83,7 @@ def test_algorithms_are_switches_of_one_code_path():
         "static-robust-dr": "per-model",
         "dr-worst": "nominal",
         "oracle": "nominal",
+        "static-robust-worst": "per-model",
     }
     natures = {a: s.nature for a, s in deep.ALGORITHMS.items() if s.nature != "nominal"}
     assert natures == {
@@ -91,6 +92,7 @@ def test_algorithms_are_switches_of_one_code_path():
         "dr-worst": "worst",
         "oracle": "fixed",
         "odqn-adversary": "per-step",
+        "static-robust-worst": "worst",
     }
 
 

@@ -17,7 +17,8 @@ oracle        yes           nominal           one fixed model of the set
 ============  ============  ================  ===========================
 
 and the further robust variants (CVaR, contamination and double-estimator targets, the
-episode-static ``static-robust`` agents, ``odqn-adversary``) listed in
+episode-static ``static-robust``, ``static-robust-dr`` and ``static-robust-worst``,
+``odqn-adversary``) listed in
 :data:`~robust_options.deep.config.ALGORITHMS`.
 
 The modules, in reading order:

@@ -91,6 +91,13 @@ ALGORITHMS: dict[str, Switches] = {
     "static-robust-dr": Switches(
         option_heads=True, target="per-model", nature="uniform", model_input=True
     ),
+    "static-robust-worst": Switches(
+        option_heads=True,
+        target="per-model",
+        nature="worst",
+        model_input=True,
+        defaults=(("uncertainty_kind", "even"), ("bounded_targets", True)),
+    ),
 }
 
 
@@ -121,7 +128,7 @@ class DQNConfig:
         None,
         "'sampled': num_models draws from the paper's distribution; 'even': num_models "
         "evenly spaced values over the paper's range (both with the nominal model first); "
-        "none: the algorithm's ('even' for dr-worst, else 'sampled')",
+        "none: the algorithm's ('even' for dr-worst and static-robust-worst, else 'sampled')",
     )
     uncertainty: tuple[str, ...] = field(
         (),
@@ -135,7 +142,7 @@ class DQNConfig:
     bounded_targets: bool | None = field(
         None,
         "clip TD targets to the task's possible values, 0 to reward_per_step/(1-gamma); "
-        "none: the algorithm's (on for dr-worst, else off)",
+        "none: the algorithm's (on for dr-worst and static-robust-worst, else off)",
     )
     schedule: str = field(
         "lockstep",
