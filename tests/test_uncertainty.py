@@ -99,3 +99,14 @@ def test_json_round_trip_is_exact_and_never_overwrites(tmp_path):
 def test_bad_sets_fail_with_clear_messages(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_a_set_from_a_spec_is_the_product_grid_with_the_nominal_first():
+    task, product = uncertainty.from_spec("CartPole:length=1/2,masspole=0.1/0.3")
+    assert task == "CartPole"
+    assert product.values["length"].tolist() == [0.5, 1, 1, 2, 2]  # the nominal (0.5, 0.1) first
+    np.testing.assert_allclose(product.values["masspole"], [0.1, 0.1, 0.3, 0.1, 0.3], rtol=1e-6)
+    _, holds_nominal = uncertainty.from_spec("Acrobot:link_mass_1=1:5.5:4")
+    assert holds_nominal.values["link_mass_1"].tolist() == [1.0, 2.5, 4.0, 5.5]
+    with pytest.raises(ValueError, match="no traced field 'mass'"):
+        uncertainty.from_spec("Acrobot:mass=1/2")
