@@ -174,3 +174,11 @@ def test_a_chunk_without_the_required_metrics_is_refused_naming_them(tmp_path):
     trainer = toy(lambda key: {"t": jnp.int32(0)}, run_chunk, num_chunks=2)
     with pytest.raises(ValueError, match=r"lack \['nonfinite_loss', 'done'\]"):
         runner.run(trainer, tmp_path / "m", seed=0, num_seeds=1, record=RECORD)
+
+
+def test_the_progress_line_spreads_large_finite_values_without_overflow():
+    loss = np.array([1.0e33, 1.1e33, 0.9e33], np.float32)  # its float32 variance is inf
+    with np.errstate(over="ignore"):
+        assert not np.isfinite(np.var(loss))
+    line = runner._progress(1, 2, {"loss": loss}, None)
+    assert line == "[chunk 1/2] | loss 1e+33±8.2e+31"

@@ -191,8 +191,9 @@ def _progress(chunk: int, total: int, columns: Mapping[str, np.ndarray], rate: f
     for name, values in columns.items():
         if name.startswith("env_steps") or name.startswith("episodes"):
             parts.append(f"{name} {int(values.mean()):,}")
-        else:
-            parts.append(f"{name} {values.mean():.4g}±{values.std():.2g}")
+        else:  # in float64: a float32 spread of large finite values overflows to inf
+            wide = np.asarray(values, np.float64)
+            parts.append(f"{name} {wide.mean():.4g}±{wide.std():.2g}")
     if rate is not None:
         parts.append(f"{rate:,.0f} env steps/s")
     return " | ".join(parts)
