@@ -3,7 +3,7 @@
     python train.py                          # the main job: dr-worst, CartPole + Acrobot, 5 seeds
     python train.py --algo odqn --seeds 5 --out runs/odqn
     python train.py --algo rodqn --total-episodes 3000 --max-steps 750000   # the paper's budget
-    python train.py --out runs/rodqn --resume                                # continue a killed run
+    python train.py --out runs/rodqn --resume                  # continue a killed run, its flags
     python train.py --algo rodqn --help                                      # every flag of an algo
 
 Each algorithm family supplies its config dataclass (the flags are generated from it),
@@ -49,10 +49,31 @@ def versions() -> dict[str, str]:
     return out
 
 
-def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, algorithms.Family]:
-    """Two passes: ``--algo`` picks the family, whose config fields become flags."""
+def saved_record(argv: Sequence[str]) -> dict[str, Any] | None:
+    """With ``--resume``: the record (``config.json``) of the run in ``--out``, so that a
+    resume needs no flag repeated; ``None`` otherwise or when there is none yet."""
     first = argparse.ArgumentParser(add_help=False)
     first.add_argument("--algo", default=MAIN_JOB["algo"])
+    first.add_argument("--out", default=None)
+    first.add_argument("--resume", action="store_true")
+    known, _ = first.parse_known_args(argv)
+    out = known.out or os.path.join("runs", known.algo)
+    if not known.resume or not os.path.exists(os.path.join(out, runner.CONFIG_FILE)):
+        return None
+    return algorithms.read_record(out)
+
+
+def parse_args(
+    argv: Sequence[str] | None, saved: dict[str, Any] | None = None
+) -> tuple[argparse.Namespace, algorithms.Family]:
+    """Two passes: ``--algo`` picks the family, whose config fields become flags. A
+    ``saved`` record (a resume) supplies the defaults of ``--algo``, ``--seeds`` and
+    ``--seed``."""
+    defaults = {"algo": MAIN_JOB["algo"], "seeds": MAIN_JOB["seeds"], "seed": 0}
+    if saved is not None:
+        defaults = {name: saved[name] for name in defaults}
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--algo", default=defaults["algo"])
     known, _ = first.parse_known_args(argv)
     if known.algo not in algorithms.ALGO_FAMILY:
         raise SystemExit(
@@ -62,11 +83,17 @@ def parse_args(argv: Sequence[str] | None) -> tuple[argparse.Namespace, algorith
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default=MAIN_JOB["algo"], choices=sorted(algorithms.ALGO_FAMILY))
-    parser.add_argument("--seeds", type=int, default=MAIN_JOB["seeds"], help="seeds (vmapped)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; seed i uses key i of split")
+    parser.add_argument("--algo", default=defaults["algo"], choices=sorted(algorithms.ALGO_FAMILY))
+    parser.add_argument("--seeds", type=int, default=defaults["seeds"], help="seeds (vmapped)")
+    parser.add_argument(
+        "--seed", type=int, default=defaults["seed"], help="base seed; seed i uses key i of split"
+    )
     parser.add_argument("--out", default=None, help="run directory (default: runs/<algo>)")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out with its saved flags (a flag given must agree with them)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace the run in --out")
     parser.add_argument(
         "--eval-episodes", type=int, default=100, help="evaluation episodes per task at the end"
@@ -109,9 +136,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if not argv:
         print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']}")
-    args, family = parse_args(argv)
     try:
-        built = family.build(args.algo, cfg.overrides_from(args, family.config_cls))
+        saved = saved_record(argv)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    args, family = parse_args(argv, saved)
+    overrides = cfg.overrides_from(args, family.config_cls)
+    if saved is not None:  # the saved config, under the flags given (the resume compares)
+        overrides = {**algorithms.from_json(args.algo, saved["config"]), **overrides}
+    try:
+        built = family.build(args.algo, overrides)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -71,20 +71,49 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("algo", ["rodqn", "asap"])
-def test_a_killed_run_resumes_through_orbax_to_the_uninterrupted_state(
-    algo, run_of, tmp_path, capsys
-):
-    whole, _ = run_of(algo)
-    killed = tmp_path / "killed"
+def killed_copy(whole, killed):
+    """A copy of the two-chunk run ``whole`` as if killed during chunk 2: chunk 1's
+    checkpoint and metrics are all that is left."""
     shutil.copytree(whole, killed)
-    # As if killed during chunk 2: chunk 1's checkpoint and metrics are all that is left.
     shutil.rmtree(killed / "checkpoints" / "2")
     rows = read_csv(whole / "metrics.csv")
     with open(killed / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(r for r in rows if r["chunk"] == "1")
+    return killed
+
+
+def test_resume_reads_the_saved_flags_and_refuses_a_contradicting_one_by_name(
+    run_of, tmp_path, capsys
+):
+    """The run was trained with a dozen non-default flags; ``--out DIR --resume`` alone
+    continues it to the uninterrupted state, an agreeing flag is accepted, and a
+    contradicting one is refused by name with nothing written."""
+    whole, _ = run_of("rodqn")
+    killed = killed_copy(whole, tmp_path / "killed")
+    assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
+    _, resumed, _ = algorithms.restore(killed)
+    _, expected, _ = algorithms.restore(whole)
+    chex.assert_trees_all_equal(plain(resumed), plain(expected))
+    again = killed_copy(whole, tmp_path / "again")
+    before = snapshot(again)
+    capsys.readouterr()
+    argv = ["--out", str(again), "--resume", "--hidden-size", "32", "--eval-episodes", "0"]
+    assert train.main(argv) == 1
+    assert "hidden_size: saved 16, given 32" in capsys.readouterr().err
+    assert snapshot(again) == before
+    agreeing = ["--out", str(again), "--resume", "--hidden-size", "16", "--seeds", "2"]
+    assert train.main([*agreeing, "--eval-episodes", "0"]) == 0
+
+
+@pytest.mark.parametrize("algo", ["rodqn", "asap"])
+def test_a_killed_run_resumes_through_orbax_to_the_uninterrupted_state(
+    algo, run_of, tmp_path, capsys
+):
+    whole, _ = run_of(algo)
+    killed = killed_copy(whole, tmp_path / "killed")
+    rows = read_csv(whole / "metrics.csv")
     capsys.readouterr()
     trained(algo, killed, "--resume")
     lines = capsys.readouterr().out.splitlines()
