@@ -207,15 +207,10 @@ def from_spec(spec: str, nominal: Any = None) -> tuple[str, UncertaintySet]:
     task, axes = parse_spec(spec)
     nominal = make(task).default_params if nominal is None else nominal
     names = list(axes)
-    traced = _params.traced_fields(nominal)
-    unknown = [n for n in names if n not in traced]
-    if unknown:
-        raise ValueError(f"{type(nominal).__name__} has no traced field {unknown[0]!r}")
-    combos = list(itertools.product(*(axes[n].tolist() for n in names)))
-    centre = tuple(float(getattr(nominal, n)) for n in names)
-    if not any(np.allclose(c, centre) for c in combos):
-        combos.insert(0, centre)
-    values = {n: [c[i] for c in combos] for i, n in enumerate(names)}
+    values = {n: list(v) for n, v in grid(nominal, **axes).values.items()}  # checks the fields
+    centre = [float(getattr(nominal, n)) for n in names]
+    if not any(np.allclose(c, centre) for c in zip(*values.values(), strict=True)):
+        values = {n: [x, *values[n]] for n, x in zip(names, centre, strict=True)}
     provenance = {"kind": "spec", "spec": spec, "nominal_included": True}
     return task, UncertaintySet(nominal, values, provenance)
 
