@@ -154,3 +154,10 @@ def test_the_cli_has_the_feature_flags():
         "double_dqn": True,
         "dueling": True,
     }
+
+
+def test_switches_name_a_known_target_and_nature():
+    with pytest.raises(ValueError, match="target must be one of"):
+        deep.Switches(option_heads=True, target="mni")
+    with pytest.raises(ValueError, match="nature must be one of"):
+        deep.Switches(option_heads=True, target="min", nature="random")

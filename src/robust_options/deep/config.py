@@ -64,6 +64,10 @@ class Switches:
     model_input: bool = False
     defaults: tuple[tuple[str, object], ...] = ()
 
+    def __post_init__(self) -> None:
+        require(self.target in TARGETS, "target", self.target, f"one of {list(TARGETS)}")
+        require(self.nature in NATURES, "nature", self.nature, f"one of {list(NATURES)}")
+
     @property
     def randomised(self) -> bool:
         """Whether episodes act in models of the set other than the nominal."""
