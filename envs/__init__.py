@@ -39,8 +39,38 @@ REGISTRY: dict[str, type[Environment]] = {"CartPole": CartPole, "Acrobot": Acrob
 TASKS: dict[str, TaskSpec] = {t.name: t for t in (cartpole.TASK, acrobot.TASK)}
 
 
+def register(env_type: type[Environment], task: TaskSpec) -> None:
+    """Makes a task defined outside the package known to everything that takes a task name.
+
+    ``env_type`` (an :class:`Environment` subclass, registered under ``env_type.name``)
+    and its :class:`TaskSpec` (uncertain field, range, distribution, evaluation grid,
+    solved threshold) are added to :data:`REGISTRY` and :data:`TASKS`, so ``make``, the
+    uncertainty sets, the deep agents, the sweeps and the search accept the name. A name
+    already registered to a different class is refused (registering the same pair again,
+    as a re-imported module does, is a no-op). The deep agents' ``plugins`` field names
+    the modules that call this, so saved runs find their tasks again.
+    """
+    if not (isinstance(env_type, type) and issubclass(env_type, Environment)):
+        raise ValueError(f"register needs an Environment subclass, got {env_type!r}")
+    name = getattr(env_type, "name", None)
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{env_type.__name__} needs a class attribute `name` (a string)")
+    if not isinstance(task, TaskSpec) or task.name != name:
+        raise ValueError(f"register({name!r}) needs a TaskSpec named {name!r}, got {task!r}")
+    if task.params_type is not env_type.params_type:
+        raise ValueError(
+            f"{name}'s TaskSpec describes {task.params_type.__name__}, but the environment's "
+            f"params are {env_type.params_type.__name__}"
+        )
+    known = REGISTRY.get(name)
+    if known is not None and known is not env_type:
+        raise ValueError(f"a task named {name!r} is already registered ({known.__module__})")
+    REGISTRY[name], TASKS[name] = env_type, task
+
+
 def make(name: str) -> Environment:
-    """The environment registered as ``name`` (``"CartPole"`` or ``"Acrobot"``)."""
+    """The environment registered as ``name`` (``"CartPole"``, ``"Acrobot"`` or one added by
+    :func:`register`)."""
     try:
         return REGISTRY[name]()
     except KeyError:
@@ -147,6 +177,7 @@ __all__ = [
     "field_docs",
     "from_dict",
     "make",
+    "register",
     "to_dict",
     "uncertainty",
 ]

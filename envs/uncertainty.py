@@ -31,11 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options.envs import _params
-from robust_options.envs.acrobot import AcrobotParams
-from robust_options.envs.cartpole import CartPoleParams
 from robust_options.envs.tasks import TruncatedNormal, Uniform
 
-PARAMS_TYPES: dict[str, type] = {"CartPoleParams": CartPoleParams, "AcrobotParams": AcrobotParams}
 DISTRIBUTIONS: dict[str, type] = {"TruncatedNormal": TruncatedNormal, "Uniform": Uniform}
 
 
@@ -109,13 +106,17 @@ class UncertaintySet:
 
 
 def from_dict(data: Mapping[str, Any]) -> UncertaintySet:
-    """Inverse of :meth:`UncertaintySet.to_dict`."""
+    """Inverse of :meth:`UncertaintySet.to_dict`; the params type is looked up among the
+    registered environments' (``envs.REGISTRY``), so register a custom task first."""
+    from robust_options.envs import REGISTRY
+
+    known = {env.params_type.__name__: env.params_type for env in REGISTRY.values()}
     try:
-        params_type = PARAMS_TYPES[data["params_type"]]
+        params_type = known[data["params_type"]]
     except KeyError:
         raise ValueError(
-            f"unknown params_type {data.get('params_type')!r}; "
-            f"expected one of {sorted(PARAMS_TYPES)}"
+            f"unknown params_type {data.get('params_type')!r}; expected one of {sorted(known)} "
+            "(a custom task's params are known once envs.register has run)"
         ) from None
     nominal = _params.from_dict(params_type, data["nominal"])
     return UncertaintySet(nominal, data["values"], data.get("provenance", {}))
