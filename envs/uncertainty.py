@@ -15,6 +15,11 @@ Three ways to build one:
 
 Every set serialises to JSON (:meth:`UncertaintySet.save`) with its exact values, so a
 run records the models it was trained against, and :func:`load` restores it exactly.
+
+A :class:`Box` is a continuous set: a range per field over any of a task's params fields
+(:func:`box`, :func:`box_from_spec` for ``"TASK:field=lo:hi,..."``, :func:`paper_box`),
+validated like the finite sets and saved and loaded the same way (:func:`load` reads
+either kind, by the JSON's ``"kind"``). Its worst case is searched, not enumerated.
 """
 
 from __future__ import annotations
@@ -105,25 +110,32 @@ class UncertaintySet:
         return f"UncertaintySet({type(self.nominal).__name__}, {self.num_models} models, {shown})"
 
 
-def from_dict(data: Mapping[str, Any]) -> UncertaintySet:
-    """Inverse of :meth:`UncertaintySet.to_dict`; the params type is looked up among the
-    registered environments' (``envs.REGISTRY``), so register a custom task first."""
+def _params_type(data: Mapping[str, Any]) -> type:
+    """The params type named by a saved set, among the registered environments'
+    (``envs.REGISTRY``), so register a custom task first."""
     from robust_options.envs import REGISTRY
 
     known = {env.params_type.__name__: env.params_type for env in REGISTRY.values()}
     try:
-        params_type = known[data["params_type"]]
+        return known[data["params_type"]]
     except KeyError:
         raise ValueError(
             f"unknown params_type {data.get('params_type')!r}; expected one of {sorted(known)} "
             "(a custom task's params are known once envs.register has run)"
         ) from None
-    nominal = _params.from_dict(params_type, data["nominal"])
+
+
+def from_dict(data: Mapping[str, Any]) -> UncertaintySet | Box:
+    """Inverse of :meth:`UncertaintySet.to_dict` and of :meth:`Box.to_dict`: a box when
+    ``data["kind"]`` is ``"box"``, else a finite set."""
+    if data.get("kind") == "box":
+        return box_from_dict(data)
+    nominal = _params.from_dict(_params_type(data), data["nominal"])
     return UncertaintySet(nominal, data["values"], data.get("provenance", {}))
 
 
-def load(path: str | os.PathLike) -> UncertaintySet:
-    """Reads a set written by :meth:`UncertaintySet.save`."""
+def load(path: str | os.PathLike) -> UncertaintySet | Box:
+    """Reads a set written by :meth:`UncertaintySet.save` or :meth:`Box.save`."""
     with open(path) as f:
         return from_dict(json.load(f))
 
@@ -270,3 +282,263 @@ def even_set(env_name: str, num_models: int = 5, nominal: Any = None) -> Uncerta
     values = [centre, *(v for v in spaced.tolist() if not np.isclose(v, centre))]
     provenance = {"kind": "even", "range": list(task.range), "nominal_included": True}
     return UncertaintySet(nominal, {task.field: values}, provenance)
+
+
+# --- Continuous sets: boxes -------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Box:
+    """A continuous set: every model with ``lows[i] <= field_i <= highs[i]`` for each of the
+    ``fields`` and the ``nominal`` model's values elsewhere (an axis-aligned box, N-D).
+
+    A box holds infinitely many models, so its worst case is searched, not enumerated
+    (DESIGN.md): the audit (:mod:`robust_options.audit`) searches it in the unit cube
+    ``[0, 1]^d`` (:meth:`from_unit`), a projected-gradient inner minimum steps and
+    :meth:`project`s in the fields' own units. Every model of a box is physical: the
+    params checks are per field and monotone (``> 0``, ``>= 0``), so a box whose lowest
+    and highest corners pass them holds only valid models; these corners are built with
+    ``nominal.replace`` on construction, whose ``ValueError`` names a bad field.
+
+    Attributes:
+      nominal: the (unbatched) model whose other fields every model of the box shares.
+      fields: the varied fields, in the order of the box's coordinates.
+      lows, highs: ``(d,)`` float64 arrays, the bounds of each field (``lows < highs``).
+      provenance: how the box was made (a spec, a task's range).
+    """
+
+    nominal: Any
+    fields: tuple[str, ...]
+    lows: np.ndarray
+    highs: np.ndarray
+    provenance: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        fields = tuple(self.fields)
+        if not fields:
+            raise ValueError("a box needs at least one varied field")
+        if len(set(fields)) != len(fields):
+            raise ValueError(f"a box's fields must be distinct, got {list(fields)}")
+        kinds = {f.name: f for f in dataclasses.fields(self.nominal)}
+        traced = _params.traced_fields(self.nominal)
+        for name in fields:
+            if name not in traced:
+                raise ValueError(
+                    f"{type(self.nominal).__name__} has no traced field {name!r}; "
+                    f"fields that can vary are {list(traced)}"
+                )
+            meta = kinds[name].metadata
+            if meta["vector"] or meta["dtype"] != "float":
+                raise ValueError(
+                    f"{type(self.nominal).__name__}.{name} is not a real scalar; "
+                    "a box varies real scalar fields"
+                )
+        lows, highs = (np.asarray(b, np.float64).reshape(-1) for b in (self.lows, self.highs))
+        if lows.shape != (len(fields),) or highs.shape != (len(fields),):
+            raise ValueError(
+                f"a box over {list(fields)} needs one low and one high per field, "
+                f"got lows {lows.tolist()} and highs {highs.tolist()}"
+            )
+        for name, lo, hi in zip(fields, lows, highs, strict=True):
+            if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+                raise ValueError(
+                    f"the range of {name!r} must be finite with low < high, got [{lo}, {hi}]"
+                )
+        for corner in (lows, highs):  # raises naming a non-physical field
+            self.nominal.replace(**dict(zip(fields, corner.tolist(), strict=True)))
+        object.__setattr__(self, "fields", fields)
+        object.__setattr__(self, "lows", lows)
+        object.__setattr__(self, "highs", highs)
+
+    @property
+    def dims(self) -> int:
+        """The number of varied fields ``d``."""
+        return len(self.fields)
+
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """Field -> ``(low, high)``."""
+        columns = zip(self.fields, self.lows, self.highs, strict=True)
+        return {n: (float(lo), float(hi)) for n, lo, hi in columns}
+
+    def params_at(self, values: Any) -> Any:
+        """Batched params of the models whose varied fields take ``values`` (``(n, d)``, in
+        :attr:`fields` order) and the nominal's values elsewhere; leading axis = models.
+
+        Built by unflattening the params pytree, so it works under ``jit`` and ``vmap``
+        (values traced) and on the host alike; it does not check the values, which is
+        :meth:`project`'s and the caller's job (inside the box every model is physical).
+        """
+        values = jnp.asarray(values)
+        n = values.shape[0]
+        batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), self.nominal)
+        return _with_leaves(batched, {name: values[:, i] for i, name in enumerate(self.fields)})
+
+    def values_of(self, params: Any) -> jax.Array:
+        """The varied fields of (batched or single) ``params``, stacked on a last axis."""
+        return jnp.stack([jnp.asarray(getattr(params, n)) for n in self.fields], axis=-1)
+
+    def from_unit(self, u: Any) -> jax.Array:
+        """Values ``lows + clip(u, 0, 1) * (highs - lows)`` of unit coordinates ``u``
+        (``(..., d)``): the unit cube maps onto the box, a point outside it onto the
+        box's nearest face (the clip is the Euclidean projection onto the cube)."""
+        lows, highs = jnp.asarray(self.lows), jnp.asarray(self.highs)
+        return lows + jnp.clip(jnp.asarray(u), 0.0, 1.0) * (highs - lows)
+
+    def to_unit(self, values: Any) -> jax.Array:
+        """Inverse of :meth:`from_unit` on the box: ``(values - lows) / (highs - lows)``."""
+        lows, highs = jnp.asarray(self.lows), jnp.asarray(self.highs)
+        return (jnp.asarray(values) - lows) / (highs - lows)
+
+    def project(self, params: Any) -> Any:
+        """``params`` (batched or single) with each varied field clipped into its range:
+        the Euclidean projection onto the box, the step after a gradient step."""
+        return _with_leaves(
+            params,
+            {
+                n: jnp.clip(getattr(params, n), lo, hi)
+                for n, lo, hi in zip(self.fields, self.lows, self.highs, strict=True)
+            },
+        )
+
+    def contains(self, params: Any) -> jax.Array:
+        """Whether each model of (batched or single) ``params`` lies in the box."""
+        v = self.values_of(params)
+        lows, highs = jnp.asarray(self.lows, v.dtype), jnp.asarray(self.highs, v.dtype)
+        return jnp.all((v >= lows) & (v <= highs), axis=-1)
+
+    def sample(self, key: jax.Array, num_models: int) -> Any:
+        """``num_models`` models drawn uniformly from the box, as batched params (jittable;
+        the same key gives the same models)."""
+        u = jax.random.uniform(key, (num_models, self.dims))
+        return self.params_at(self.from_unit(u))
+
+    def vertices(self) -> UncertaintySet:
+        """The box's ``2^d`` corners as a finite set (the first varies slowest)."""
+        corners = np.array(list(itertools.product((0.0, 1.0), repeat=self.dims)))
+        values = self.lows + corners * (self.highs - self.lows)
+        provenance = {"kind": "box-vertices", "box": self.bounds}
+        columns = dict(zip(self.fields, values.T, strict=True))
+        return UncertaintySet(self.nominal, columns, provenance)
+
+    def grid(self, points_per_axis: int) -> UncertaintySet:
+        """The product grid of ``points_per_axis`` evenly spaced values per field, ends
+        included (``points_per_axis ** d`` models): the grid a benchmark would audit."""
+        if points_per_axis < 2:
+            raise ValueError(f"a box's grid needs >= 2 points per axis, got {points_per_axis}")
+        axes = {
+            n: np.linspace(lo, hi, points_per_axis).tolist()
+            for n, lo, hi in zip(self.fields, self.lows, self.highs, strict=True)
+        }
+        return grid(self.nominal, **axes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "kind": "box",
+            "params_type": type(self.nominal).__name__,
+            "nominal": _params.to_dict(self.nominal),
+            "bounds": {n: [lo, hi] for n, (lo, hi) in self.bounds.items()},
+            "provenance": dict(self.provenance),
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Writes the box as JSON; refuses to overwrite an existing file."""
+        with open(path, "x") as f:
+            json.dump(self.to_dict(), f, indent=2)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Box):
+            return NotImplemented
+        return (
+            self.fields == other.fields
+            and np.array_equal(self.lows, other.lows)
+            and np.array_equal(self.highs, other.highs)
+            and self.nominal == other.nominal
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{n}=[{lo:g}, {hi:g}]" for n, (lo, hi) in self.bounds.items())
+        return f"Box({type(self.nominal).__name__}, {shown})"
+
+
+def _with_leaves(params: Any, values: Mapping[str, Any]) -> Any:
+    """``params`` with the leaves of the fields in ``values`` replaced (cast to each leaf's
+    dtype), by unflattening: no host-side checks, so it works on traced and batched params."""
+    names = _params.traced_fields(params)
+    leaves, treedef = jax.tree.flatten(params)
+    return jax.tree.unflatten(
+        treedef,
+        [
+            jnp.asarray(values[n]).astype(leaf.dtype) if n in values else leaf
+            for n, leaf in zip(names, leaves, strict=True)
+        ],
+    )
+
+
+def box(nominal: Any, **bounds: tuple[float, float]) -> Box:
+    """The box ``field=(low, high)`` for each field given, around ``nominal``."""
+    for name, b in bounds.items():
+        if np.ndim(b) != 1 or len(b) != 2:
+            raise ValueError(f"the range of {name!r} must be (low, high), got {b!r}")
+    lows = [float(b[0]) for b in bounds.values()]
+    highs = [float(b[1]) for b in bounds.values()]
+    return Box(nominal, tuple(bounds), np.array(lows), np.array(highs), {"kind": "box"})
+
+
+def box_from_dict(data: Mapping[str, Any]) -> Box:
+    """Inverse of :meth:`Box.to_dict`."""
+    nominal = _params.from_dict(_params_type(data), data["nominal"])
+    bounds = {n: tuple(b) for n, b in data["bounds"].items()}
+    made = box(nominal, **bounds)
+    return dataclasses.replace(made, provenance=data.get("provenance", {}))
+
+
+def parse_box_spec(spec: str) -> tuple[str, dict[str, tuple[float, float]]]:
+    """``"TASK:field=lo:hi[,field=lo:hi...]"`` -> ``(task, {field: (lo, hi)})``, the
+    syntax of ``eval_sweep.py --attack``."""
+    from robust_options.envs import REGISTRY
+
+    task, sep, axes_text = spec.partition(":")
+    if not sep or task not in REGISTRY:
+        raise ValueError(
+            f"{spec!r} must look like 'TASK:field=lo:hi' with TASK one of {sorted(REGISTRY)}"
+        )
+    bounds: dict[str, tuple[float, float]] = {}
+    for axis in axes_text.split(","):
+        name, eq, text = axis.partition("=")
+        parts = text.split(":")
+        if not eq or not name or len(parts) != 2:
+            raise ValueError(f"axis {axis!r} of {spec!r} must look like 'field=lo:hi'")
+        if name in bounds:
+            raise ValueError(f"field {name!r} appears twice in {spec!r}")
+        try:
+            bounds[name] = (float(parts[0]), float(parts[1]))
+        except ValueError as err:
+            raise ValueError(f"cannot read the range {text!r} of {name!r}") from err
+    return task, bounds
+
+
+def box_from_spec(spec: str, nominal: Any = None) -> tuple[str, Box]:
+    """A task's box from ``"TASK:field=lo:hi,..."`` around ``nominal`` (default: the
+    task's default params)."""
+    from robust_options.envs import make
+
+    task, bounds = parse_box_spec(spec)
+    nominal = make(task).default_params if nominal is None else nominal
+    made = box(nominal, **bounds)
+    return task, dataclasses.replace(made, provenance={"kind": "spec", "spec": spec})
+
+
+def paper_box(env_name: str, nominal: Any = None) -> Box:
+    """The paper's range of a task's uncertain field (``envs.TASKS[env_name].range``) as
+    a 1-D box."""
+    from robust_options.envs import TASKS
+
+    if env_name not in TASKS:
+        raise ValueError(f"no paper range for {env_name!r}; choose one of {sorted(TASKS)}")
+    task = TASKS[env_name]
+    nominal = task.params_type() if nominal is None else nominal
+    made = box(nominal, **{task.field: task.range})
+    return dataclasses.replace(made, provenance={"kind": "paper", "task": env_name})
