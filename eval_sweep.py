@@ -139,32 +139,68 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def episode_steps(restored: dict) -> dict[str, dict[str, int]]:
+    """``agent -> task -> episode length`` of the nominal model each run was swept around."""
+    return {
+        agent: {
+            task: int(np.max(s.nominal.max_steps_in_episode))
+            for task, s in built.trainer.uncertainty.items()
+        }
+        for agent, (built, _, _) in restored.items()
+    }
+
+
+def return_range(s: sweep.TaskSweep, steps: int) -> tuple[float, float]:
+    """The span of a sweep's returns: its task's over the longest episode of the grid (the
+    run's ``steps`` unless the grid varies ``max_steps_in_episode``)."""
+    longest = max([steps, *s.settings.get("max_steps_in_episode", [])])
+    return envs.TASKS[s.task].return_range(int(longest))
+
+
 def figures(
-    out: str, sweeps: dict[str, list[sweep.TaskSweep]], reference: dict | None = None
+    out: str,
+    sweeps: dict[str, list[sweep.TaskSweep]],
+    reference: dict | None = None,
+    steps: dict[str, dict[str, int]] | None = None,
 ) -> None:
+    """Return against the field for 1-D grids (every agent in one figure), a heatmap per
+    agent for 2-D grids; value axes span the task's return range over ``steps`` (``agent
+    -> task -> episode length``; default: each task's default params)."""
     by_task: dict[tuple[str, tuple[str, ...]], dict[str, sweep.TaskSweep]] = {}
     for agent, task_sweeps in sweeps.items():
         for s in task_sweeps:
             by_task.setdefault((s.task, tuple(s.axes)), {})[agent] = s
     for (task, fields), agents in by_task.items():
+        spec = envs.TASKS[task]
+        default = int(envs.make(task).default_params.max_steps_in_episode)
+        ranges = {a: return_range(s, (steps or {}).get(a, {}).get(task, default))
+                  for a, s in agents.items()}  # fmt: skip
+        episodes = {s.returns.shape[2] for s in agents.values()}
+        per = f" over {episodes.pop()} episodes" if len(episodes) == 1 else ""
         if len(fields) == 1:
             curves = {a: (s.settings[fields[0]], s.returns.mean(axis=2)) for a, s in agents.items()}
             path = os.path.join(out, f"{task}_{fields[0]}.png")
-            spec = envs.TASKS[task]
-            label = spec.axis_label if fields[0] == spec.field else fields[0]
             field, table = (reference or {}).get(task, (None, {}))
             line = None
             if field == fields[0] and table:
                 line = (np.array(list(table)), np.array(list(table.values())), "oracle")
-            plots.sweep_curves(curves, label, task, path, spec.solved, line)
+            span = (min(r[0] for r in ranges.values()), max(r[1] for r in ranges.values()))
+            plots.sweep_curves(
+                curves, plots.axis_label(spec, fields[0]), task, path, span,
+                ylabel=f"mean return{per}", solved=spec.solved, reference=line,
+            )  # fmt: skip
         elif len(fields) == 2:
+            labels = (plots.axis_label(spec, fields[0]), plots.axis_label(spec, fields[1]))
             for agent, s in agents.items():
                 shape = (len(s.axes[fields[0]]), len(s.axes[fields[1]]))
                 values = s.returns.mean(axis=(0, 2)).reshape(shape)
                 path = os.path.join(out, f"{task}_{fields[0]}_x_{fields[1]}_{agent}.png")
+                seeds = s.returns.shape[0]
                 plots.sweep_heatmap(
-                    s.axes[fields[0]], s.axes[fields[1]], values, fields, f"{task}: {agent}", path
-                )
+                    s.axes[fields[0]], s.axes[fields[1]], values, labels,
+                    f"{task}: {agent}", path, ranges[agent], solved=spec.solved,
+                    colorbar_label=f"mean return{per}, {seeds} seeds",
+                )  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -228,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     write_csv(os.path.join(staging, "summary.csv"), table)
     with open(os.path.join(staging, "summary.md"), "w") as f:
         f.write(markdown_table(table))
-    figures(staging, sweeps, reference)
+    figures(staging, sweeps, reference, episode_steps(restored))
     if os.path.exists(args.out):
         shutil.rmtree(args.out)
     os.replace(staging, args.out)

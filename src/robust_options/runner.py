@@ -269,5 +269,5 @@ def run(
         checkpoints.close()
     from robust_options.plots import learning_curves  # matplotlib only when a run ends
 
-    learning_curves(metrics_path, os.path.join(out, CURVES_FILE))
+    learning_curves(metrics_path, os.path.join(out, CURVES_FILE), algo=str(record["algo"]))
     return state
