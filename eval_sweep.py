@@ -220,12 +220,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     """Sweeps the runs of ``args``; the exit status."""
     try:
-        grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
         if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
             raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
         reference = read_reference(args.reference) if args.reference else None
         names = agent_names(args.runs)
         restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
+        # after the runs: restoring imports their plugins, which register custom tasks
+        grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
     except (ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -233,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     tidy, table, sweeps = [], [], {}
     try:
         for agent, (built, state, record) in restored.items():
-            task_grids = grids or [(t, sweep.PAPER_GRIDS[t]) for t in built.trainer.tasks]
+            task_grids = grids or [(t, sweep.paper_grid(t)) for t in built.trainer.tasks]
             sweeps[agent] = []
             for task, axes in task_grids:
                 if task not in built.trainer.tasks:

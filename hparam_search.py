@@ -93,7 +93,7 @@ def build(args: argparse.Namespace) -> search.Search:
         if name in space:
             raise ValueError(f"search space: field {name!r} is in both --space and --space-file")
         space[name] = dim
-    grids = {t: sweep.PAPER_GRIDS[t] for t in base.tasks}
+    grids = {t: sweep.paper_grid(t) for t in base.tasks}
     for spec in args.grid or []:
         task, axes = sweep.parse_grid(spec)
         if task not in base.tasks:

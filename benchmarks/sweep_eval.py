@@ -80,7 +80,7 @@ def ours(
     out = {}
     for agent, (built, state) in agents.items():
         for task in TASKS:
-            s = sweep.evaluate_run(built, state, task, sweep.PAPER_GRIDS[task],
+            s = sweep.evaluate_run(built, state, task, sweep.paper_grid(task),
                                    episodes=episodes, seed=0, max_batch=max_batch)  # fmt: skip
             out[f"{agent}/{task}"] = np.concatenate([s.nominal[:, None], s.returns], axis=1)
     return out
@@ -89,7 +89,7 @@ def ours(
 def grid_params(built: Any, task: str) -> Any:
     """The nominal model followed by the paper's grid, batched (as ``evaluate_run`` orders it)."""
     nominal = built.trainer.uncertainty[task].nominal
-    grid = uncertainty.grid(nominal, **{k: list(v) for k, v in sweep.PAPER_GRIDS[task].items()})
+    grid = uncertainty.grid(nominal, **{k: list(v) for k, v in sweep.paper_grid(task).items()})
     return jax.tree.map(
         lambda n, g: np.concatenate([np.asarray(n)[None], np.asarray(g)]), nominal, grid.params
     )
@@ -139,7 +139,7 @@ def gymnasium_loop(built: Any, state: Any, episodes: int) -> tuple[float, int]:
     seed_state = jax.tree.map(lambda x: x[0], state)
     for index, task in enumerate(TASKS):
         act = jax.jit(built.trainer.policy(seed_state, index))
-        field, values = next(iter(sweep.PAPER_GRIDS[task].items()))
+        field, values = next(iter(sweep.paper_grid(task).items()))
         for value in (values[0], values[-1]):
             env = gymnasium_env(task, {field: float(value)})
             key = jax.random.key(0)

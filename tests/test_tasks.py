@@ -71,9 +71,9 @@ def test_the_specs_set_is_paper_set(name, seed, num_models):
 
 def test_the_sweeps_and_the_search_read_the_specs():
     for name, paper in PAPER.items():
-        assert list(sweep.PAPER_GRIDS[name]) == [paper["field"]]
-        np.testing.assert_array_equal(sweep.PAPER_GRIDS[name][paper["field"]], paper["grid"])
-        assert sweep.SOLVED[name] == paper["solved"]
+        assert list(sweep.paper_grid(name)) == [paper["field"]]
+        np.testing.assert_array_equal(sweep.paper_grid(name)[paper["field"]], paper["grid"])
+        assert envs.TASKS[name].solved == paper["solved"]
         assert ranking.REWARD_PER_STEP[name] == paper["reward_per_step"]
     assert ranking.return_range("CartPole", 200) == (0.0, 200.0)
     assert ranking.return_range("Acrobot", 500) == (-500.0, 0.0)

@@ -2,7 +2,7 @@
 
 The paper evaluates each learned policy over 100 episodes per parameter setting of its
 task's grid (``envs.TASKS[task].grid``: pole half-lengths 0.5-5.0 m for CartPole, link-1
-masses 1.0-5.5 kg for Acrobot; :data:`PAPER_GRIDS`). A sweep of one run is one jitted
+masses 1.0-5.5 kg for Acrobot; :func:`paper_grid`). A sweep of one run is one jitted
 ``vmap`` over seeds x settings x episodes (``evaluate_grid`` inside a ``vmap`` over the
 seeds' states), chunked over the settings when ``seeds x settings x episodes`` exceeds
 ``max_batch``. Every agent is evaluated with the same key, so episode ``e`` starts from
@@ -23,11 +23,14 @@ from robust_options.envs import uncertainty
 from robust_options.evaluate import evaluate_grid
 from robust_options.trainer import Built
 
-# Views of the task specs (``envs.TASKS``): each task's evaluation grid and solved threshold.
-PAPER_GRIDS: dict[str, dict[str, np.ndarray]] = {
-    name: {t.field: np.asarray(t.grid, np.float64)} for name, t in envs.TASKS.items()
-}
-SOLVED: dict[str, float] = {name: t.solved for name, t in envs.TASKS.items()}
+
+def paper_grid(task: str) -> dict[str, np.ndarray]:
+    """A task's evaluation grid, ``{field: values}``, from its spec (``envs.TASKS``; read
+    at call time, so tasks added by ``envs.register`` have theirs)."""
+    if task not in envs.TASKS:
+        raise ValueError(f"no evaluation grid for {task!r}; tasks are {sorted(envs.TASKS)}")
+    spec = envs.TASKS[task]
+    return {spec.field: np.asarray(spec.grid, np.float64)}
 
 
 def parse_grid(spec: str) -> tuple[str, dict[str, np.ndarray]]:

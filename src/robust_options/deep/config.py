@@ -11,6 +11,7 @@ call, and a checkpoint holds its own hyperparameters.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from collections.abc import Sequence
 
 import jax
@@ -28,7 +29,13 @@ from robust_options.config import (
     require_positive_real,
     traced_fields,
 )
-from robust_options.envs.uncertainty import UncertaintySet, even_set, from_spec, paper_set
+from robust_options.envs.uncertainty import (
+    UncertaintySet,
+    even_set,
+    from_spec,
+    inline_spec,
+    paper_set,
+)
 
 TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
 NATURES = ("nominal", "uniform", "worst", "fixed", "per-step")
@@ -120,6 +127,11 @@ class DQNConfig:
     """
 
     algo: str = field("rodqn", "the agent: " + ", ".join(ALGORITHMS))
+    plugins: tuple[str, ...] = field(
+        (),
+        "modules imported first, each registering tasks defined outside the package "
+        "(robust_options.envs.register); saved with the run, so its sweeps find them",
+    )
     tasks: tuple[str, ...] = field(("CartPole", "Acrobot"), "tasks learnt in one network")
     total_episodes: int | None = field(
         None, "episodes over all tasks, split equally (the paper: 3000); none: no cap"
@@ -137,8 +149,9 @@ class DQNConfig:
     uncertainty: tuple[str, ...] = field(
         (),
         "a task's own set, 'Task:field=v1/v2/...' or 'Task:field=lo:hi:n' (several fields: "
-        "their product; the nominal model added first if missing); replaces that task's "
-        "uncertainty_kind set",
+        "their product; the nominal model added first if missing), or 'Task=FILE.json' (a "
+        "saved set, e.g. a run's uncertainty/Task.json, copied into the config); replaces "
+        "that task's uncertainty_kind set",
     )
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
@@ -204,6 +217,7 @@ class DQNConfig:
         kinds = ("sampled", "even")
         kind = self.uncertainty_kind
         require(kind in kinds, "uncertainty_kind", kind, f"one of {list(kinds)}")
+        self._import_plugins()
         self._check_tasks()
         self._check_uncertainty()
         require_positive_int(
@@ -241,6 +255,15 @@ class DQNConfig:
             if getattr(self, name) is None:
                 object.__setattr__(self, name, value)
 
+    def _import_plugins(self) -> None:
+        plugins = self.plugins
+        require(isinstance(plugins, tuple), "plugins", plugins, "a tuple of module names")
+        for module in plugins:
+            try:
+                importlib.import_module(module)
+            except ImportError as err:
+                raise ValueError(f"plugins: cannot import {module!r}: {err}") from None
+
     def _check_tasks(self) -> None:
         tasks = self.tasks
         require(isinstance(tasks, tuple) and len(tasks) > 0, "tasks", tasks, "a non-empty tuple")
@@ -264,6 +287,9 @@ class DQNConfig:
         once."""
         specs = self.uncertainty
         require(isinstance(specs, tuple), "uncertainty", specs, "a tuple of set specs")
+        require(all(isinstance(s, str) for s in specs), "uncertainty", specs, "strings")
+        specs = tuple(inline_spec(spec) for spec in specs)
+        object.__setattr__(self, "uncertainty", specs)  # a set file is read once, here
         seen = []
         for spec in specs:
             try:
