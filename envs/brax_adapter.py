@@ -1,5 +1,7 @@
 """Our functional environments as brax ``Env`` objects, for brax's training wrappers.
 
+brax is an extra: ``pip install "robust-options[brax]"``.
+
 >>> from brax.envs.wrappers import training
 >>> from robust_options import envs
 >>> from robust_options.envs.brax_adapter import BraxEnv
@@ -34,7 +36,13 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from brax.envs.base import Env, State
+
+try:
+    from brax.envs.base import Env, State
+except ImportError as err:  # the core does not need brax; say how to get it
+    raise ImportError(
+        f'the brax adapter needs brax ({err}); install it with `pip install "robust-options[brax]"`'
+    ) from err
 
 from robust_options.envs import check_single_model
 from robust_options.envs.environment import Environment
