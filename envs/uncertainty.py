@@ -212,11 +212,61 @@ def parse_spec(spec: str) -> tuple[str, dict[str, np.ndarray]]:
     return task, axes
 
 
-def from_spec(spec: str, nominal: Any = None) -> tuple[str, UncertaintySet]:
-    """A task's set from ``"TASK:field=v1/v2/..."`` (or ``lo:hi:n``; several fields: their
-    product), with the nominal model first when the grid does not hold it."""
+def _saved_set_spec(spec: str) -> tuple[str, str] | None:
+    """``"TASK=PATH.json"`` or ``"TASK={...}"`` -> ``(TASK, PATH or JSON text)``, else None."""
+    task, eq, rest = spec.partition("=")
+    if not eq or ":" in task:
+        return None
+    return task, rest
+
+
+def inline_spec(spec: str) -> str:
+    """A ``"TASK=PATH.json"`` spec with the file's set written into it (``"TASK={...}"``),
+    so that a config holding it does not depend on the file; other specs unchanged."""
+    saved = _saved_set_spec(spec)
+    if saved is None or saved[1].lstrip().startswith("{"):
+        return spec
+    task, path = saved
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"cannot read the set file {path!r} of {spec!r}: {err}") from None
+    return f"{task}={json.dumps(data, separators=(',', ':'), sort_keys=True)}"
+
+
+def _from_saved(task: str, spec: str) -> tuple[str, UncertaintySet]:
     from robust_options.envs import make
 
+    try:
+        model_set = from_dict(json.loads(inline_spec(spec).partition("=")[2]))
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{spec[:80]!r} does not hold a saved uncertainty set: {err}") from None
+    expected = make(task).params_type
+    if not isinstance(model_set.nominal, expected):
+        raise ValueError(
+            f"the set given for {task} holds {type(model_set.nominal).__name__} models, "
+            f"not {expected.__name__}"
+        )
+    return task, model_set
+
+
+def from_spec(spec: str, nominal: Any = None) -> tuple[str, UncertaintySet]:
+    """A task's set from a spec, one of:
+
+    * ``"TASK:field=v1/v2/..."`` (or ``lo:hi:n``; several fields: their product), with the
+      nominal model (``nominal``, else the task's default) first when the grid lacks it;
+    * ``"TASK=PATH.json"``: a set saved by :meth:`UncertaintySet.save` (a run's
+      ``uncertainty/TASK.json``), exactly as saved, its own nominal included;
+    * ``"TASK={...}"``: the same JSON inline (:func:`inline_spec`).
+    """
+    from robust_options.envs import REGISTRY, make
+
+    saved = _saved_set_spec(spec)
+    if saved is not None:
+        if saved[0] not in REGISTRY:
+            raise ValueError(f"{spec[:80]!r}: unknown task {saved[0]!r}; one of {sorted(REGISTRY)}")
+        return _from_saved(saved[0], spec)
     task, axes = parse_spec(spec)
     nominal = make(task).default_params if nominal is None else nominal
     names = list(axes)
