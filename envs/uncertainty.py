@@ -84,9 +84,7 @@ class UncertaintySet:
     @property
     def params(self) -> Any:
         """Batched params pytree with a leading model axis of size :attr:`num_models`."""
-        n = self.num_models
-        batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *jnp.shape(x))), self.nominal)
-        return batched.replace(**self.values)
+        return _params.batched(self.nominal, self.num_models, **self.values)
 
     def model(self, i: int) -> Any:
         """Model ``i`` as unbatched params."""
