@@ -204,3 +204,14 @@ def test_eval_sweep_draws_each_task_on_its_runs_return_range(tmp_path, monkeypat
     assert kw["ylabel"] == "mean return over 3 episodes"
     longer = a_sweep("CartPole", {"max_steps_in_episode": np.array([100.0, 500.0])}, 0.0)
     assert eval_sweep.return_range(longer, 200) == (0.0, 500.0)
+
+
+def test_ropis_non_converged_rpvi_counter_is_a_failure_signal():
+    rows = [{"chunk": str(c), "seed": "0", "env_steps": str(c), "rpvi_failures": str(float(c == 2))}
+            for c in (1, 2)]  # fmt: skip
+    (panel,) = panels(plots.learning_curves_figure(rows, "ropi"))
+    assert panel.title.get_color() == "tab:red"
+    quiet = [{**r, "rpvi_failures": "0.0", "value": "1.0"} for r in rows]
+    assert [ax.get_title() for ax in panels(plots.learning_curves_figure(quiet, "ropi"))] == [
+        "value estimate (mean)"
+    ]

@@ -35,7 +35,7 @@ from robust_options.envs.tasks import TaskSpec
 _BOOKKEEPING = ("chunk", "seed", "done")
 # Failure counters: a panel only when they fire, then with a red title. Each maps to the
 # value it holds while nothing has gone wrong.
-FAILURE_SIGNALS = {"nonfinite_loss": 0.0, "first_nonfinite_step": -1.0}
+FAILURE_SIGNALS = {"nonfinite_loss": 0.0, "first_nonfinite_step": -1.0, "rpvi_failures": 0.0}
 _TITLES = {
     "episode_return": "episode return (recent episodes)",
     "episodes": "episodes finished",
@@ -48,6 +48,11 @@ _TITLES = {
     "entropy": "policy entropy (mean)",
     "nonfinite_loss": "non-finite loss (a failure)",
     "first_nonfinite_step": "first non-finite step (a failure)",
+    "rpvi_failures": "RPVI runs that did not converge (a failure)",
+    "rpvi_iterations": "RPVI iterations (mean)",
+    "rpvi_residual": "RPVI residual (max)",
+    "rpvi_contraction": "RPVI contraction (max)",
+    "grad_norm": "policy gradient norm (mean)",
 }
 _UNIT = re.compile(r"\s*\[([^\]]+)\]")
 
