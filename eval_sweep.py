@@ -4,6 +4,7 @@
     python eval_sweep.py runs/asap --grid CartPole:length=0.5:5:19,masspole=0.05:0.5:4
     python eval_sweep.py runs/rodqn --grid Acrobot:link_mass_1=1:5.5:10,link_mass_2=1/2/3
     python eval_sweep.py --smoke     # trains a tiny run in a temporary directory, sweeps it
+    python eval_sweep.py runs/rodqn --attack CartPole:length=0.5:5,masspole=0.05:0.5 --budget 640
 
 Default grids are the paper's (each task's ``envs.TASKS[task].grid``): pole half-lengths
 0.5-5.0 m for CartPole, link-1 masses 1.0-5.5 kg for Acrobot, 10 points each. Writes into
@@ -15,12 +16,21 @@ parameter for 1-D grids, heatmaps for 2-D grids). ``--reference`` (a table writt
 return and the agent's fraction of it to ``sweep.csv`` and draws it on the figures.
 Everything is checked before anything runs, and the outputs appear together at the end:
 a failed sweep leaves nothing behind.
+
+``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
+for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
+per seed, each scored on the same ``--search-episodes`` episodes), and writes into
+``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
+``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
+it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
+searches' progress per task (:mod:`robust_options.audit`).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -31,7 +41,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from robust_options import algorithms, envs, plots, sweep
+from robust_options import algorithms, audit, envs, plots, sweep
+from robust_options.envs import uncertainty
 
 # train.py flags of the tiny run --smoke sweeps (experiments/deep_runs.py trains the same).
 SMOKE_TRAIN = ["--algo=rodqn", "--seeds=2", "--total-episodes=3000", "--max-steps=200",
@@ -66,6 +77,25 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--smoke", action="store_true", help="sweep a tiny run of its own, 2 episodes (no runs)"
     )
+    parser.add_argument(
+        "--attack",
+        action="append",
+        default=None,
+        help="TASK:field=lo:hi[,field=lo:hi...]: audit instead of sweeping, searching the box "
+        "for each seed's worst model (repeatable)",
+    )
+    parser.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        help=f"models the audit evaluates per seed (default {audit.DEFAULT_BUDGET})",
+    )
+    parser.add_argument(
+        "--search-episodes",
+        type=int,
+        default=None,
+        help=f"episodes that score each candidate model (default {audit.SEARCH_EPISODES})",
+    )
     args = parser.parse_args(argv)
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
@@ -73,6 +103,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_batch < 1:
         parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
+    if not args.attack and (args.budget is not None or args.search_episodes is not None):
+        parser.error("--budget and --search-episodes belong to --attack")
+    if args.attack and (args.grid or args.reference):
+        parser.error("--attack audits boxes; it takes no --grid or --reference")
+    args.budget = audit.DEFAULT_BUDGET if args.budget is None else args.budget
+    if args.budget < 1:
+        parser.error(f"--budget must be >= 1, got {args.budget}")
+    if args.search_episodes is None:
+        args.search_episodes = audit.SEARCH_EPISODES
+    if args.search_episodes < 1:
+        parser.error(f"--search-episodes must be >= 1, got {args.search_episodes}")
     return args
 
 
@@ -219,6 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Sweeps the runs of ``args``; the exit status."""
+    if args.attack:
+        return attack(args)
     try:
         if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
             raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
@@ -272,6 +315,52 @@ def run(args: argparse.Namespace) -> int:
     print(markdown_table(table))
     print(f"swept {len(restored)} run(s) in {time.perf_counter() - tic:.1f} s; results in "
           f"{os.path.abspath(args.out)}")  # fmt: skip
+    return 0
+
+
+def attack(args: argparse.Namespace) -> int:
+    """Audits every seed of the runs of ``args`` on each ``--attack`` box; the exit status.
+
+    Every box is checked around each run's own nominal model, and every run restored
+    (saved policies present), before any search runs.
+    """
+    try:
+        if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
+            raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
+        names = agent_names(args.runs)
+        restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
+        specs = [uncertainty.box_from_spec(spec) for spec in args.attack]  # after the plugins
+        jobs = [
+            (agent, task, dataclasses.replace(b, nominal=built.trainer.uncertainty[task].nominal))
+            for agent, (built, _, _) in restored.items()
+            for task, b in specs
+            if task in built.trainer.tasks
+        ]
+    except (ValueError, FileNotFoundError, FileExistsError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if not jobs:
+        print("error: no run learned a task of the boxes given", file=sys.stderr)
+        return 2
+    tic = time.perf_counter()
+    results: dict[str, dict[str, audit.TaskAudit]] = {}
+    for agent, task, b in jobs:
+        built, state, _ = restored[agent]
+        results.setdefault(task, {})[agent] = audit.audit_run(
+            built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
+            fresh_episodes=args.episodes, seed=args.seed,
+            log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
+        )  # fmt: skip
+    parent = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(parent, exist_ok=True)
+    staging = tempfile.mkdtemp(prefix=".audit-", dir=parent)
+    algos = {agent: record["algo"] for agent, (_, _, record) in restored.items()}
+    audit.write(staging, results, algos)
+    if os.path.exists(args.out):
+        shutil.rmtree(args.out)
+    os.replace(staging, args.out)
+    print(f"audited {len(jobs)} (run, box) pair(s) in {time.perf_counter() - tic:.1f} s; "
+          f"results in {os.path.abspath(args.out)}")  # fmt: skip
     return 0
 
 

@@ -1,0 +1,512 @@
+"""Adversarial robustness audit: the worst fixed model of a box, searched, not gridded.
+
+Robust-RL benchmarks state a policy's worst case as the minimum over a grid of about 10
+values per field (10^4 models in 4-D), and between grid points the true worst case can
+hide. A model here is a pure function of its params, so the audit searches a
+:class:`~robust_options.envs.uncertainty.Box` for the model in which a saved policy
+does worst (nature fixes the model for the whole episode):
+
+    p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
+
+The search is CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
+``CMA_ES``) in the box's unit cube ``[0, 1]^d``, each candidate clipped into the cube
+(the Euclidean projection onto the box) before it is scored and told. A generation is one
+jitted call: every seed's population, each candidate scored by the mean return of the
+*same* ``search_episodes`` episode keys (common random numbers: two candidates differ only
+by their params, so the search compares models, not episode noise). When the box's
+``2^d`` vertices fit in one population they are scored first: the worst model of
+monotone physics (a longer pole, a heavier link) is often a corner, which a search
+started at the centre approaches but, clipped, only reaches by chance.
+
+Because the search selects on its own episodes, its best score is biased low (the
+winner's curse). The audit therefore re-evaluates the model found on ``fresh_episodes``
+other episodes (other keys) and reports that mean with a 95% percentile-bootstrap
+interval; beside it, the box's per-axis grid (as benchmarks grid it) is scored on the
+search's episodes, and its worst model re-evaluated on the same fresh episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import json
+import os
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options import envs, stats
+from robust_options.envs.uncertainty import Box
+from robust_options.evaluate import evaluate_grid
+from robust_options.trainer import Built
+
+POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
+STARTS = 4  # CMA-ES instances per seed, from different explored points
+EXPLORE = 0.2  # the budget's fraction spent on the vertices and uniform draws
+DEFAULT_BUDGET = 640  # models per seed: 20 batches of 32
+SEARCH_EPISODES = 16
+STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
+GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in the budget
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedAudit:
+    """The audit of one seed's policy.
+
+    Attributes:
+      seed: the seed's index in the run.
+      worst: the worst model found, field -> value.
+      search_return: its mean return on the search's episodes (biased low: selected there).
+      fresh_return, fresh_ci: its mean return on fresh episodes and a 95% interval.
+      grid_worst, grid_search_return, grid_fresh_return, grid_fresh_ci: the same for the
+        worst model of the comparison grid (selected on the search's episodes).
+      evaluations: models scored by the search (the budget).
+      progress: ``(evaluations so far, best-so-far search return)`` after each batch.
+    """
+
+    seed: int
+    worst: dict[str, float]
+    search_return: float
+    fresh_return: float
+    fresh_ci: tuple[float, float]
+    grid_worst: dict[str, float]
+    grid_search_return: float
+    grid_fresh_return: float
+    grid_fresh_ci: tuple[float, float]
+    evaluations: int
+    progress: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskAudit:
+    """Every seed of one run audited on one task's box."""
+
+    task: str
+    box: Box
+    grid_points: int
+    seeds: list[SeedAudit]
+    budget: int
+    search_episodes: int
+    fresh_episodes: int
+    key_seed: int
+    wall_s: float
+
+
+def check_budget(budget: int) -> None:
+    """A budget is a number of model evaluations per seed, at least 1."""
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise ValueError(f"the audit's budget must be an integer >= 1, got {budget!r}")
+
+
+def grid_points(box: Box, budget: int) -> int:
+    """Points per axis of the comparison grid: :data:`GRID_POINTS` (the benchmarks' 10)
+    when ``10^d`` models fit in ``budget``, else the most that do (at least 2)."""
+    n = GRID_POINTS
+    while n > 2 and n**box.dims > budget:
+        n -= 1
+    return n
+
+
+def returns_fn(
+    built: Built, task: str, box: Box, episodes: int
+) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+    """``f(state, values, key) -> returns``: every seed's returns in its own models.
+
+    ``state`` holds every seed (leading axis), ``values`` is ``(seeds, models, d)`` in
+    the box's fields and units; the returns are ``(seeds, models, episodes)``. ``key``
+    drives the episodes, the same for every seed and model (common random numbers).
+    One jitted ``vmap`` over seeds x models x episodes (:func:`evaluate_grid`).
+    """
+    index = built.trainer.tasks.index(task)
+    env = envs.make(task)
+
+    def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> jax.Array:
+        policy = built.trainer.policy(seed_state, index)
+        return evaluate_grid(env, policy, box.params_at(values), key, episodes)[0]
+
+    return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+
+
+def _batches(values: np.ndarray, size: int) -> list[tuple[np.ndarray, int]]:
+    """``(seeds, n, d)`` values in batches of ``size`` models (the last padded by
+    repeating its last model, so every batch has one shape: one compilation), each with
+    its count of real models."""
+    out = []
+    for start in range(0, values.shape[1], size):
+        idx = np.minimum(np.arange(start, start + size), values.shape[1] - 1)
+        out.append((values[:, idx], min(size, values.shape[1] - start)))
+    return out
+
+
+def _cma(num_dims: int, population: int) -> Any:
+    from evosax.algorithms import CMA_ES
+
+    return CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
+
+
+def search(
+    score: Callable[[np.ndarray], np.ndarray],
+    box: Box,
+    num_seeds: int,
+    budget: int,
+    key: jax.Array,
+    *,
+    population: int = POPULATION,
+    starts: int = STARTS,
+    explore: float = EXPLORE,
+    log: Callable[[str], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Minimises ``score`` over the box for each seed, in exactly ``budget`` evaluations.
+
+    Two phases, in batches of ``starts * population`` models (one compiled call each):
+
+    1. *explore*: the box's ``2^d`` vertices (when they fit in the first batch) and
+       uniform draws, ``explore * budget`` models rounded to whole batches;
+    2. *refine*: ``starts`` CMA-ES instances side by side, each started at one of the
+       best distinct points explored, with step :data:`STD_INIT` in the unit cube, until
+       the budget is spent (the last batch's leftover: the first members of one more draw).
+
+    Args:
+      score: ``(seeds, n, d)`` values -> ``(seeds, n)`` mean returns (``n`` = one batch).
+      box: the set searched.
+      num_seeds: seeds searched side by side (each its own search, its own keys).
+      budget: models scored per seed (>= 1).
+      key: the search's randomness (not the episodes').
+      population: candidates per CMA-ES instance per generation (>= 2).
+      starts: CMA-ES instances per seed (>= 1).
+      explore: the fraction of the budget spent exploring (in ``[0, 1]``).
+      log: called with a progress line after each batch.
+
+    Returns:
+      ``(worst values (seeds, d), their scores (seeds,), progress)``, ``progress`` a list
+      of ``(seeds, 2)`` arrays per batch: evaluations so far, best score so far.
+    """
+    check_budget(budget)
+    if population < 2 or starts < 1 or not 0 <= explore <= 1:
+        raise ValueError(
+            f"the search needs population >= 2, starts >= 1 and explore in [0, 1]; got "
+            f"{population}, {starts} and {explore}"
+        )
+    d, batch = box.dims, starts * population
+    best = np.full(num_seeds, np.inf)
+    best_values = np.tile(np.asarray(box.from_unit(np.full(d, 0.5)), np.float64), (num_seeds, 1))
+    explored_unit, explored_scores = [], []
+    progress: list[np.ndarray] = []
+    used = 0
+
+    def evaluate(unit: np.ndarray, label: str) -> np.ndarray:
+        """Scores ``(seeds, batch, d)`` unit points; counts and records the first ones
+        the budget allows."""
+        nonlocal used
+        count = min(batch, budget - used)
+        values = np.asarray(box.from_unit(unit), np.float64)
+        scores = np.asarray(score(values), np.float64)
+        seen, at = scores[:, :count], values[:, :count]
+        i = np.argmin(seen, axis=1)
+        rows = np.arange(num_seeds)
+        better = seen[rows, i] < best
+        best[better] = seen[rows, i][better]
+        best_values[better] = at[rows, i][better]
+        used += count
+        progress.append(np.stack([np.full(num_seeds, used), best.copy()], axis=1))
+        if log:
+            log(f"{label}: {used}/{budget} evaluations, worst so far per seed "
+                f"{np.round(best, 2).tolist()}")  # fmt: skip
+        return scores
+
+    explore_key, refine_key = jax.random.split(key)
+    keys = jax.random.split(explore_key, num_seeds)
+    draw = jax.vmap(lambda k, n: jax.random.uniform(k, (n, d)), in_axes=(0, None))
+    explore_batches = max(1, round(explore * budget / batch)) if explore > 0 else 0
+    for b in range(explore_batches):
+        if used >= budget:
+            break
+        unit = np.array(draw(jax.vmap(jax.random.fold_in, (0, None))(keys, b), batch))
+        if b == 0 and 2**d <= batch:
+            corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
+            unit[:, : 2**d] = corners
+        explored_unit.append(unit)
+        explored_scores.append(evaluate(unit, f"explore {b + 1}/{explore_batches}"))
+    if used >= budget:
+        return best_values, best, progress
+    es = _cma(d, population)
+    params = es.default_params.replace(std_init=jnp.asarray(STD_INIT))
+    means = _starting_points(explored_unit, explored_scores, starts, d, num_seeds)
+    cma_keys = jax.random.split(refine_key, (num_seeds, starts))
+    init = jax.vmap(jax.vmap(es.init, in_axes=(0, 0, None)), in_axes=(0, 0, None))
+    state = init(cma_keys, jnp.asarray(means), params)
+    ask = jax.jit(jax.vmap(jax.vmap(es.ask, in_axes=(0, 0, None)), in_axes=(0, 0, None)))
+    tell = jax.jit(
+        jax.vmap(jax.vmap(es.tell, in_axes=(0, 0, 0, 0, None)), in_axes=(0, 0, 0, 0, None))
+    )
+    generation = 0
+    while used < budget:
+        generation += 1
+        gen_keys = jax.vmap(jax.vmap(jax.random.fold_in, (0, None)), (0, None))(
+            cma_keys, generation
+        )
+        unit, state = ask(gen_keys, state, params)
+        unit = jnp.clip(unit, 0.0, 1.0)  # the projection onto the cube
+        full = used + batch <= budget
+        scores = evaluate(np.asarray(unit).reshape(num_seeds, batch, d), f"generation {generation}")
+        if full:
+            fitness = jnp.asarray(scores.reshape(num_seeds, starts, population))
+            state, _ = tell(gen_keys, unit, fitness, state, params)
+    return best_values, best, progress
+
+
+def _starting_points(
+    unit: list[np.ndarray], scores: list[np.ndarray], starts: int, d: int, num_seeds: int
+) -> np.ndarray:
+    """``(seeds, starts, d)``: per seed, the ``starts`` best explored points, each at
+    least 0.1 (unit cube, max-norm) from the ones before it where possible, so that the
+    instances refine different regions; the centre when nothing was explored."""
+    if not unit:
+        return np.full((num_seeds, starts, d), 0.5)
+    points, values = np.concatenate(unit, axis=1), np.concatenate(scores, axis=1)
+    out = np.empty((points.shape[0], starts, d))
+    for s in range(points.shape[0]):
+        order = np.argsort(values[s], kind="stable")
+        chosen: list[np.ndarray] = []
+        for i in order:
+            if all(np.max(np.abs(points[s, i] - c)) >= 0.1 for c in chosen):
+                chosen.append(points[s, i])
+            if len(chosen) == starts:
+                break
+        while len(chosen) < starts:
+            chosen.append(points[s, order[len(chosen)]])
+        out[s] = chosen
+    return out
+
+
+def audit_keys(seed: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The keys of an audit with ``seed``: the search's episodes, the fresh episodes and
+    the search's own randomness (three different streams)."""
+    search_key, fresh_key, cma_key = jax.random.split(jax.random.key(seed), 3)
+    return search_key, fresh_key, cma_key
+
+
+def _fresh(returns: np.ndarray, seed: int) -> tuple[float, tuple[float, float]]:
+    """Mean of one model's fresh returns and its 95% percentile-bootstrap interval."""
+    return float(returns.mean()), stats.bootstrap_ci(returns, np.mean, seed=seed)
+
+
+def audit_run(
+    built: Built,
+    state: Any,
+    task: str,
+    box: Box,
+    *,
+    budget: int = DEFAULT_BUDGET,
+    search_episodes: int = SEARCH_EPISODES,
+    fresh_episodes: int = 100,
+    seed: int = 0,
+    population: int = POPULATION,
+    starts: int = STARTS,
+    log: Callable[[str], None] | None = None,
+) -> TaskAudit:
+    """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
+
+    The search's episodes, the fresh episodes and the search's own randomness come from
+    three keys split from ``jax.random.key(seed)``: the same ``seed`` gives the same audit.
+    """
+    check_budget(budget)
+    for name, n in (("search_episodes", search_episodes), ("fresh_episodes", fresh_episodes)):
+        if n < 1:
+            raise ValueError(f"{name} must be >= 1, got {n}")
+    if task not in built.trainer.tasks:
+        raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
+    tic = time.perf_counter()
+    num_seeds = jax.tree.leaves(state)[0].shape[0]
+    search_key, fresh_key, cma_key = audit_keys(seed)
+    on_search = returns_fn(built, task, box, search_episodes)
+
+    def score(values: np.ndarray) -> np.ndarray:
+        return np.asarray(on_search(state, jnp.asarray(values), search_key)).mean(axis=2)
+
+    worst, worst_score, progress = search(
+        score, box, num_seeds, budget, cma_key, population=population, starts=starts, log=log
+    )
+    n = grid_points(box, budget)
+    grid = box.grid(n)
+    grid_values = np.stack([grid.values[f] for f in box.fields], axis=1)
+    grid_scores = np.concatenate(
+        [score(b)[:, :count] for b, count in
+         _batches(np.tile(grid_values, (num_seeds, 1, 1)), starts * population)],
+        axis=1,
+    )  # fmt: skip
+    g = np.argmin(grid_scores, axis=1)
+    grid_worst = grid_values[g]
+    if log:
+        shown = np.round(grid_scores.min(axis=1), 2).tolist()
+        log(f"grid of {n}^{box.dims}: worst per seed {shown}")
+    fresh = np.asarray(
+        returns_fn(built, task, box, fresh_episodes)(
+            state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), fresh_key
+        )
+    )
+    seeds = []
+    for s in range(num_seeds):
+        mean, ci = _fresh(fresh[s, 0], seed)
+        grid_mean, grid_ci = _fresh(fresh[s, 1], seed)
+        seeds.append(
+            SeedAudit(
+                seed=s,
+                worst=dict(zip(box.fields, worst[s].tolist(), strict=True)),
+                search_return=float(worst_score[s]),
+                fresh_return=mean,
+                fresh_ci=ci,
+                grid_worst=dict(zip(box.fields, grid_worst[s].tolist(), strict=True)),
+                grid_search_return=float(grid_scores[s, g[s]]),
+                grid_fresh_return=grid_mean,
+                grid_fresh_ci=grid_ci,
+                evaluations=int(progress[-1][s, 0]),
+                progress=np.stack([p[s] for p in progress]),
+            )
+        )
+    return TaskAudit(
+        task=task,
+        box=box,
+        grid_points=n,
+        seeds=seeds,
+        budget=budget,
+        search_episodes=search_episodes,
+        fresh_episodes=fresh_episodes,
+        key_seed=seed,
+        wall_s=time.perf_counter() - tic,
+    )
+
+
+def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
+    """One CSV row per seed: the worst model found and its returns beside the grid's."""
+    out = []
+    for s in audit.seeds:
+        out.append(
+            {
+                "agent": agent,
+                "algo": algo,
+                "task": audit.task,
+                "seed": s.seed,
+                **{f"worst_{f}": v for f, v in s.worst.items()},
+                "search_return": s.search_return,
+                "fresh_return": s.fresh_return,
+                "fresh_ci_low": s.fresh_ci[0],
+                "fresh_ci_high": s.fresh_ci[1],
+                **{f"grid_worst_{f}": v for f, v in s.grid_worst.items()},
+                "grid_search_return": s.grid_search_return,
+                "grid_fresh_return": s.grid_fresh_return,
+                "grid_fresh_ci_low": s.grid_fresh_ci[0],
+                "grid_fresh_ci_high": s.grid_fresh_ci[1],
+                "evaluations": s.evaluations,
+                "grid_models": audit.grid_points**audit.box.dims,
+                "search_episodes": audit.search_episodes,
+                "fresh_episodes": audit.fresh_episodes,
+            }
+        )
+    return out
+
+
+def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
+    """Everything of one audit, JSON-ready: the box, the settings, per seed its row and
+    its search's progress."""
+    return {
+        "agent": agent,
+        "algo": algo,
+        "task": audit.task,
+        "box": audit.box.to_dict(),
+        "budget": audit.budget,
+        "grid_points": audit.grid_points,
+        "search_episodes": audit.search_episodes,
+        "fresh_episodes": audit.fresh_episodes,
+        "seed": audit.key_seed,
+        "wall_s": audit.wall_s,
+        "seeds": [
+            {**row, "progress": s.progress.tolist()}
+            for row, s in zip(rows(agent, algo, audit), audit.seeds, strict=True)
+        ],
+    }
+
+
+def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, float]) -> Any:
+    """Best-so-far worst return (on the search's episodes) against evaluations, one line
+    per agent and seed, each seed's grid worst a dotted line of its colour; the y axis
+    spans the task's return range, the solved threshold dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+    task = next(iter(audits.values())).task
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    line = 0
+    for agent, audit in audits.items():
+        for s in audit.seeds:
+            colour = colours[line % len(colours)]
+            line += 1
+            ax.step(s.progress[:, 0], s.progress[:, 1], where="post", color=colour,
+                    label=f"{agent} seed {s.seed}")  # fmt: skip
+            ax.axhline(s.grid_search_return, color=colour, linestyle=":", linewidth=1)
+    low, high = return_range
+    data = np.concatenate([s.progress[:, 1] for a in audits.values() for s in a.seeds])
+    ax.set_ylim(min(low, data.min()), max(high, data.max()))
+    ax.axhline(envs.TASKS[task].solved, color="grey", linestyle="--", linewidth=1,
+               label="solved")  # fmt: skip
+    audit = next(iter(audits.values()))
+    ax.set_xlabel("models evaluated (per seed)")
+    ax.set_ylabel(f"worst mean return so far ({audit.search_episodes} episodes)")
+    ax.set_title(
+        f"{task}: worst-model search over {repr(audit.box).removeprefix('Box')}\n"
+        f"dotted: the {audit.grid_points}^{audit.box.dims} grid's worst",
+        fontsize=9,
+    )
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def write_progress_figure(
+    path: str | os.PathLike, audits: Mapping[str, TaskAudit], return_range: tuple[float, float]
+) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = progress_figure(audits, return_range)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write(
+    out: str | os.PathLike,
+    audits: Mapping[str, Mapping[str, TaskAudit]],
+    algos: Mapping[str, str],
+) -> None:
+    """Writes ``audit.csv`` (a row per agent, task and seed), ``audit.json`` (the same with
+    each box and search progress) and ``audit_TASK.png`` per task into ``out``.
+
+    Args:
+      out: an existing directory.
+      audits: task -> agent -> its audit.
+      algos: agent -> the run's algorithm.
+    """
+    table = [
+        row for task in audits.values() for agent, a in task.items()
+        for row in rows(agent, algos[agent], a)
+    ]  # fmt: skip
+    fields = list(dict.fromkeys(k for row in table for k in row))
+    with open(os.path.join(out, "audit.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(table)
+    with open(os.path.join(out, "audit.json"), "w") as f:
+        everything = [
+            to_json(agent, algos[agent], a) for task in audits.values() for agent, a in task.items()
+        ]
+        json.dump({"audits": everything}, f, indent=2)
+    for task, by_agent in audits.items():
+        steps = max(int(a.box.nominal.max_steps_in_episode) for a in by_agent.values())
+        return_range = envs.TASKS[task].return_range(steps)
+        write_progress_figure(os.path.join(out, f"audit_{task}.png"), by_agent, return_range)
