@@ -112,7 +112,9 @@ def transition(s: jax.Array, a: jax.Array, params: AcrobotParams) -> jax.Array:
 
     Args:
       s: ``[theta1, theta2, dtheta1, dtheta2]``.
-      a: index into ``params.torques``.
+      a: integer index into ``params.torques``; unchecked, JAX clamps one past the end
+        and counts a negative one from the end
+        (use :func:`robust_options.envs.checked_mode.checked` to assert the index).
       params: one model (vmap over a batch of params for many models).
     """
     torque = params.torques[a]

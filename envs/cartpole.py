@@ -71,7 +71,8 @@ def transition(s: jax.Array, a: jax.Array, params: CartPoleParams) -> jax.Array:
 
     Args:
       s: ``[x, x_dot, theta, theta_dot]``.
-      a: 0 pushes left, 1 pushes right.
+      a: 0 pushes left, 1 pushes right; any other value pushes left, unchecked (use
+        :func:`robust_options.envs.checked_mode.checked` to assert the index).
       params: one model (vmap over a batch of params for many models).
     """
     x, x_dot, theta, theta_dot = s[0], s[1], s[2], s[3]

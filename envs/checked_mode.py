@@ -2,7 +2,8 @@
 
 The plain environments never raise inside ``jit``: an action is an index used by
 arithmetic (CartPole pushes right for ``1`` and left for *anything else*, so ``5``,
-``-1`` and ``0.7`` all push left; Acrobot's ``torques[a]`` clamps ``a`` into range), and a
+``-1`` and ``0.7`` all push left; Acrobot's ``torques[a]`` clamps an index past the end
+and counts a negative one from the end), and a
 traced params value is never validated (``length=0.0`` passed under ``jit`` divides by
 zero into ``nan`` / ``inf`` observations with ``done=False``). Host-built params are
 validated on construction; values traced in ``jit`` / ``vmap`` cannot be. ``checked(env)``
@@ -44,8 +45,8 @@ jax...JaxRuntimeError: CartPoleParams.length must be > 0 and finite, got 0.0 ...
 
 With valid inputs a checked step returns exactly (bit for bit) what the plain step
 returns: the checks only read the inputs and outputs. Checking costs a few reductions
-per call and an error value carried through the program, so it is a debugging mode,
-not the default.
+per call and an error value carried through the program (and, eagerly, a compiled check
+per operation: seconds per step), so it is a debugging mode, not the default.
 """
 
 from __future__ import annotations

@@ -1,6 +1,8 @@
 """Checked mode (checkify assertions on actions, traced params, observations) and the
 one-model rule of params construction (batches go through uncertainty sets)."""
 
+import doctest
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,10 +10,15 @@ import pytest
 from jax.experimental import checkify
 
 from robust_options import envs
-from robust_options.envs import _params, uncertainty
+from robust_options.envs import _params, checked_mode, uncertainty
 from robust_options.envs.checked_mode import CheckedEnvironment, checked
 
 ENV_NAMES = ["CartPole", "Acrobot"]
+
+
+def test_the_module_docstring_example_runs():
+    result = doctest.testmod(checked_mode, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
 
 
 def checked_step_error(env, action, params, state=None):
@@ -23,7 +30,9 @@ def checked_step_error(env, action, params, state=None):
     return err.get()
 
 
-@pytest.mark.parametrize(("name", "action"), [("CartPole", 5), ("CartPole", -1), ("Acrobot", 3)])
+@pytest.mark.parametrize(
+    ("name", "action"), [("CartPole", 5), ("CartPole", -1), ("Acrobot", 3), ("Acrobot", -1)]
+)
 def test_out_of_range_actions_are_reported_naming_the_action(name, action):
     env = envs.make(name)
     n = env.num_actions(env.default_params)
@@ -34,12 +43,19 @@ def test_out_of_range_actions_are_reported_naming_the_action(name, action):
 
 
 def test_the_unchecked_cartpole_pushes_left_for_any_action_but_one():
-    """The hazard checked mode exists for: 5, -1 and 0.7 all act as action 0."""
+    """The hazard checked mode exists for: 5, -1 and 0.7 all act as action 0 (and Acrobot
+    clamps or wraps an index)."""
     env = envs.make("CartPole")
     s = jnp.array([0.0, 0.0, 0.05, 0.0])
     left = env.transition(s, 0, env.default_params)
     for action in (5, -1, 0.7):
         np.testing.assert_array_equal(env.transition(s, action, env.default_params), left)
+    acrobot = envs.make("Acrobot")  # torques [-1, +1]: 3 acts as 1, -1 as 1 too
+    last = acrobot.transition(jnp.zeros(4), 1, acrobot.default_params)
+    for action in (3, -1):
+        np.testing.assert_array_equal(
+            acrobot.transition(jnp.zeros(4), action, acrobot.default_params), last
+        )
 
 
 def test_a_fractional_cartpole_action_is_reported():
