@@ -3,9 +3,9 @@
 The plain environments never raise inside ``jit``: an action is an index used by
 arithmetic (CartPole pushes right for ``1`` and left for *anything else*, so ``5``,
 ``-1`` and ``0.7`` all push left; Acrobot's ``torques[a]`` clamps an index past the end
-and counts a negative one from the end), and a
-traced params value is never validated (``length=0.0`` passed under ``jit`` divides by
-zero into ``nan`` / ``inf`` observations with ``done=False``). Host-built params are
+and counts a negative one from the end), and a traced params value is never validated
+(``length=0.0`` passed under ``jit`` divides by zero into ``nan`` / ``inf`` observations
+with ``done=False``). Host-built params are
 validated on construction; values traced in ``jit`` / ``vmap`` cannot be. ``checked(env)``
 is the debugging answer: the same environment, a drop-in for ``env`` wherever it is used
 (``reset``, ``step``, ``step_env`` and the physics functions the agents call directly),
@@ -26,7 +26,6 @@ without ``checkify`` it refuses to trace (checkify's "not functionalized" error)
 check can never be silently dropped.
 
 >>> import jax
->>> import jax.numpy as jnp
 >>> from jax.experimental import checkify
 >>> from robust_options import envs
 >>> from robust_options.envs.checked_mode import checked
