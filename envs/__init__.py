@@ -32,6 +32,7 @@ from robust_options.envs import _params, acrobot, cartpole, uncertainty
 from robust_options.envs._params import field_docs, from_dict, to_dict
 from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
+from robust_options.envs.checked_mode import CheckedEnvironment, checked
 from robust_options.envs.environment import Environment, EnvState
 from robust_options.envs.tasks import TaskSpec
 
@@ -168,12 +169,14 @@ __all__ = [
     "AcrobotParams",
     "CartPole",
     "CartPoleParams",
+    "CheckedEnvironment",
     "EnvState",
     "Environment",
     "TaskSpec",
     "acrobot",
     "cartpole",
     "check_single_model",
+    "checked",
     "field_docs",
     "from_dict",
     "make",

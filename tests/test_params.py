@@ -56,11 +56,13 @@ def test_bad_static_choices_and_unknown_fields_raise():
         envs.CartPoleParams(length="long")
 
 
-def test_batched_params_are_constructible_and_checked_elementwise():
-    batch = envs.CartPoleParams(length=np.array([0.5, 1.0, 2.0]))
+def test_batched_params_are_built_by_batched_checked_elementwise_not_by_the_constructor():
+    batch = envs._params.batched(envs.CartPoleParams(), 3, length=np.array([0.5, 1.0, 2.0]))
     assert batch.length.shape == (3,)
     with pytest.raises(ValueError, match=r"length must be > 0 and finite, got \[-1.0\]"):
-        envs.CartPoleParams(length=np.array([0.5, -1.0, 2.0]))
+        envs._params.batched(envs.CartPoleParams(), 3, length=np.array([0.5, -1.0, 2.0]))
+    with pytest.raises(ValueError, match=r"length must hold one model's value .*shape \(3,\)"):
+        envs.CartPoleParams(length=np.array([0.5, 1.0, 2.0]))
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), envs.AcrobotParams(), envs.AcrobotParams())
     assert stacked.torques.shape == (2, 2)
 
