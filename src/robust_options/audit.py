@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import itertools
 import json
 import os
@@ -143,10 +144,47 @@ def _batches(values: np.ndarray, size: int) -> list[tuple[np.ndarray, int]]:
     return out
 
 
-def _cma(num_dims: int, population: int) -> Any:
+@functools.cache
+def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
+    """evosax's CMA-ES over ``num_dims`` unit coordinates, as ``init``, ``ask`` and
+    ``tell`` jitted over a leading axis of instances (seeds x starts); cached, so that
+    audits of the same shape reuse the compilations. ``ask`` returns the candidates clipped
+    into the cube (the projection), and those are what ``tell`` is told."""
     from evosax.algorithms import CMA_ES
 
-    return CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
+    es = CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
+
+    def params() -> Any:  # inside the jitted functions: constants of one program each
+        return es.default_params.replace(std_init=jnp.asarray(STD_INIT))
+
+    def init(keys: jax.Array, means: jax.Array) -> Any:
+        return jax.vmap(lambda k, mean: es.init(k, mean, params()))(keys, means)
+
+    def ask(keys: jax.Array, generation: int, state: Any) -> tuple[jax.Array, ...]:
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, generation))(keys)
+        unit, state = jax.vmap(lambda k, s: es.ask(k, s, params()))(keys, state)
+        return keys, jnp.clip(unit, 0.0, 1.0), state
+
+    def tell(keys: jax.Array, unit: jax.Array, fitness: jax.Array, state: Any) -> Any:
+        told = jax.vmap(lambda k, u, f, s: es.tell(k, u, f, s, params())[0])
+        return told(keys, unit, fitness, state)
+
+    return jax.jit(init), jax.jit(ask), jax.jit(tell)
+
+
+def _in_box(box: Box, unit: np.ndarray) -> np.ndarray:
+    """:meth:`Box.from_unit` on the host, rounded to the params' float32: the values
+    reported are exactly the models evaluated."""
+    values = box.lows + np.clip(np.asarray(unit, np.float64), 0.0, 1.0) * (box.highs - box.lows)
+    return values.astype(np.float32).astype(np.float64)
+
+
+@functools.cache
+def _uniform(batch: int, d: int) -> Callable[[jax.Array, int], jax.Array]:
+    """``draw(keys, b)``: per key, ``batch`` uniform points of ``[0, 1]^d`` (jitted, cached)."""
+    return jax.jit(
+        jax.vmap(lambda k, b: jax.random.uniform(jax.random.fold_in(k, b), (batch, d)), (0, None))
+    )
 
 
 def search(
@@ -194,7 +232,7 @@ def search(
         )
     d, batch = box.dims, starts * population
     best = np.full(num_seeds, np.inf)
-    best_values = np.tile(np.asarray(box.from_unit(np.full(d, 0.5)), np.float64), (num_seeds, 1))
+    best_values = np.tile(_in_box(box, np.full(d, 0.5)), (num_seeds, 1))
     explored_unit, explored_scores = [], []
     progress: list[np.ndarray] = []
     used = 0
@@ -204,7 +242,7 @@ def search(
         the budget allows."""
         nonlocal used
         count = min(batch, budget - used)
-        values = np.asarray(box.from_unit(unit), np.float64)
+        values = _in_box(box, unit)
         scores = np.asarray(score(values), np.float64)
         seen, at = scores[:, :count], values[:, :count]
         i = np.argmin(seen, axis=1)
@@ -221,12 +259,13 @@ def search(
 
     explore_key, refine_key = jax.random.split(key)
     keys = jax.random.split(explore_key, num_seeds)
-    draw = jax.vmap(lambda k, n: jax.random.uniform(k, (n, d)), in_axes=(0, None))
+    cma_keys = jax.random.split(refine_key, num_seeds * starts)  # seed-major
+    draw = _uniform(batch, d)
     explore_batches = max(1, round(explore * budget / batch)) if explore > 0 else 0
     for b in range(explore_batches):
         if used >= budget:
             break
-        unit = np.array(draw(jax.vmap(jax.random.fold_in, (0, None))(keys, b), batch))
+        unit = np.array(draw(keys, b))
         if b == 0 and 2**d <= batch:
             corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
             unit[:, : 2**d] = corners
@@ -234,29 +273,18 @@ def search(
         explored_scores.append(evaluate(unit, f"explore {b + 1}/{explore_batches}"))
     if used >= budget:
         return best_values, best, progress
-    es = _cma(d, population)
-    params = es.default_params.replace(std_init=jnp.asarray(STD_INIT))
+    init, ask, tell = _cma(d, population)
     means = _starting_points(explored_unit, explored_scores, starts, d, num_seeds)
-    cma_keys = jax.random.split(refine_key, (num_seeds, starts))
-    init = jax.vmap(jax.vmap(es.init, in_axes=(0, 0, None)), in_axes=(0, 0, None))
-    state = init(cma_keys, jnp.asarray(means), params)
-    ask = jax.jit(jax.vmap(jax.vmap(es.ask, in_axes=(0, 0, None)), in_axes=(0, 0, None)))
-    tell = jax.jit(
-        jax.vmap(jax.vmap(es.tell, in_axes=(0, 0, 0, 0, None)), in_axes=(0, 0, 0, 0, None))
-    )
+    state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32))
     generation = 0
     while used < budget:
         generation += 1
-        gen_keys = jax.vmap(jax.vmap(jax.random.fold_in, (0, None)), (0, None))(
-            cma_keys, generation
-        )
-        unit, state = ask(gen_keys, state, params)
-        unit = jnp.clip(unit, 0.0, 1.0)  # the projection onto the cube
+        gen_keys, unit, state = ask(cma_keys, generation, state)
         full = used + batch <= budget
         scores = evaluate(np.asarray(unit).reshape(num_seeds, batch, d), f"generation {generation}")
         if full:
-            fitness = jnp.asarray(scores.reshape(num_seeds, starts, population))
-            state, _ = tell(gen_keys, unit, fitness, state, params)
+            fitness = jnp.asarray(scores.reshape(-1, population), jnp.float32)
+            state = tell(gen_keys, unit, fitness, state)
     return best_values, best, progress
 
 

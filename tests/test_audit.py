@@ -1,0 +1,204 @@
+"""The worst-model audit: the search against known minima and dense grids, its budget and
+determinism, and eval_sweep.py --attack's outputs and refusals (nothing written)."""
+
+import csv
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import eval_sweep
+import train
+from robust_options import audit, envs
+from robust_options.envs import uncertainty
+from robust_options.trainer import Built, Trainer
+
+BOX_3D = uncertainty.box(
+    envs.CartPoleParams(), length=(0.5, 5.0), masspole=(0.05, 0.5), force_mag=(5.0, 15.0)
+)
+
+
+def bowl(targets):
+    """A score per seed with its minimum 0 at ``targets[seed]`` (unit coordinates)."""
+
+    def score(values):
+        unit = np.asarray(BOX_3D.to_unit(values))
+        return np.sum((unit - np.asarray(targets)[:, None]) ** 2, axis=-1)
+
+    return score
+
+
+def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
+    targets = [[0.3, 0.7, 0.55], [1.0, 0.0, 1.0]]  # an interior point, a vertex
+    values, scores, progress = audit.search(bowl(targets), BOX_3D, 2, 320, jax.random.key(0))
+    np.testing.assert_allclose(BOX_3D.to_unit(values), targets, atol=0.01)
+    assert scores[0] < 3e-4 and scores[1] == 0.0  # the vertex is scored exactly
+    best = np.stack([p[:, 1] for p in progress])
+    assert (np.diff(best, axis=0) <= 0).all()  # best so far never gets worse
+    np.testing.assert_array_equal(progress[-1][:, 0], 320)
+    # Each seed's score is its own: the same targets swapped give the results swapped.
+    swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0))[1]
+    assert swapped[1] < 3e-4 and swapped[0] == 0.0
+
+
+@pytest.mark.parametrize("budget", [1, 2, 31, 33, 100])
+def test_the_budget_is_spent_exactly(budget):
+    calls = []
+
+    def score(values):
+        calls.append(values.shape)
+        return bowl([[0.2, 0.2, 0.2], [0.9, 0.1, 0.5]])(values)
+
+    _, scores, progress = audit.search(score, BOX_3D, 2, budget, jax.random.key(1))
+    np.testing.assert_array_equal(progress[-1][:, 0], budget)
+    assert np.isfinite(scores).all()
+    assert len({shape for shape in calls}) == 1  # one batch shape: one compilation
+
+
+def test_the_same_key_gives_the_same_search_and_bad_settings_are_refused():
+    score = bowl([[0.4, 0.1, 0.9], [0.5, 0.5, 0.5]])
+    first = audit.search(score, BOX_3D, 2, 96, jax.random.key(2))
+    again = audit.search(score, BOX_3D, 2, 96, jax.random.key(2))
+    other = audit.search(score, BOX_3D, 2, 96, jax.random.key(3))
+    np.testing.assert_array_equal(first[0], again[0])
+    assert not np.array_equal(first[0], other[0])
+    for budget in (0, -5, 2.5, True):
+        with pytest.raises(ValueError, match="budget must be an integer >= 1"):
+            audit.search(score, BOX_3D, 1, budget, jax.random.key(0))
+    with pytest.raises(ValueError, match="population >= 2"):
+        audit.search(score, BOX_3D, 1, 10, jax.random.key(0), population=1)
+
+
+def test_grid_points_are_ten_per_axis_unless_the_budget_is_smaller():
+    assert audit.grid_points(uncertainty.paper_box("CartPole"), 640) == 10
+    assert audit.grid_points(BOX_3D, 640) == 8  # 8^3 = 512 <= 640 < 729
+    assert audit.grid_points(BOX_3D, 3) == 2
+
+
+def feedback_built(gains):
+    """A fake run whose seeds are linear feedback policies (gains on theta_dot, x_dot, x)."""
+
+    def policy(state, task):
+        del task
+        return lambda key, obs: (obs[2] + state @ obs[jnp.array([3, 1, 0])] > 0).astype(jnp.int32)
+
+    sets = {"CartPole": uncertainty.paper_set("CartPole")}
+    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=sets)
+    return Built(None, trainer), jnp.asarray(gains)
+
+
+def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
+    # Two policies whose returns over the pole's half-length have interior minima (near
+    # 1.9 m and near 1 m). The dense grid's worst is chosen as the audit's is, on the
+    # search's episodes, and both are measured on the same fresh episodes.
+    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    box = uncertainty.paper_box("CartPole")
+    result = audit.audit_run(
+        built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
+    )
+    search_key, fresh_key, _ = audit.audit_keys(0)
+    dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
+    on_search = np.asarray(audit.returns_fn(built, "CartPole", box, 8)(state, dense, search_key))
+    worst = dense[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
+    fresh = audit.returns_fn(built, "CartPole", box, 32)(state, worst[:, None], fresh_key)
+    dense_worst = np.asarray(fresh).mean(axis=(1, 2))
+    for s, seed_audit in enumerate(result.seeds):
+        assert seed_audit.evaluations == 64
+        assert seed_audit.fresh_ci[0] <= seed_audit.fresh_return <= seed_audit.fresh_ci[1]
+        assert seed_audit.fresh_ci[0] <= dense_worst[s], (seed_audit, dense_worst[s])
+        assert seed_audit.search_return <= on_search.mean(axis=2)[s].min()
+        assert seed_audit.search_return <= seed_audit.grid_search_return  # grid: 10 points
+    assert 0.5 < result.seeds[0].worst["length"] < 5.0  # an interior minimum, found
+    again = audit.audit_run(
+        built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
+    )
+    assert [s.worst for s in again.seeds] == [s.worst for s in result.seeds]
+    fig = audit.progress_figure({"feedback": result}, (0.0, 200.0))
+    assert fig.axes[0].get_ylim() == (0.0, 200.0)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "asap"
+    flags = "--algo asap --seeds 2 --chunk-steps 2000 --num-chunks 1 --eval-episodes 0"
+    assert train.main([*flags.split(), "--out", str(out)]) == 0
+    return out
+
+
+ATTACK = ["--attack", "CartPole:length=0.5:5,masspole=0.05:0.5", "--budget", "40",
+          "--search-episodes", "2", "--episodes", "4"]  # fmt: skip
+
+
+def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run, tmp_path):
+    out = tmp_path / "audit"
+    assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 0
+    with open(out / "audit.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["seed"] for r in rows] == ["0", "1"]
+    assert {r["agent"] for r in rows} == {"asap"} and {r["evaluations"] for r in rows} == {"40"}
+    for r in rows:
+        assert 0.5 <= float(r["worst_length"]) <= 5.0
+        assert 0.05 <= float(r["worst_masspole"]) <= 0.5
+        assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
+        assert float(r["search_return"]) <= float(r["grid_search_return"])  # the grid: 6^2
+    saved = json.loads((out / "audit.json").read_text())["audits"][0]
+    box = uncertainty.from_dict(saved["box"])
+    assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
+    assert saved["seeds"][1]["progress"][-1][0] == 40
+    assert (out / "audit_CartPole.png").stat().st_size > 0
+    before = (out / "audit.csv").read_bytes()
+    assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 2
+    assert (out / "audit.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("attack", "message"),
+    [
+        ("CartPole:lenght=0.5:5", "no traced field 'lenght'"),
+        ("CartPole:masspole=-0.1:0.5", "masspole must be > 0"),
+        ("CartPole:length=5:0.5", "range of 'length' must be finite with low < high"),
+        ("CartPole:length=1:1", "range of 'length' must be finite with low < high"),
+        ("CartPole:length=1:2:3", "must look like 'field=lo:hi'"),
+        ("Acrobot:link_mass_1=1:5", "no run learned a task of the boxes"),
+    ],
+)
+def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, attack, message):
+    out = tmp_path / "never"
+    assert eval_sweep.main([str(tiny_run), "--attack", attack, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists() and not [p for p in os.listdir(tmp_path) if p.startswith(".audit-")]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--budget", "0"], "--budget must be >= 1"),
+        (["--budget", "-3"], "--budget must be >= 1"),
+        (["--search-episodes", "0"], "--search-episodes must be >= 1"),
+    ],
+)
+def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as exit_:
+        eval_sweep.main(
+            [str(tiny_run), "--attack", "CartPole:length=1:2", *extra, "--out", str(out)]
+        )
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(SystemExit):
+        eval_sweep.main([str(tiny_run), "--budget", "10", "--out", str(out)])  # no --attack
+    assert "belong to --attack" in capsys.readouterr().err
+
+
+def test_a_run_without_saved_policies_fails_clearly(tiny_run, tmp_path, capsys):
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copy(tiny_run / "config.json", bare / "config.json")
+    out = tmp_path / "never"
+    assert eval_sweep.main([str(bare), "--attack", "CartPole:length=1:2", "--out", str(out)]) == 2
+    assert "has no checkpoint yet" in capsys.readouterr().err
+    assert not out.exists()
