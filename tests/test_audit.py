@@ -75,7 +75,7 @@ def test_the_same_key_gives_the_same_search_and_bad_settings_are_refused():
 
 def test_grid_points_are_ten_per_axis_unless_the_budget_is_smaller():
     assert audit.grid_points(uncertainty.paper_box("CartPole"), 640) == 10
-    assert audit.grid_points(BOX_3D, 640) == 8  # 8^3 = 512 <= 640 < 729
+    assert audit.grid_points(BOX_3D, 640) == 6  # 6^3 = 216 <= 640 / 2 < 7^3
     assert audit.grid_points(BOX_3D, 3) == 2
 
 
@@ -144,7 +144,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert 0.5 <= float(r["worst_length"]) <= 5.0
         assert 0.05 <= float(r["worst_masspole"]) <= 0.5
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
-        assert float(r["search_return"]) <= float(r["grid_search_return"])  # the grid: 6^2
+        assert float(r["search_return"]) <= float(r["grid_search_return"])  # the grid: 4^2
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}

@@ -106,9 +106,10 @@ def check_budget(budget: int) -> None:
 
 def grid_points(box: Box, budget: int) -> int:
     """Points per axis of the comparison grid: :data:`GRID_POINTS` (the benchmarks' 10)
-    when ``10^d`` models fit in ``budget``, else the most that do (at least 2)."""
+    when ``10^d`` models fit in half the ``budget``, else the most that do (at least 2),
+    so that the grid costs at most half as much as the search."""
     n = GRID_POINTS
-    while n > 2 and n**box.dims > budget:
+    while n > 2 and n**box.dims > budget // 2:
         n -= 1
     return n
 
