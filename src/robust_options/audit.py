@@ -8,15 +8,18 @@ does worst (nature fixes the model for the whole episode):
 
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
-The search is CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
-``CMA_ES``) in the box's unit cube ``[0, 1]^d``, each candidate clipped into the cube
-(the Euclidean projection onto the box) before it is scored and told. A generation is one
-jitted call: every seed's population, each candidate scored by the mean return of the
-*same* ``search_episodes`` episode keys (common random numbers: two candidates differ only
-by their params, so the search compares models, not episode noise). When the box's
-``2^d`` vertices fit in one population they are scored first: the worst model of
-monotone physics (a longer pole, a heavier link) is often a corner, which a search
-started at the centre approaches but, clipped, only reaches by chance.
+The search runs in the box's unit cube ``[0, 1]^d`` (:func:`search`): first it explores
+(the box's ``2^d`` vertices when they fit in the first batch, then uniform draws), then
+it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
+``CMA_ES``), several instances per seed, each started at one of the best distinct points
+explored, each candidate clipped into the cube (the Euclidean projection onto the box)
+before it is scored and told. The vertices matter: the worst model of monotone physics (a
+longer pole, a heavier link) is often a corner, which a clipped search reaches only by
+chance; the several starts matter because returns over a box are multimodal (a policy
+can fail in an interior band of pole lengths and at a corner). A batch is one jitted
+call: every seed's candidates, each scored by the mean return of the *same*
+``search_episodes`` episode keys (common random numbers: two candidates differ only by
+their params, so the search compares models, not episode noise).
 
 Because the search selects on its own episodes, its best score is biased low (the
 winner's curse). The audit therefore re-evaluates the model found on ``fresh_episodes``
@@ -52,7 +55,7 @@ EXPLORE = 0.2  # the budget's fraction spent on the vertices and uniform draws
 DEFAULT_BUDGET = 640  # models per seed: 20 batches of 32
 SEARCH_EPISODES = 16
 STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
-GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in the budget
+GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 
 
 @dataclasses.dataclass(frozen=True)
