@@ -24,15 +24,22 @@ nature may switch model at every step. Softer reductions of the same per-model b
   set (Wang and Zou, NeurIPS 2021);
 * :func:`chosen_by`: the backup of the model another estimate finds worst (a double
   estimator: a min over noisy estimates is biased low, as a max is biased high).
+
+A continuous set, a box ``lo <= p <= hi`` over some fields, cannot be enumerated: its
+inner minimum is searched by :func:`box_inner_min`, projected gradient descent on the
+backup through the dynamics (``jax.grad`` with respect to the params), from the box's
+vertices and a few more starts (:func:`box_starts`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import itertools
+from collections.abc import Callable, Sequence
 from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Reduce = Literal["min", "mean"]
 REDUCTIONS: dict[str, Callable[..., jax.Array]] = {"min": jnp.min, "mean": jnp.mean}
@@ -132,3 +139,140 @@ def robust_target(
     """
     backups = per_model_backups(env, s, a, models, next_value, gamma, observed)
     return REDUCTIONS[reduce](backups, axis=0)
+
+
+# ---- continuous sets: the inner minimum over a box --------------------------------------
+def box_starts(
+    num_fields: int, random_starts: int = 4, max_vertices: int = 16, seed: int = 0
+) -> np.ndarray:
+    """Starting points of :func:`box_inner_min` in the box's normalised coordinates.
+
+    Rows of ``(S, num_fields)`` in ``[0, 1]``: the box's ``2^d`` vertices (when
+    ``2^d > max_vertices``, ``max_vertices`` distinct ones drawn with ``seed``), its
+    centre, and ``random_starts`` uniform points drawn with ``seed``. The vertices make
+    the search never worse than the vertex set's min; the centre and the random points
+    reach minima inside the box, and regions (a termination switching on) whose boundary
+    the gradient cannot see.
+    """
+    if num_fields < 1:
+        raise ValueError(f"a box needs at least one field, got num_fields={num_fields}")
+    if random_starts < 0:
+        raise ValueError(f"random_starts must be >= 0, got {random_starts}")
+    if max_vertices < 1:
+        raise ValueError(f"max_vertices must be >= 1, got {max_vertices}")
+    rng = np.random.default_rng(seed)
+    if 2**num_fields <= max_vertices:
+        corners = np.array(list(itertools.product((0.0, 1.0), repeat=num_fields)))
+    else:
+        codes: set[tuple[float, ...]] = set()
+        while len(codes) < max_vertices:
+            codes.add(tuple(rng.integers(0, 2, num_fields).astype(float)))
+        corners = np.array(sorted(codes))
+    centre = np.full((1, num_fields), 0.5)
+    inside = rng.uniform(size=(random_starts, num_fields))
+    return np.concatenate([corners, centre, inside]).astype(np.float32)
+
+
+def box_params(
+    nominal: Any, fields: Sequence[str], lo: jax.Array, hi: jax.Array, u: jax.Array
+) -> Any:
+    """The model at normalised point ``u`` of the box ``[lo, hi]`` over ``fields``:
+    ``nominal`` with ``fields[i] = lo[i] + u[i] (hi[i] - lo[i])``.
+
+    ``u`` may be traced (under ``jit``, ``vmap``, ``grad``): params built from tracers are
+    not validated (``envs._params``); the box's bounds were, where the box was built.
+    """
+    values = lo + u * (hi - lo)
+    return nominal.replace(**{name: values[i] for i, name in enumerate(fields)})
+
+
+def box_inner_min(
+    env: Any,
+    s: jax.Array,
+    a: jax.Array,
+    nominal: Any,
+    fields: Sequence[str],
+    lo: jax.Array,
+    hi: jax.Array,
+    next_value: Callable[[jax.Array, Any], jax.Array],
+    gamma: float | jax.Array,
+    starts: jax.Array,
+    steps: int = 16,
+    observed: tuple[jax.Array, jax.Array] | None = None,
+    first_step: float = 0.25,
+    last_step: float = 1e-3,
+) -> tuple[jax.Array, jax.Array]:
+    """sigma(s, a) over a box of models: ``min_{p in box} r_p + gamma (1 - d_p) V(s'_p)``.
+
+    Projected gradient descent through the dynamics, in the box's normalised coordinates
+    ``u in [0, 1]^d`` (``p = lo + u (hi - lo)``, so a step is a fraction of each field's
+    width whatever its unit). From each of ``starts`` (:func:`box_starts`), ``steps``
+    trial points ``u' = clip(u - eta_t sign(d backup / d u), 0, 1)``, ``eta_t`` decaying
+    geometrically from ``first_step`` to ``last_step``; a trial is kept if it lowers the
+    backup (the signed step is blind to the backup's scale, which follows the value
+    function's; Madry et al. 2018's projected gradient attack takes the same step).
+
+    The backup is piecewise smooth: the termination ``d_p`` can switch inside the box
+    (its gradient is zero), and a lower backup across the switch says nothing about the
+    piece the descent is in. So a descent keeps to its start's piece (a trial whose
+    termination differs is not kept, and the next, shorter step is tried): it stops at
+    the piece's boundary rather than in the flat piece beyond. Every trial still counts
+    as a candidate, and the starts cover the pieces that hold one.
+
+    The result is the lowest of each descent's best trial and of the starts, evaluated
+    again without the gradient (as :func:`robust_target` evaluates a backup): never
+    above the min over ``starts`` (the vertices', with :func:`box_starts`), and a box of
+    one point gives :func:`robust_target`'s value.
+
+    Args:
+      env, s, a, next_value, gamma, observed: as :func:`per_model_backups`'
+        (``next_value(s_next, params)``).
+      nominal: the unbatched params the box's fields are substituted into.
+      fields: the box's fields (scalar ones); ``lo``, ``hi``: ``(d,)`` bounds.
+      starts: ``(S, d)`` normalised starting points.
+      steps: descent steps per start (static).
+
+    Returns:
+      ``(min backup, its normalised point u)``; vmap over transitions.
+    """
+    lo, hi = jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32)
+
+    def outcome(u: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The backup at ``u`` and its termination (the piece ``u`` lies in)."""
+        params = box_params(nominal, fields, lo, hi, u)
+        s_next, reward, terminated = model_outcomes(env, s, a, _one(params), observed)
+        value = backup(reward, terminated, jax.vmap(next_value)(s_next, _one(params)), gamma)
+        return value[0], terminated[0]
+
+    value_and_grad = jax.value_and_grad(outcome, has_aux=True)
+    ratio = (last_step / first_step) ** (1.0 / max(steps - 1, 1))
+    decay = first_step * ratio ** jnp.arange(steps, dtype=jnp.float32)
+    etas = jnp.concatenate([jnp.zeros((1,), jnp.float32), decay])  # the first trial: u0
+
+    def descend(u0: jax.Array) -> jax.Array:
+        def step(carry, eta):
+            u, value, grad, piece, best, best_u = carry
+            trial = jnp.clip(u - eta * jnp.sign(grad), 0.0, 1.0)
+            (trial_value, trial_piece), trial_grad = value_and_grad(trial)
+            first = jnp.isinf(value)
+            kept = (trial_value < value) & ((trial_piece == piece) | first)
+            keep = lambda new, old: jnp.where(kept, new, old)
+            lower = trial_value < best
+            best, best_u = jnp.where(lower, trial_value, best), jnp.where(lower, trial, best_u)
+            carry = (keep(trial, u), keep(trial_value, value), keep(trial_grad, grad))
+            return (*carry, keep(trial_piece, piece), best, best_u), None
+
+        inf, no = jnp.float32(jnp.inf), jnp.bool_(False)
+        init = (u0, inf, jnp.zeros_like(u0), no, inf, u0)
+        return jax.lax.scan(step, init, etas)[0][-1]
+
+    starts = jnp.asarray(starts, jnp.float32)
+    points = jnp.concatenate([jax.vmap(descend)(starts), starts])
+    values = jax.vmap(lambda u: outcome(u)[0])(points)
+    best = jnp.argmin(values)
+    return values[best], points[best]
+
+
+def _one(params: Any) -> Any:
+    """``params`` as a set of one model (a leading axis of 1)."""
+    return jax.tree.map(lambda x: x[None], params)
