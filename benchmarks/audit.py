@@ -6,10 +6,12 @@ range, three measurements:
 - **time**: ``robust_options.audit.audit_run`` with the default budget, end to end
   (compilation included, ``jax.clear_caches()`` first), then ``--repeats - 1`` more times
   warm; the first and the median of the rest are printed.
-- **random**: ``--random`` models drawn uniformly from the 4-D box (10^4 by default, ten
-  times the audit's budget and more), each scored on the audit's own search episodes
-  (the same keys: the same objective the search minimises); the worst per seed, and that
-  model's return on the audit's fresh episodes with a 95% interval.
+- **random**: ``--random`` models drawn uniformly from the 4-D box (10^4 by default, more
+  than ten times the audit's budget), each scored on ``--random-episodes`` episodes of the
+  audit's search key (16 by default: 10^4 models x 32 episodes would take the
+  shared 2-core machine 30 min per task); the worst per seed, and that model's return on
+  the audit's fresh episodes with a 95% interval, beside the audit's. The fresh returns
+  are the fair comparison: each search's own score is biased low by its selection.
 - **dense**: on the paper's 1-D range, a 100-point grid scored on the search's episodes,
   its worst model measured on the fresh episodes (as the audit's is), and the grid's
   minimum over the fresh episodes themselves (selected on them: biased low).
@@ -104,24 +106,26 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     u = np.asarray(jax.random.uniform(jax.random.key(12345), (args.random, box.dims)))
     values = box.lows + u * (box.highs - box.lows)
     tic = time.perf_counter()
-    scores = scored(built, state, task, box, values, audit.SEARCH_EPISODES, search_key)
+    scores = scored(built, state, task, box, values, args.random_episodes, search_key)
     print(f"  random: {args.random} models per seed in {time.perf_counter() - tic:.1f} s")
     worst = values[np.argmin(scores, axis=1)]
     fresh = fresh_of(built, state, task, box, worst, args.fresh_episodes, fresh_key)
-    print("  seed | audit search | random search | audit fresh [95% CI] | random fresh [95% CI]"
-          " | grid fresh | evaluations audit / random")  # fmt: skip
+    print(f"  seed | audit search ({result.search_episodes} ep.) | random search "
+          f"({args.random_episodes} ep.) | audit fresh [95% CI] | random fresh [95% CI] | grid "
+          f"fresh | evaluations audit / random | audit as bad (fresh, or in its CI)")  # fmt: skip
     for s, a in enumerate(result.seeds):
         r = fresh[s]
         print(f"  {s} | {a.search_return:.2f} | {scores[s].min():.2f} | {a.fresh_return:.2f} "
               f"[{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] | {r[0]:.2f} [{r[1]:.2f}, {r[2]:.2f}] "
               f"| {a.grid_fresh_return:.2f} ({result.grid_points}^{box.dims}) | {a.evaluations} / "
-              f"{args.random} = {a.evaluations / args.random:.3f}")  # fmt: skip
+              f"{args.random} = {a.evaluations / args.random:.3f} | "
+              f"{a.fresh_ci[0] <= r[0]}")  # fmt: skip
         print(
             f"      audit worst {a.worst}; random worst "
             f"{dict(zip(box.fields, np.round(worst[s], 4).tolist(), strict=True))}"
         )
-    beaten = [a.search_return <= scores[s].min() for s, a in enumerate(result.seeds)]
-    print(f"  audit <= random on the search episodes: {sum(beaten)}/{len(beaten)} seeds")
+    beaten = [a.fresh_ci[0] <= fresh[s][0] for s, a in enumerate(result.seeds)]
+    print(f"  audit as bad as random (fresh, or within its CI): {sum(beaten)}/{len(beaten)} seeds")
 
 
 def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
@@ -154,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("run", nargs="?", help="a run directory written by train.py")
     parser.add_argument("--budget", type=int, default=audit.DEFAULT_BUDGET)
     parser.add_argument("--random", type=int, default=10_000, help="random models per seed")
+    parser.add_argument(
+        "--random-episodes", type=int, default=16, help="search episodes per random model"
+    )
     parser.add_argument("--fresh-episodes", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")

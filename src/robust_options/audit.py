@@ -52,8 +52,10 @@ from robust_options.trainer import Built
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
 STARTS = 4  # CMA-ES instances per seed, from different explored points
 EXPLORE = 0.2  # the budget's fraction spent on the vertices and uniform draws
-DEFAULT_BUDGET = 640  # models per seed: 20 batches of 32
-SEARCH_EPISODES = 16
+DEFAULT_BUDGET = 320  # models per seed: 10 batches of 32
+# Episodes per candidate: with 16, the search's worst was 8-26 returns below its fresh
+# mean on CartPole (selection on noise); 32 at half the budget finds worse fresh models.
+SEARCH_EPISODES = 32
 STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 
