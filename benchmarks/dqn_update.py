@@ -41,6 +41,12 @@ ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
 # ``odqn-alternate``: Option-DQN's update under the alternating schedule (one task's loss,
 # the other head and its Adam moments kept).
 ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust", "odqn-alternate")
+# ``-box``: trained against a box over the paper's range of each task's field (a continuous
+# set): RO-DQN's min searched by projected gradient, the episode-static agent's omega drawn
+# from the box. Reported, with no limit: the search costs (vertices + centre + box_samples)
+# x (box_steps + 1) gradient passes through the dynamics and the target network.
+BOX_VARIANTS = ("rodqn-box", "static-robust-box")
+BOXES = ("CartPole:length=0.5~5.0", "Acrobot:link_mass_1=1.0~5.0")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
@@ -130,12 +136,13 @@ def compiled_updates(
     algo: str, batch_size: int, inner: int, num_models: int
 ) -> Callable[[], float]:
     """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
-    alternate = algo.endswith("-alternate")
+    alternate, boxed = algo.endswith("-alternate"), algo.endswith("-box")
     config = deep.DQNConfig(
-        algo=algo.removesuffix("-alternate"),
+        algo=algo.removesuffix("-alternate").removesuffix("-box"),
         batch_size=batch_size,
         num_models=num_models,
         schedule="alternate" if alternate else "lockstep",
+        uncertainty=BOXES if boxed else (),
     )
     trainer = deep.make_train(config, config.uncertainty_sets())
     training = jnp.arange(trainer.num_tasks) == 0 if alternate else None
@@ -159,7 +166,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--smoke", action="store_true", help="a few updates, to check it runs")
     parser.add_argument(
-        "--variants", action="store_true", help="also the softer robust targets, static-robust"
+        "--variants",
+        action="store_true",
+        help="also the softer robust targets, static-robust, the box-trained agents",
     )
     parser.add_argument(
         "--num-models", type=int, default=5, help="sampled models per set (+ the nominal)"
@@ -173,7 +182,7 @@ def main() -> None:
     )
     runs = {"bare": bare_update(args.batch, args.inner, 1)}
     runs["bare-2-heads"] = bare_update(args.batch, args.inner, 2)
-    algos = ALGOS + (ROBUST_VARIANTS if args.variants else ())
+    algos = ALGOS + (ROBUST_VARIANTS + BOX_VARIANTS if args.variants else ())
     for algo in algos[2:]:
         runs[algo] = compiled_updates(algo, args.batch, args.inner, args.num_models)
     times: dict[str, list[float]] = {algo: [] for algo in runs}
@@ -190,12 +199,14 @@ def main() -> None:
         ("odqn", "bare", 1.15),  # a second head's parameters cost memory traffic
         ("rodqn", "odqn", 1.7),
         *((v, "odqn", 2.0) for v in ROBUST_VARIANTS if v in times),
+        *((v, "odqn", None) for v in BOX_VARIANTS if v in times),
     )
     for num, den, limit in checks:
         pairs = zip(times[num], times[den], strict=True)
         ratio = statistics.median(a / b for a, b in pairs)
-        verdict = "ok" if ratio <= limit else "MISSED"
-        print(f"{num:>5} / {den:<12} (median of pairs): {ratio:.2f} (<= {limit}: {verdict})")
+        verdict = "reported" if limit is None else "ok" if ratio <= limit else "MISSED"
+        bound = "" if limit is None else f"<= {limit}: "
+        print(f"{num:>5} / {den:<12} (median of pairs): {ratio:.2f} ({bound}{verdict})")
 
 
 if __name__ == "__main__":

@@ -16,10 +16,11 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
-from robust_options import envs
+from robust_options import envs, robust
 from robust_options.config import (
     field,
     is_int,
@@ -30,7 +31,10 @@ from robust_options.config import (
     traced_fields,
 )
 from robust_options.envs.uncertainty import (
+    Box,
     UncertaintySet,
+    box,
+    box_from_spec,
     even_set,
     from_spec,
     inline_spec,
@@ -39,6 +43,8 @@ from robust_options.envs.uncertainty import (
 
 TARGETS = ("nominal", "min", "mean", "cvar", "contamination", "double", "per-model")
 NATURES = ("nominal", "uniform", "worst", "fixed", "per-step")
+# The targets a box set trains: the min searches it, the per-model target draws from it.
+BOX_TARGETS = ("min", "per-model")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,8 +157,15 @@ class DQNConfig:
         "a task's own set, 'Task:field=v1/v2/...' or 'Task:field=lo:hi:n' (several fields: "
         "their product; the nominal model added first if missing), or 'Task=FILE.json' (a "
         "saved set, e.g. a run's uncertainty/Task.json, copied into the config); replaces "
-        "that task's uncertainty_kind set",
+        "that task's uncertainty_kind set. 'Task:field=lo~hi[,field=lo~hi]' is a box, a "
+        "continuous set (targets min and per-model: rodqn, static-robust*)",
     )
+    box_samples: int = field(
+        4,
+        "a box's seeded uniform points, beside its vertices and centre: the points the "
+        "agent acts on and the robust min's search starts from",
+    )
+    box_steps: int = field(16, "projected-gradient steps of the robust min over a box")
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
     )
@@ -226,6 +239,9 @@ class DQNConfig:
         require_positive_int(self, "learning_starts", "train_every", "target_update_every")
         require_positive_int(self, "num_envs", "updates_per_step")
         require_positive_int(self, "exploration_steps", "return_window", "batch_size")
+        require_positive_int(self, "box_steps")
+        samples = self.box_samples
+        require(is_int(samples) and samples >= 0, "box_samples", samples, "an integer >= 0")
         flags = ("dueling", "double_dqn", "anneal_lr", "nominal_reward_termination")
         for name in (*flags, "bounded_targets"):
             value = getattr(self, name)
@@ -293,11 +309,20 @@ class DQNConfig:
         seen = []
         for spec in specs:
             try:
-                task, _ = from_spec(spec)
+                task, made = set_from_spec(spec)
             except (TypeError, ValueError) as err:
                 raise ValueError(f"uncertainty {spec!r} is not a valid set: {err}") from None
             require(task in self.tasks, "uncertainty", spec, f"a set of one of {self.tasks}")
             require(task not in seen, "uncertainty", spec, f"the only set given for {task}")
+            if isinstance(made, Box) or box_of(made) is not None:
+                target = self.switches.target
+                require(
+                    target in BOX_TARGETS,
+                    "uncertainty",
+                    spec,
+                    f"a finite set: a box trains the targets {list(BOX_TARGETS)}, and "
+                    f"{self.algo}'s target is {target!r}",
+                )
             seen.append(task)
 
     def _check_layout(self) -> None:
@@ -357,7 +382,13 @@ class DQNConfig:
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
         """Each task's uncertainty set: its ``uncertainty`` spec if given, else by
         ``uncertainty_kind`` (the paper's samples, or evenly spaced)."""
-        given = dict(from_spec(spec) for spec in self.uncertainty)
+        given = {}
+        for spec in self.uncertainty:
+            task, made = set_from_spec(spec)
+            is_box = isinstance(made, Box)
+            given[task] = (
+                box_points(made, self.box_samples, self.uncertainty_seed) if is_box else made
+            )
         if self.uncertainty_kind == "even":
             default = lambda t: even_set(t, self.num_models)
         else:
@@ -372,6 +403,56 @@ class DQNConfig:
 
 
 TRACED: tuple[str, ...] = traced_fields(DQNConfig)
+
+
+def is_box_spec(spec: str) -> bool:
+    """Whether ``spec`` reads ``"TASK:field=lo~hi[,field=lo~hi]"``, a box: every axis a
+    range ``lo~hi``. Not ``lo:hi`` (``eval_sweep.py --attack``'s box syntax): here that
+    is a grid ``lo:hi:n`` missing its ``n``, an error, not a silently continuous set."""
+    _, sep, axes = spec.partition(":")
+    return bool(sep) and all("~" in a.partition("=")[2] for a in axes.split(","))
+
+
+def set_from_spec(spec: str) -> tuple[str, UncertaintySet | Box]:
+    """A task's set from an ``uncertainty`` spec: a box (:func:`is_box_spec`), else
+    :func:`~robust_options.envs.uncertainty.from_spec`'s (a saved set: a box, or the
+    :func:`box_points` a box-trained run saved, which stand for their box)."""
+    if not is_box_spec(spec):
+        return from_spec(spec)
+    task, made = box_from_spec(spec.replace("~", ":"))
+    return task, dataclasses.replace(made, provenance={"kind": "spec", "spec": spec})
+
+
+def box_points(made: Box, samples: int, seed: int) -> UncertaintySet:
+    """The finite set a deep agent holds for a box: the box's vertices (at most 16), its
+    centre and ``samples`` seeded uniform points (:func:`robust_options.robust.box_starts`),
+    with the box's bounds in its provenance (:func:`box_of`).
+
+    A box's models cannot be enumerated, but acting on ``min_omega Q(s, a, omega)``
+    (the episode-static agent), drawing an episode's model (the randomised natures) and
+    saving the run's set need a finite one: these points. The targets use the box itself:
+    the robust min searches it from these points (never above their min), the
+    per-model target draws ``omega`` uniformly from it. The vertices span the box, so
+    ``omega``, each field scaled over the set, is the point's unit coordinates.
+    """
+    unit = robust.box_starts(made.dims, samples, seed=seed).astype(np.float64)
+    values = made.lows + unit * (made.highs - made.lows)
+    provenance = {
+        "kind": "box-points",
+        "box": {n: list(b) for n, b in made.bounds.items()},
+        "samples": samples,
+        "seed": seed,
+        "made": dict(made.provenance),
+    }
+    return UncertaintySet(made.nominal, dict(zip(made.fields, values.T, strict=True)), provenance)
+
+
+def box_of(model_set: UncertaintySet) -> Box | None:
+    """The box a set of :func:`box_points` stands for (``None`` for another set)."""
+    if model_set.provenance.get("kind") != "box-points":
+        return None
+    bounds = {n: tuple(b) for n, b in model_set.provenance["box"].items()}
+    return box(model_set.nominal, **bounds)
 
 
 def _hyperparams_class() -> type:

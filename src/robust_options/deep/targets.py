@@ -12,11 +12,14 @@ Both bootstrap through truncation (a time limit) and never through termination.
 ``V(s') = max_a' Q_target(s', a')``, or with double DQN (van Hasselt et al. 2016)
 ``Q_target(s', argmax_a' Q_online(s', a'))``. The outcomes in every model and their
 reductions are :mod:`robust_options.robust`'s, the operator both families share; the
-agent's :class:`~robust_options.deep.update.TDLearner` puts these pieces together.
+agent's :class:`~robust_options.deep.update.TDLearner` puts these pieces together. Over a
+box (a continuous set) the robust ``min`` is searched, not enumerated
+(:func:`box_min_targets`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -56,6 +59,32 @@ def drawn_outcomes(
     outcome = jax.vmap(robust.model_outcomes, in_axes=(None, 0, 0, 0, 0))
     s_next, reward, terminated = outcome(env, batch.state, batch.action, one, observed)
     return s_next[:, 0], reward[:, 0], terminated[:, 0]
+
+
+def box_min_targets(
+    env: Any,
+    batch: Transition,
+    box: Any,
+    next_value: Callable[[jax.Array, Any], jax.Array],
+    gamma: jax.Array,
+    starts: jax.Array,
+    steps: int,
+    observed: tuple | None = None,
+) -> jax.Array:
+    """The robust target over a box of models (an ``envs.uncertainty.Box``) of every stored
+    ``(s, a)``, ``(B,)``: ``min_{p in box} r_p + gamma (1 - terminated_p) V(s'_p)`` by
+    :func:`robust_options.robust.box_inner_min` from ``starts`` (unit coordinates).
+
+    ``observed``: the batch's ``(reward, terminated)``, for the nominal reward and
+    termination in every model.
+    """
+    lows, highs = (jnp.asarray(b, jnp.float32) for b in (box.lows, box.highs))
+
+    def one(s: jax.Array, a: jax.Array, seen: tuple | None) -> jax.Array:
+        args = (box.nominal, box.fields, lows, highs, next_value, gamma, starts, steps, seen)
+        return robust.box_inner_min(env, s, a, *args)[0]
+
+    return jax.vmap(one)(batch.state, batch.action, observed)
 
 
 def worst_by(

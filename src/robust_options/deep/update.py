@@ -10,6 +10,10 @@ For a replayed transition ``(s, a)`` of task ``k`` the target backs up
   episode-static agent, whose Q-network also takes the model's ``omega``, learns
   ``Q(s, a, omega)`` toward ``r_w + gamma (1 - d_w) max_a' Q_target(s'_w, a', omega_w)``.
 
+A task's set may be a box (a continuous set, held as :func:`~.config.box_points`): the
+``"min"`` target then searches it by projected gradient through the dynamics, and the
+per-model target draws ``omega`` uniformly from it.
+
 One target-network pass (and one online pass where the target needs it) serves every task
 and model (``QNetwork.grouped``).
 """
@@ -22,15 +26,17 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from robust_options import envs, robust
 from robust_options.deep import targets
-from robust_options.deep.config import Hyperparams
+from robust_options.deep.config import Hyperparams, box_of
 from robust_options.deep.layout import task_slice
 from robust_options.deep.learner import QLearner
 from robust_options.deep.network import keep_heads
 from robust_options.deep.replay import Transition
+from robust_options.envs.uncertainty import Box
 
 Outcome = tuple[jax.Array, jax.Array, jax.Array]  # network inputs of s', reward, terminated
 
@@ -39,11 +45,25 @@ Outcome = tuple[jax.Array, jax.Array, jax.Array]  # network inputs of s', reward
 class TDLearner(QLearner):
     """:class:`QLearner` plus the TD targets, the loss and the update."""
 
+    def box(self, task: int) -> Box | None:
+        """``task``'s box, if its set is a box's points (:func:`~.config.box_of`)."""
+        return box_of(self.uncertainty[task])
+
     def drawn_models(self, task: int, key: jax.Array, n: int) -> jax.Array:
-        """``n`` model indices drawn uniformly from ``task``'s set (the per-model target)."""
-        return jax.random.randint(
-            jax.random.fold_in(key, task), (n,), 0, len(self.uncertainty[task])
-        )
+        """``n`` models drawn uniformly from ``task``'s set (the per-model target): indices
+        into a finite set; in a box, unit coordinates ``(n, d)`` (uniform in the box)."""
+        key = jax.random.fold_in(key, task)
+        made = self.box(task)
+        if made is not None:
+            return jax.random.uniform(key, (n, made.dims))
+        return jax.random.randint(key, (n,), 0, len(self.uncertainty[task]))
+
+    def drawn_params(self, task: int, drawn: jax.Array) -> Any:
+        """The params of the models :meth:`drawn_models` drew (leading axis: draws)."""
+        made = self.box(task)
+        if made is not None:
+            return made.params_at(made.from_unit(drawn))
+        return jax.tree.map(lambda x: x[drawn], self.uncertainty[task].params)
 
     def next_outcomes(self, task: int, batch: Transition, drawn: jax.Array | None) -> Outcome:
         """What ``task``'s batch bootstraps from: ``(B, ...)`` for the nominal and
@@ -56,7 +76,7 @@ class TDLearner(QLearner):
         env, models = self.envs[task], self.uncertainty[task].params
         observed = (batch.reward, batch.terminated) if c.nominal_reward_termination else None
         if kind == "per-model":
-            chosen = jax.tree.map(lambda x: x[drawn], models)  # one model per transition
+            chosen = self.drawn_params(task, drawn)  # one model per transition
             s_next, reward, terminated = targets.drawn_outcomes(env, batch, chosen, observed)
             obs = jax.vmap(lambda s, p: self.observe(task, s, p))(s_next, chosen)
             return jnp.concatenate([obs, self.omega(task, chosen)], -1), reward, terminated
@@ -95,6 +115,8 @@ class TDLearner(QLearner):
         ``drawn``: per task, the model index of each transition (per-model target only).
         """
         drawn = [None] * len(tasks) if drawn is None else drawn
+        if self.config.switches.target == "min" and any(self.box(k) is not None for k in tasks):
+            return self.box_min_split(target_params, tasks, batches, hp, online_params)
         outcomes = [
             self.next_outcomes(k, b, m) for k, b, m in zip(tasks, batches, drawn, strict=True)
         ]
@@ -114,10 +136,59 @@ class TDLearner(QLearner):
             picked = qo if self.config.double_dqn else None
             y = robust.backup(reward, terminated, targets.greedy_value(qt, picked), hp.gamma)
             out.append(self.reduce(y, hp))
-        if self.config.bounded_targets:
-            per_step = [envs.TASKS[self.envs[k].name].reward_per_step for k in tasks]
-            out = [targets.bounded(y, r, hp.gamma) for y, r in zip(out, per_step, strict=True)]
-        return out
+        return [self.bound(k, y, hp) for k, y in zip(tasks, out, strict=True)]
+
+    def bound(self, task: int, y: jax.Array, hp: Hyperparams) -> jax.Array:
+        """``y``, clipped to ``task``'s possible returns when ``bounded_targets`` is on."""
+        if not self.config.bounded_targets:
+            return y
+        return targets.bounded(y, envs.TASKS[self.envs[task].name].reward_per_step, hp.gamma)
+
+    def box_min_split(
+        self,
+        target_params: Any,
+        tasks: Sequence[int],
+        batches: Sequence[Transition],
+        hp: Hyperparams,
+        online_params: Any,
+    ) -> list[jax.Array]:
+        """:meth:`td_targets` of the robust min when some tasks' sets are boxes: theirs by
+        :meth:`box_min_target`, the others' as over any finite set."""
+        finite = [i for i, k in enumerate(tasks) if self.box(k) is None]
+        out = {}
+        if finite:
+            rest = [tasks[i] for i in finite], [batches[i] for i in finite]
+            ys = self.td_targets(target_params, *rest, hp, online_params)
+            out = dict(zip(finite, ys, strict=True))
+        for i, (k, b) in enumerate(zip(tasks, batches, strict=True)):
+            if i not in out:
+                out[i] = self.bound(
+                    k, self.box_min_target(target_params, k, b, hp, online_params), hp
+                )
+        return [out[i] for i in range(len(tasks))]
+
+    def box_min_target(
+        self, target_params: Any, task: int, batch: Transition, hp: Hyperparams, online_params: Any
+    ) -> jax.Array:
+        """The robust min over ``task``'s box of each transition of its batch, ``(B,)``
+        (:func:`~.targets.box_min_targets`), with ``V(s') = max_a' Q_target(s', a')`` (or
+        double DQN's), searched from the points the agent holds of the box (so never
+        above their min)."""
+        c, made = self.config, self.box(task)
+
+        def next_value(s_next: jax.Array, params: Any) -> jax.Array:
+            obs = self.observe(task, s_next, params)
+            online = self.q_values(online_params, task, obs) if c.double_dqn else None
+            return targets.greedy_value(self.q_values(target_params, task, obs), online)
+
+        held = self.uncertainty[task].values
+        held = np.stack([held[n] for n in made.fields], axis=-1)  # float64: exact at the ends
+        starts = (held - made.lows) / (made.highs - made.lows)
+        observed = (batch.reward, batch.terminated) if c.nominal_reward_termination else None
+        env = self.envs[task]
+        return targets.box_min_targets(
+            env, batch, made, next_value, hp.gamma, starts, c.box_steps, observed
+        )
 
     def td_target(
         self,
@@ -136,7 +207,7 @@ class TDLearner(QLearner):
         obs = self.observe(task, batch.state, self.nominal(task))
         if not self.config.switches.model_input:
             return obs
-        chosen = jax.tree.map(lambda x: x[drawn], self.uncertainty[task].params)
+        chosen = self.drawn_params(task, drawn)
         return jnp.concatenate([obs, self.omega(task, chosen)], axis=-1)
 
     def loss(
