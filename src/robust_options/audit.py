@@ -36,6 +36,7 @@ import functools
 import itertools
 import json
 import os
+import textwrap
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -494,9 +495,10 @@ def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, 
     audit = next(iter(audits.values()))
     ax.set_xlabel("models evaluated (per seed)")
     ax.set_ylabel(f"worst mean return so far ({audit.search_episodes} episodes)")
+    ranges = ", ".join(f"{f} {lo:g}-{hi:g}" for f, (lo, hi) in audit.box.bounds.items())
     ax.set_title(
-        f"{task}: worst-model search over {repr(audit.box).removeprefix('Box')}\n"
-        f"dotted: the {audit.grid_points}^{audit.box.dims} grid's worst",
+        textwrap.fill(f"{task}: worst-model search over {ranges}", 80)
+        + f"\ndotted: the {audit.grid_points}^{audit.box.dims} grid's worst",
         fontsize=9,
     )
     ax.legend(fontsize=7, ncol=2)
