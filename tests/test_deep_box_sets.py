@@ -37,10 +37,13 @@ def test_a_box_spec_holds_its_vertices_centre_and_seeded_points():
     assert box_of(uncertainty.paper_set("CartPole")) is None
 
 
-@pytest.mark.parametrize("observed", [False, True])
-def test_a_point_box_gives_the_one_model_sets_update(observed):
+@pytest.mark.parametrize(
+    "options",
+    [{}, dict(nominal_reward_termination=True, double_dqn=True, bounded_targets=True)],
+)
+def test_a_point_box_gives_the_one_model_sets_update(options):
     # lows < highs in float64, one float32 value: a box of one model in the arithmetic
-    c = dict(algo="rodqn", nominal_reward_termination=observed, gamma=0.9)
+    c = dict(algo="rodqn", gamma=0.9, **options)
     boxed = agent_of(small_deep(**c, uncertainty=("CartPole:length=2.0~2.0000000001",)))
     nominal = boxed.uncertainty[0].nominal
     finite = agent_of(small_deep(**c), [uncertainty.from_values(nominal, length=[2.0])])
