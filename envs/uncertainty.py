@@ -545,7 +545,8 @@ def box_from_dict(data: Mapping[str, Any]) -> Box:
 
 def parse_box_spec(spec: str) -> tuple[str, dict[str, tuple[float, float]]]:
     """``"TASK:field=lo:hi[,field=lo:hi...]"`` -> ``(task, {field: (lo, hi)})``, the
-    syntax of ``eval_sweep.py --attack``."""
+    syntax of ``eval_sweep.py --attack``; ``lo~hi`` is read the same, the form that
+    ``--uncertainty`` takes (where ``lo:hi:n`` is a grid)."""
     from robust_options.envs import REGISTRY
 
     task, sep, axes_text = spec.partition(":")
@@ -556,7 +557,7 @@ def parse_box_spec(spec: str) -> tuple[str, dict[str, tuple[float, float]]]:
     bounds: dict[str, tuple[float, float]] = {}
     for axis in axes_text.split(","):
         name, eq, text = axis.partition("=")
-        parts = text.split(":")
+        parts = text.replace("~", ":").split(":")
         if not eq or not name or len(parts) != 2:
             raise ValueError(f"axis {axis!r} of {spec!r} must look like 'field=lo:hi'")
         if name in bounds:

@@ -68,6 +68,7 @@ def test_bad_specs_raise(spec, message):
 def test_spec_gives_the_box_of_its_bounds_in_order():
     task, b = uncertainty.box_from_spec("Acrobot:link_mass_2=0.5:2,link_mass_1=1:5")
     assert task == "Acrobot" and b.fields == ("link_mass_2", "link_mass_1")
+    assert uncertainty.box_from_spec("Acrobot:link_mass_2=0.5~2,link_mass_1=1~5")[1] == b
     np.testing.assert_array_equal(b.lows, [0.5, 1.0])
     np.testing.assert_array_equal(b.highs, [2.0, 5.0])
     assert b.nominal == envs.AcrobotParams()
