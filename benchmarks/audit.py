@@ -142,13 +142,13 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
                       args.fresh_episodes, fresh_key)  # fmt: skip
     print(
         f"  1-D {box}: seed | audit fresh [95% CI] (model) | dense worst picked on the "
-        "search episodes, fresh | dense min over the fresh episodes | within or below"
+        "search episodes, fresh | dense min over the fresh episodes | audit in or below each"
     )
     for s, a in enumerate(result.seeds):
-        ok = a.fresh_ci[0] <= min(picked[s][0], on_fresh[s].min())
+        ok = (a.fresh_ci[0] <= picked[s][0], a.fresh_ci[0] <= on_fresh[s].min())
         print(f"  {s} | {a.fresh_return:.2f} [{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] "
               f"({a.worst[box.fields[0]]:.4f}) | {picked[s][0]:.2f} | {on_fresh[s].min():.2f} "
-              f"| {ok}")  # fmt: skip
+              f"| {ok[0]}, {ok[1]}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
