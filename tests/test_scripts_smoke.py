@@ -21,6 +21,7 @@ SLOW = pytest.mark.skipif(
 
 # script -> its arguments (a smoke flag, or tiny flags where the script has none).
 SCRIPTS = {
+    "benchmarks/audit.py": ["--smoke"],
     "benchmarks/env_throughput.py": ["--smoke"],
     "benchmarks/episode_budget.py": ["--smoke"],
     "benchmarks/paper_budget.py": ["--smoke"],
@@ -56,6 +57,7 @@ SCRIPTS = {
     "reproduce.py": ["--quick", "--algos", "dqn", "--out", "{tmp}/reproduction"],
 }
 SLOW_SCRIPTS = {
+    "benchmarks/audit.py",  # tests/test_audit.py audits saved and hand-made policies
     "benchmarks/episode_budget.py",
     "benchmarks/vmapped_configs.py",
     "benchmarks/dqn_update.py",
