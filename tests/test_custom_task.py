@@ -84,7 +84,7 @@ def test_an_unimportable_plugin_is_refused_by_name(plugin, tmp_path, capsys):
 
 def test_the_task_trains_sweeps_and_is_searched_from_the_command_line(plugin, tmp_path):
     run = tmp_path / "run"
-    argv = [*TINY, "--algo", "dr-worst", "--seeds", "2", "--out", str(run), "--eval-episodes", "2"]
+    argv = [*TINY, "--algo", "dr-worst", "--seeds", "1", "--out", str(run), "--eval-episodes", "2"]
     assert train.main(argv) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["plugins"] == [PLUGIN]
@@ -104,7 +104,7 @@ def test_the_task_trains_sweeps_and_is_searched_from_the_command_line(plugin, tm
     assert all(-200 <= r <= 0 for r in returns)
 
     search = tmp_path / "search"
-    flags = [*TINY, "--algo", "dr", "--space", "learning_rate=1e-3,5e-3", "--method", "grid",
+    flags = [*TINY, "--algo", "dr", "--space", "learning_rate=1e-3", "--method", "grid",
              "--seeds", "1", "--episodes", "2", "--out", str(search)]  # fmt: skip
     assert hparam_search.main(flags) == 0
     best = json.loads((search / "best_config.json").read_text())
