@@ -166,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
     args = parser.parse_args(argv)
+    for name in ("budget", "random", "random_episodes", "fresh_episodes", "repeats"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.smoke:
         built = algorithms.build("dqn", SMOKE_CONFIG)
         state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
