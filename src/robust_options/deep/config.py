@@ -417,10 +417,7 @@ def set_from_spec(spec: str) -> tuple[str, UncertaintySet | Box]:
     """A task's set from an ``uncertainty`` spec: a box (:func:`is_box_spec`), else
     :func:`~robust_options.envs.uncertainty.from_spec`'s (a saved set: a box, or the
     :func:`box_points` a box-trained run saved, which stand for their box)."""
-    if not is_box_spec(spec):
-        return from_spec(spec)
-    task, made = box_from_spec(spec.replace("~", ":"))
-    return task, dataclasses.replace(made, provenance={"kind": "spec", "spec": spec})
+    return box_from_spec(spec) if is_box_spec(spec) else from_spec(spec)
 
 
 def box_points(made: Box, samples: int, seed: int) -> UncertaintySet:
