@@ -19,10 +19,10 @@ a failed sweep leaves nothing behind.
 
 ``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
-per seed, each scored on the same ``--search-episodes`` episodes), and writes into
-``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
-``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
-it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
+per seed, each scored on the same ``--search-episodes`` episodes; its best distinct models
+re-scored on ``--episodes`` validation episodes), and writes into ``--out`` ``audit.csv``
+(per agent, task and seed: the model found, its mean return on ``--episodes`` fresh
+episodes with a 95% interval, the box's per-axis grid's worst beside it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
 searches' progress per task (:mod:`robust_options.audit`).
 """
 

@@ -13,11 +13,13 @@ range, three measurements:
   the audit's fresh episodes with a 95% interval, beside the audit's. The fresh returns
   are the fair comparison: each search's own score is biased low by its selection.
 - **dense**: on the paper's 1-D range, a 100-point grid scored on the search's episodes,
-  its worst model measured on the fresh episodes (as the audit's is), and the grid's
-  minimum over the fresh episodes themselves (selected on them: biased low).
+  its worst model measured on the fresh episodes (as the audit's is, the same episodes:
+  the difference is paired), and the grid's minimum over the fresh episodes themselves
+  (selected on them: biased low).
 
-Ratios per seed: the audit's worst against random's and dense's (lower is a worse model
-found), and the evaluations each used.
+Per seed: the audit's worst against random's and dense's (lower is a worse model found);
+and the evaluations each used, the audit's counting its search and its shortlist's
+validation, in models and in episodes.
 
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
@@ -102,24 +104,30 @@ def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: 
 
 def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, result: Any,
                       args: Any) -> None:  # fmt: skip
-    search_key, fresh_key, _ = audit.audit_keys(0)
+    keys = audit.audit_keys(0)
     u = np.asarray(jax.random.uniform(jax.random.key(12345), (args.random, box.dims)))
     values = box.lows + u * (box.highs - box.lows)
     tic = time.perf_counter()
-    scores = scored(built, state, task, box, values, args.random_episodes, search_key)
+    scores = scored(built, state, task, box, values, args.random_episodes, keys.search)
     print(f"  random: {args.random} models per seed in {time.perf_counter() - tic:.1f} s")
     worst = values[np.argmin(scores, axis=1)]
-    fresh = fresh_of(built, state, task, box, worst, args.fresh_episodes, fresh_key)
-    print(f"  seed | audit search ({result.search_episodes} ep.) | random search "
-          f"({args.random_episodes} ep.) | audit fresh [95% CI] | random fresh [95% CI] | grid "
-          f"fresh | evaluations audit / random | audit as bad (fresh, or in its CI)")  # fmt: skip
+    fresh = fresh_of(built, state, task, box, worst, args.fresh_episodes, keys.fresh)
+    # The audit's cost: its search and its shortlist's validation (the grid is a comparison).
+    models = result.budget + result.shortlist
+    episodes = result.budget * result.search_episodes + result.shortlist * result.fresh_episodes
+    print(f"  evaluations per seed, audit / random: models {models} / {args.random} = "
+          f"{models / args.random:.3f}, episodes {episodes} / {args.random * args.random_episodes}"
+          f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip
+    print(f"  seed | audit search ({result.search_episodes} ep.) | audit validation "
+          f"({result.fresh_episodes} ep.) | random search ({args.random_episodes} ep.) | audit "
+          f"fresh [95% CI] | random fresh [95% CI] | grid fresh | audit as bad (fresh, or in "
+          f"its CI)")  # fmt: skip
     for s, a in enumerate(result.seeds):
         r = fresh[s]
-        print(f"  {s} | {a.search_return:.2f} | {scores[s].min():.2f} | {a.fresh_return:.2f} "
-              f"[{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] | {r[0]:.2f} [{r[1]:.2f}, {r[2]:.2f}] "
-              f"| {a.grid_fresh_return:.2f} ({result.grid_points}^{box.dims}) | {a.evaluations} / "
-              f"{args.random} = {a.evaluations / args.random:.3f} | "
-              f"{a.fresh_ci[0] <= r[0]}")  # fmt: skip
+        print(f"  {s} | {a.search_return:.2f} | {a.validation_return:.2f} | {scores[s].min():.2f}"
+              f" | {a.fresh_return:.2f} [{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] | {r[0]:.2f} "
+              f"[{r[1]:.2f}, {r[2]:.2f}] | {a.grid_fresh_return:.2f} ({result.grid_points}^"
+              f"{box.dims}) | {a.fresh_ci[0] <= r[0]}")  # fmt: skip
         print(
             f"      audit worst {a.worst}; random worst "
             f"{dict(zip(box.fields, np.round(worst[s], 4).tolist(), strict=True))}"
@@ -134,21 +142,31 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
     ), built)[1]  # fmt: skip
     result = audit.audit_run(built, state, task, box, budget=args.budget,
                              fresh_episodes=args.fresh_episodes)  # fmt: skip
-    search_key, fresh_key, _ = audit.audit_keys(0)
+    keys = audit.audit_keys(0)
     dense = np.linspace(*box.bounds[box.fields[0]], 100)[:, None]
-    on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, search_key)
-    on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, fresh_key)
-    picked = fresh_of(built, state, task, box, dense[np.argmin(on_search, axis=1)],
-                      args.fresh_episodes, fresh_key)  # fmt: skip
+    on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search)
+    on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh)
+    picked = dense[np.argmin(on_search, axis=1)]
+    both = np.stack([[list(a.worst.values()) for a in result.seeds], picked], axis=1)
+    fresh = np.asarray(
+        audit.returns_fn(built, task, box, args.fresh_episodes)(state, both, keys.fresh)
+    )  # (seeds, [audit, dense], episodes): the same episodes, paired
     print(
-        f"  1-D {box}: seed | audit fresh [95% CI] (model) | dense worst picked on the "
-        "search episodes, fresh | dense min over the fresh episodes | audit in or below each"
+        f"  1-D {box}: seed | audit fresh [95% CI] (model) | dense worst picked on the search "
+        "episodes, fresh [95% CI] (model) | paired difference audit - dense [95% CI] | dense "
+        "min over the fresh episodes | audit CI reaches dense, audit in dense CI or below, "
+        "difference CI reaches 0, audit CI reaches the fresh min"
     )
     for s, a in enumerate(result.seeds):
-        ok = (a.fresh_ci[0] <= picked[s][0], a.fresh_ci[0] <= on_fresh[s].min())
+        d_mean, d_ci = fresh[s, 1].mean(), stats.bootstrap_ci(fresh[s, 1], np.mean)
+        diff = fresh[s, 0] - fresh[s, 1]
+        diff_ci = stats.bootstrap_ci(diff, np.mean)
+        ok = (a.fresh_ci[0] <= d_mean, a.fresh_return <= d_ci[1], diff_ci[0] <= 0,
+              a.fresh_ci[0] <= on_fresh[s].min())  # fmt: skip
         print(f"  {s} | {a.fresh_return:.2f} [{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] "
-              f"({a.worst[box.fields[0]]:.4f}) | {picked[s][0]:.2f} | {on_fresh[s].min():.2f} "
-              f"| {ok[0]}, {ok[1]}")  # fmt: skip
+              f"({a.worst[box.fields[0]]:.4f}) | {d_mean:.2f} [{d_ci[0]:.2f}, {d_ci[1]:.2f}] "
+              f"({picked[s, 0]:.4f}) | {diff.mean():.2f} [{diff_ci[0]:.2f}, {diff_ci[1]:.2f}] | "
+              f"{on_fresh[s].min():.2f} | {', '.join(map(str, ok))}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

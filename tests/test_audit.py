@@ -34,14 +34,20 @@ def bowl(targets):
 
 def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     targets = [[0.3, 0.7, 0.55], [1.0, 0.0, 1.0]]  # an interior point, a vertex
-    values, scores, progress = audit.search(bowl(targets), BOX_3D, 2, 320, jax.random.key(0))
-    np.testing.assert_allclose(BOX_3D.to_unit(values), targets, atol=0.01)
-    assert scores[0] < 3e-4 and scores[1] == 0.0  # the vertex is scored exactly
-    best = np.stack([p[:, 1] for p in progress])
+    found = audit.search(bowl(targets), BOX_3D, 2, 320, jax.random.key(0))
+    np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=0.01)
+    assert found.worst_score[0] < 3e-4 and found.worst_score[1] == 0.0  # a vertex: exact
+    best = np.stack([p[:, 1] for p in found.progress])
     assert (np.diff(best, axis=0) <= 0).all()  # best so far never gets worse
-    np.testing.assert_array_equal(progress[-1][:, 0], 320)
+    np.testing.assert_array_equal(found.progress[-1][:, 0], 320)
+    # The history holds every model scored, and its minimum is the one reported.
+    assert found.unit.shape == (2, 320, 3) and found.scores.shape == (2, 320)
+    np.testing.assert_array_equal(found.scores.min(axis=1), found.worst_score)
+    np.testing.assert_allclose(
+        bowl(targets)(BOX_3D.from_unit(found.unit)), found.scores, rtol=0, atol=1e-5
+    )
     # Each seed's score is its own: the same targets swapped give the results swapped.
-    swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0))[1]
+    swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0)).worst_score
     assert swapped[1] < 3e-4 and swapped[0] == 0.0
 
 
@@ -53,9 +59,9 @@ def test_the_budget_is_spent_exactly(budget):
         calls.append(values.shape)
         return bowl([[0.2, 0.2, 0.2], [0.9, 0.1, 0.5]])(values)
 
-    _, scores, progress = audit.search(score, BOX_3D, 2, budget, jax.random.key(1))
-    np.testing.assert_array_equal(progress[-1][:, 0], budget)
-    assert np.isfinite(scores).all()
+    found = audit.search(score, BOX_3D, 2, budget, jax.random.key(1))
+    np.testing.assert_array_equal(found.progress[-1][:, 0], budget)
+    assert found.scores.shape == (2, budget) and np.isfinite(found.worst_score).all()
     assert len({shape for shape in calls}) == 1  # one batch shape: one compilation
 
 
@@ -64,8 +70,8 @@ def test_the_same_key_gives_the_same_search_and_bad_settings_are_refused():
     first = audit.search(score, BOX_3D, 2, 96, jax.random.key(2))
     again = audit.search(score, BOX_3D, 2, 96, jax.random.key(2))
     other = audit.search(score, BOX_3D, 2, 96, jax.random.key(3))
-    np.testing.assert_array_equal(first[0], again[0])
-    assert not np.array_equal(first[0], other[0])
+    np.testing.assert_array_equal(first.unit, again.unit)
+    assert not np.array_equal(first.unit, other.unit)
     for budget in (0, -5, 2.5, True):
         with pytest.raises(ValueError, match="budget must be an integer >= 1"):
             audit.search(score, BOX_3D, 1, budget, jax.random.key(0))
@@ -100,18 +106,16 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
     result = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
     )
-    search_key, fresh_key, _ = audit.audit_keys(0)
+    keys = audit.audit_keys(0)
     dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
-    on_search = np.asarray(audit.returns_fn(built, "CartPole", box, 8)(state, dense, search_key))
+    on_search = np.asarray(audit.returns_fn(built, "CartPole", box, 8)(state, dense, keys.search))
     worst = dense[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
-    fresh = audit.returns_fn(built, "CartPole", box, 32)(state, worst[:, None], fresh_key)
+    fresh = audit.returns_fn(built, "CartPole", box, 32)(state, worst[:, None], keys.fresh)
     dense_worst = np.asarray(fresh).mean(axis=(1, 2))
     for s, seed_audit in enumerate(result.seeds):
         assert seed_audit.evaluations == 64
         assert seed_audit.fresh_ci[0] <= seed_audit.fresh_return <= seed_audit.fresh_ci[1]
         assert seed_audit.fresh_ci[0] <= dense_worst[s], (seed_audit, dense_worst[s])
-        assert seed_audit.search_return <= on_search.mean(axis=2)[s].min()
-        assert seed_audit.search_return <= seed_audit.grid_search_return  # grid: 10 points
     assert 0.5 < result.seeds[0].worst["length"] < 5.0  # an interior minimum, found
     again = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
@@ -119,6 +123,47 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
     assert [s.worst for s in again.seeds] == [s.worst for s in result.seeds]
     fig = audit.progress_figure({"feedback": result}, (0.0, 200.0))
     assert fig.axes[0].get_ylim() == (0.0, 200.0)
+
+
+def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
+    # The audit's choice, recomputed: the search's best distinct models re-scored on the
+    # validation episodes, the worst there re-evaluated on the fresh ones.
+    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    box = uncertainty.paper_box("CartPole")
+    result = audit.audit_run(built, state, "CartPole", box, budget=64, search_episodes=4,
+                             fresh_episodes=16, shortlist=5, seed=3)  # fmt: skip
+    keys = audit.audit_keys(3)
+    found = audit.search(
+        lambda v: np.asarray(
+            audit.returns_fn(built, "CartPole", box, 4)(state, jnp.asarray(v), keys.search)
+        ).mean(axis=2),
+        box, 2, 64, keys.search_noise,
+    )  # fmt: skip
+    listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
+    values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
+    on_validation = np.asarray(
+        audit.returns_fn(built, "CartPole", box, 16)(state, values, keys.validation)
+    ).mean(axis=2)
+    for s, seed_audit in enumerate(result.seeds):
+        chosen = np.argmin(on_validation[s])
+        assert seed_audit.worst["length"] == pytest.approx(values[s, chosen, 0], abs=1e-6)
+        assert seed_audit.validation_return == pytest.approx(on_validation[s, chosen], abs=1e-4)
+        assert seed_audit.search_return == found.scores[s, listed[s, chosen]]
+        assert seed_audit.search_return >= found.worst_score[s]  # shortlisted, not the min
+        fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
+        assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
+    assert result.shortlist == 5
+
+
+def test_best_distinct_keeps_apart_and_fills_when_too_few_are():
+    unit = np.array([[[0.50], [0.52], [0.10], [0.90], [0.11]]])
+    scores = np.array([[1.0, 0.0, 3.0, 2.0, 2.5]])
+    np.testing.assert_array_equal(audit.best_distinct(unit, scores, 3, 0.05), [[1, 3, 4]])
+    # At 0.4 only 0.11 is far enough from 0.52; the best of the rest fills the place.
+    np.testing.assert_array_equal(audit.best_distinct(unit, scores, 3, 0.4), [[1, 4, 0]])
+    # More places than points: the rest repeat.
+    np.testing.assert_array_equal(audit.best_distinct(unit[:, :2], scores[:, :2], 3, 0.05),
+                                  [[1, 0, 0]])  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -144,7 +189,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert 0.5 <= float(r["worst_length"]) <= 5.0
         assert 0.05 <= float(r["worst_masspole"]) <= 0.5
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
-        assert float(r["search_return"]) <= float(r["grid_search_return"])  # the grid: 4^2
+        assert int(r["shortlist"]) == audit.SHORTLIST
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}

@@ -22,10 +22,17 @@ call: every seed's candidates, each scored by the mean return of the *same*
 their params, so the search compares models, not episode noise).
 
 Because the search selects on its own episodes, its best score is biased low (the
-winner's curse). The audit therefore re-evaluates the model found on ``fresh_episodes``
-other episodes (other keys) and reports that mean with a 95% percentile-bootstrap
-interval; beside it, the box's per-axis grid (as benchmarks grid it) is scored on the
-search's episodes, and its worst model re-evaluated on the same fresh episodes.
+winner's curse), and where the true returns of distant models differ by less than the
+search's noise it may single out a lucky one. The audit therefore chooses in two more
+steps, each on episodes no earlier step saw:
+
+1. *validate*: the :data:`SHORTLIST` best distinct models of the search are re-scored on
+   ``fresh_episodes`` validation episodes, and the worst there is the model found;
+2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
+   whose mean and 95% percentile-bootstrap interval are the audit's answer.
+
+Beside it, the box's per-axis grid (as benchmarks grid it) is scored on the search's
+episodes, and its worst model re-evaluated on the same fresh episodes.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ import os
 import textwrap
 import time
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -59,6 +66,9 @@ DEFAULT_BUDGET = 320  # models per seed: 10 batches of 32
 SEARCH_EPISODES = 32
 STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
+SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
+STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
+SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,8 +77,12 @@ class SeedAudit:
 
     Attributes:
       seed: the seed's index in the run.
-      worst: the worst model found, field -> value.
-      search_return: its mean return on the search's episodes (biased low: selected there).
+      worst: the worst model found, field -> value: of the search's shortlist, the one
+        with the lowest mean return on the validation episodes.
+      search_return: its mean return on the search's episodes (biased low: shortlisted
+        there).
+      validation_return: its mean return on the validation episodes (biased low: chosen
+        there).
       fresh_return, fresh_ci: its mean return on fresh episodes and a 95% interval.
       grid_worst, grid_search_return, grid_fresh_return, grid_fresh_ci: the same for the
         worst model of the comparison grid (selected on the search's episodes).
@@ -79,6 +93,7 @@ class SeedAudit:
     seed: int
     worst: dict[str, float]
     search_return: float
+    validation_return: float
     fresh_return: float
     fresh_ci: tuple[float, float]
     grid_worst: dict[str, float]
@@ -100,6 +115,7 @@ class TaskAudit:
     budget: int
     search_episodes: int
     fresh_episodes: int
+    shortlist: int
     key_seed: int
     wall_s: float
 
@@ -194,6 +210,25 @@ def _uniform(batch: int, d: int) -> Callable[[jax.Array, int], jax.Array]:
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class SearchResult:
+    """What :func:`search` found, per seed (the leading axis).
+
+    Attributes:
+      worst: ``(seeds, d)``, the best-scoring model's values.
+      worst_score: ``(seeds,)``, its score.
+      unit: ``(seeds, budget, d)``, every model scored, in unit coordinates, in order.
+      scores: ``(seeds, budget)``, their scores.
+      progress: per batch, ``(seeds, 2)``: evaluations so far, best score so far.
+    """
+
+    worst: np.ndarray
+    worst_score: np.ndarray
+    unit: np.ndarray
+    scores: np.ndarray
+    progress: list[np.ndarray]
+
+
 def search(
     score: Callable[[np.ndarray], np.ndarray],
     box: Box,
@@ -205,7 +240,7 @@ def search(
     starts: int = STARTS,
     explore: float = EXPLORE,
     log: Callable[[str], None] | None = None,
-) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+) -> SearchResult:
     """Minimises ``score`` over the box for each seed, in exactly ``budget`` evaluations.
 
     Two phases, in batches of ``starts * population`` models (one compiled call each):
@@ -226,10 +261,6 @@ def search(
       starts: CMA-ES instances per seed (>= 1).
       explore: the fraction of the budget spent exploring (in ``[0, 1]``).
       log: called with a progress line after each batch.
-
-    Returns:
-      ``(worst values (seeds, d), their scores (seeds,), progress)``, ``progress`` a list
-      of ``(seeds, 2)`` arrays per batch: evaluations so far, best score so far.
     """
     check_budget(budget)
     if population < 2 or starts < 1 or not 0 <= explore <= 1:
@@ -240,29 +271,32 @@ def search(
     d, batch = box.dims, starts * population
     best = np.full(num_seeds, np.inf)
     best_values = np.tile(_in_box(box, np.full(d, 0.5)), (num_seeds, 1))
-    explored_unit, explored_scores = [], []
+    seen_unit: list[np.ndarray] = []
+    seen_scores: list[np.ndarray] = []
     progress: list[np.ndarray] = []
-    used = 0
 
     def evaluate(unit: np.ndarray, label: str) -> np.ndarray:
         """Scores ``(seeds, batch, d)`` unit points; counts and records the first ones
         the budget allows."""
-        nonlocal used
-        count = min(batch, budget - used)
+        count = min(batch, budget - sum(u.shape[1] for u in seen_unit))
         values = _in_box(box, unit)
         scores = np.asarray(score(values), np.float64)
-        seen, at = scores[:, :count], values[:, :count]
-        i = np.argmin(seen, axis=1)
+        seen_unit.append(np.clip(unit[:, :count], 0.0, 1.0))
+        seen_scores.append(scores[:, :count])
+        i = np.argmin(seen_scores[-1], axis=1)
         rows = np.arange(num_seeds)
-        better = seen[rows, i] < best
-        best[better] = seen[rows, i][better]
-        best_values[better] = at[rows, i][better]
-        used += count
+        better = seen_scores[-1][rows, i] < best
+        best[better] = seen_scores[-1][rows, i][better]
+        best_values[better] = values[rows, i][better]
+        used = sum(u.shape[1] for u in seen_unit)
         progress.append(np.stack([np.full(num_seeds, used), best.copy()], axis=1))
         if log:
             log(f"{label}: {used}/{budget} evaluations, worst so far per seed "
                 f"{np.round(best, 2).tolist()}")  # fmt: skip
         return scores
+
+    def used() -> int:
+        return int(progress[-1][0, 0]) if progress else 0
 
     explore_key, refine_key = jax.random.split(key)
     keys = jax.random.split(explore_key, num_seeds)
@@ -270,60 +304,75 @@ def search(
     draw = _uniform(batch, d)
     explore_batches = max(1, round(explore * budget / batch)) if explore > 0 else 0
     for b in range(explore_batches):
-        if used >= budget:
+        if used() >= budget:
             break
         unit = np.array(draw(keys, b))
         if b == 0 and 2**d <= batch:
             corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
             unit[:, : 2**d] = corners
-        explored_unit.append(unit)
-        explored_scores.append(evaluate(unit, f"explore {b + 1}/{explore_batches}"))
-    if used >= budget:
-        return best_values, best, progress
-    init, ask, tell = _cma(d, population)
-    means = _starting_points(explored_unit, explored_scores, starts, d, num_seeds)
-    state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32))
-    generation = 0
-    while used < budget:
-        generation += 1
-        gen_keys, unit, state = ask(cma_keys, generation, state)
-        full = used + batch <= budget
-        scores = evaluate(np.asarray(unit).reshape(num_seeds, batch, d), f"generation {generation}")
-        if full:
-            fitness = jnp.asarray(scores.reshape(-1, population), jnp.float32)
-            state = tell(gen_keys, unit, fitness, state)
-    return best_values, best, progress
+        evaluate(unit, f"explore {b + 1}/{explore_batches}")
+    if used() < budget:
+        init, ask, tell = _cma(d, population)
+        if seen_unit:
+            unit, scores = np.concatenate(seen_unit, axis=1), np.concatenate(seen_scores, axis=1)
+        else:  # nothing explored: every instance starts at the centre
+            unit, scores = np.full((num_seeds, 1, d), 0.5), np.zeros((num_seeds, 1))
+        means = np.take_along_axis(
+            unit, best_distinct(unit, scores, starts, STARTS_SPACING)[..., None], axis=1
+        )
+        state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32))
+        generation = 0
+        while used() < budget:
+            generation += 1
+            gen_keys, unit, state = ask(cma_keys, generation, state)
+            full = used() + batch <= budget
+            scores = evaluate(
+                np.asarray(unit).reshape(num_seeds, batch, d), f"generation {generation}"
+            )
+            if full:
+                fitness = jnp.asarray(scores.reshape(-1, population), jnp.float32)
+                state = tell(gen_keys, unit, fitness, state)
+    return SearchResult(
+        worst=best_values,
+        worst_score=best,
+        unit=np.concatenate(seen_unit, axis=1),
+        scores=np.concatenate(seen_scores, axis=1),
+        progress=progress,
+    )
 
 
-def _starting_points(
-    unit: list[np.ndarray], scores: list[np.ndarray], starts: int, d: int, num_seeds: int
-) -> np.ndarray:
-    """``(seeds, starts, d)``: per seed, the ``starts`` best explored points, each at
-    least 0.1 (unit cube, max-norm) from the ones before it where possible, so that the
-    instances refine different regions; the centre when nothing was explored."""
-    if not unit:
-        return np.full((num_seeds, starts, d), 0.5)
-    points, values = np.concatenate(unit, axis=1), np.concatenate(scores, axis=1)
-    out = np.empty((points.shape[0], starts, d))
-    for s in range(points.shape[0]):
-        order = np.argsort(values[s], kind="stable")
-        chosen: list[np.ndarray] = []
+def best_distinct(unit: np.ndarray, scores: np.ndarray, count: int, spacing: float) -> np.ndarray:
+    """``(seeds, count)`` indices: per seed, the ``count`` lowest-scoring points of
+    ``unit`` (``(seeds, n, d)``), each at least ``spacing`` (max-norm) from the ones
+    before it where possible; when too few are, the lowest-scoring of the rest fill the
+    places (repeating when ``n < count``)."""
+    out = np.empty((unit.shape[0], count), int)
+    for s in range(unit.shape[0]):
+        order = np.argsort(scores[s], kind="stable")
+        chosen: list[int] = []
         for i in order:
-            if all(np.max(np.abs(points[s, i] - c)) >= 0.1 for c in chosen):
-                chosen.append(points[s, i])
-            if len(chosen) == starts:
+            if all(np.max(np.abs(unit[s, i] - unit[s, c])) >= spacing for c in chosen):
+                chosen.append(int(i))
+            if len(chosen) == count:
                 break
-        while len(chosen) < starts:
-            chosen.append(points[s, order[len(chosen)]])
+        rest = [int(i) for i in order if i not in chosen] or [int(i) for i in order]
+        chosen += [rest[k % len(rest)] for k in range(count - len(chosen))]
         out[s] = chosen
     return out
 
 
-def audit_keys(seed: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """The keys of an audit with ``seed``: the search's episodes, the fresh episodes and
-    the search's own randomness (three different streams)."""
-    search_key, fresh_key, cma_key = jax.random.split(jax.random.key(seed), 3)
-    return search_key, fresh_key, cma_key
+class AuditKeys(NamedTuple):
+    """The four independent streams of an audit."""
+
+    search: jax.Array  # the search's episodes
+    validation: jax.Array  # the shortlist's episodes
+    fresh: jax.Array  # the reported episodes
+    search_noise: jax.Array  # the search's own randomness (draws, CMA-ES)
+
+
+def audit_keys(seed: int) -> AuditKeys:
+    """The keys of an audit with ``seed``, split from ``jax.random.key(seed)``."""
+    return AuditKeys(*jax.random.split(jax.random.key(seed), 4))
 
 
 def _fresh(returns: np.ndarray, seed: int) -> tuple[float, tuple[float, float]]:
@@ -340,6 +389,7 @@ def audit_run(
     budget: int = DEFAULT_BUDGET,
     search_episodes: int = SEARCH_EPISODES,
     fresh_episodes: int = 100,
+    shortlist: int = SHORTLIST,
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
@@ -347,26 +397,30 @@ def audit_run(
 ) -> TaskAudit:
     """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
 
-    The search's episodes, the fresh episodes and the search's own randomness come from
-    three keys split from ``jax.random.key(seed)``: the same ``seed`` gives the same audit.
+    Per seed: the search (``budget`` models on ``search_episodes`` episodes each), the
+    ``shortlist`` best distinct models re-scored on ``fresh_episodes`` validation
+    episodes, the worst of those re-evaluated on ``fresh_episodes`` fresh ones. The
+    streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
     """
     check_budget(budget)
-    for name, n in (("search_episodes", search_episodes), ("fresh_episodes", fresh_episodes)):
+    for name, n in (("search_episodes", search_episodes), ("fresh_episodes", fresh_episodes),
+                    ("shortlist", shortlist)):  # fmt: skip
         if n < 1:
             raise ValueError(f"{name} must be >= 1, got {n}")
     if task not in built.trainer.tasks:
         raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
     tic = time.perf_counter()
     num_seeds = jax.tree.leaves(state)[0].shape[0]
-    search_key, fresh_key, cma_key = audit_keys(seed)
+    keys = audit_keys(seed)
     on_search = returns_fn(built, task, box, search_episodes)
 
     def score(values: np.ndarray) -> np.ndarray:
-        return np.asarray(on_search(state, jnp.asarray(values), search_key)).mean(axis=2)
+        return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
 
-    worst, worst_score, progress = search(
-        score, box, num_seeds, budget, cma_key, population=population, starts=starts, log=log
-    )
+    found = search(
+        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
+        log=log,
+    )  # fmt: skip
     n = grid_points(box, budget)
     grid = box.grid(n)
     grid_values = np.stack([grid.values[f] for f in box.fields], axis=1)
@@ -380,11 +434,24 @@ def audit_run(
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
+    # The shortlist and the grid's worst, in one array: validation and fresh episodes
+    # are one compiled program.
+    listed = best_distinct(found.unit, found.scores, shortlist, SHORTLIST_SPACING)
+    listed_unit = np.take_along_axis(found.unit, listed[..., None], axis=1)
+    candidates = np.concatenate([_in_box(box, listed_unit), grid_worst[:, None]], axis=1)
+    on_fresh = returns_fn(built, task, box, fresh_episodes)
+    validation = np.asarray(on_fresh(state, jnp.asarray(candidates), keys.validation))
+    chosen = np.argmin(validation[:, :shortlist].mean(axis=2), axis=1)
+    rows_ = np.arange(num_seeds)
+    worst = candidates[rows_, chosen]
+    if log:
+        shown = np.round(validation[rows_, chosen].mean(axis=1), 2).tolist()
+        log(f"shortlist of {shortlist} on {fresh_episodes} validation episodes: worst per "
+            f"seed {shown}")  # fmt: skip
     fresh = np.asarray(
-        returns_fn(built, task, box, fresh_episodes)(
-            state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), fresh_key
-        )
+        on_fresh(state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh)
     )
+    listed_search = found.scores[rows_, listed[rows_, chosen]]
     seeds = []
     for s in range(num_seeds):
         mean, ci = _fresh(fresh[s, 0], seed)
@@ -393,15 +460,16 @@ def audit_run(
             SeedAudit(
                 seed=s,
                 worst=dict(zip(box.fields, worst[s].tolist(), strict=True)),
-                search_return=float(worst_score[s]),
+                search_return=float(listed_search[s]),
+                validation_return=float(validation[s, chosen[s]].mean()),
                 fresh_return=mean,
                 fresh_ci=ci,
                 grid_worst=dict(zip(box.fields, grid_worst[s].tolist(), strict=True)),
                 grid_search_return=float(grid_scores[s, g[s]]),
                 grid_fresh_return=grid_mean,
                 grid_fresh_ci=grid_ci,
-                evaluations=int(progress[-1][s, 0]),
-                progress=np.stack([p[s] for p in progress]),
+                evaluations=int(found.progress[-1][s, 0]),
+                progress=np.stack([p[s] for p in found.progress]),
             )
         )
     return TaskAudit(
@@ -412,6 +480,7 @@ def audit_run(
         budget=budget,
         search_episodes=search_episodes,
         fresh_episodes=fresh_episodes,
+        shortlist=shortlist,
         key_seed=seed,
         wall_s=time.perf_counter() - tic,
     )
@@ -429,6 +498,7 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "seed": s.seed,
                 **{f"worst_{f}": v for f, v in s.worst.items()},
                 "search_return": s.search_return,
+                "validation_return": s.validation_return,
                 "fresh_return": s.fresh_return,
                 "fresh_ci_low": s.fresh_ci[0],
                 "fresh_ci_high": s.fresh_ci[1],
@@ -440,6 +510,8 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "evaluations": s.evaluations,
                 "grid_models": audit.grid_points**audit.box.dims,
                 "search_episodes": audit.search_episodes,
+                "shortlist": audit.shortlist,
+                "validation_episodes": audit.fresh_episodes,
                 "fresh_episodes": audit.fresh_episodes,
             }
         )
@@ -458,6 +530,7 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "grid_points": audit.grid_points,
         "search_episodes": audit.search_episodes,
         "fresh_episodes": audit.fresh_episodes,
+        "shortlist": audit.shortlist,
         "seed": audit.key_seed,
         "wall_s": audit.wall_s,
         "seeds": [
