@@ -19,10 +19,11 @@ a failed sweep leaves nothing behind.
 
 ``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
-per seed, each scored on the same ``--search-episodes`` episodes; its best distinct models
-re-scored on ``--episodes`` validation episodes), and writes into ``--out`` ``audit.csv``
-(per agent, task and seed: the model found, its mean return on ``--episodes`` fresh
-episodes with a 95% interval, the box's per-axis grid's worst beside it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
+per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
+models re-scored on ``--validation-episodes`` other episodes), and writes into ``--out``
+``audit.csv`` (per agent, task and seed: the model found, its mean return on
+``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
+it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
 searches' progress per task (:mod:`robust_options.audit`).
 """
 
@@ -96,6 +97,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         default=None,
         help=f"episodes that score each candidate model (default {audit.SEARCH_EPISODES})",
     )
+    parser.add_argument(
+        "--validation-episodes",
+        type=int,
+        default=None,
+        help="episodes that re-score each of the search's best distinct models (default "
+        f"{audit.VALIDATION_EPISODES})",
+    )
     args = parser.parse_args(argv)
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
@@ -103,17 +111,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_batch < 1:
         parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
-    if not args.attack and (args.budget is not None or args.search_episodes is not None):
-        parser.error("--budget and --search-episodes belong to --attack")
+    audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
+                   "validation_episodes": audit.VALIDATION_EPISODES}  # fmt: skip
+    if not args.attack and any(getattr(args, name) is not None for name in audit_flags):
+        parser.error("--budget, --search-episodes and --validation-episodes belong to --attack")
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
-    args.budget = audit.DEFAULT_BUDGET if args.budget is None else args.budget
-    if args.budget < 1:
-        parser.error(f"--budget must be >= 1, got {args.budget}")
-    if args.search_episodes is None:
-        args.search_episodes = audit.SEARCH_EPISODES
-    if args.search_episodes < 1:
-        parser.error(f"--search-episodes must be >= 1, got {args.search_episodes}")
+    for name, default in audit_flags.items():
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     return args
 
 
@@ -348,7 +356,8 @@ def attack(args: argparse.Namespace) -> int:
         built, state, _ = restored[agent]
         results.setdefault(task, {})[agent] = audit.audit_run(
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
-            fresh_episodes=args.episodes, seed=args.seed,
+            validation_episodes=args.validation_episodes, fresh_episodes=args.episodes,
+            seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip
     parent = os.path.dirname(os.path.abspath(args.out))

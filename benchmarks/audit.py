@@ -9,17 +9,19 @@ range, three measurements:
 - **random**: ``--random`` models drawn uniformly from the 4-D box (10^4 by default, more
   than ten times the audit's budget), each scored on ``--random-episodes`` episodes of the
   audit's search key (16 by default: 10^4 models x 32 episodes would take the
-  shared 2-core machine 30 min per task); the worst per seed, and that model's return on
-  the audit's fresh episodes with a 95% interval, beside the audit's. The fresh returns
-  are the fair comparison: each search's own score is biased low by its selection.
+  shared 2-core machine 30 min per task); the worst per seed;
 - **dense**: on the paper's 1-D range, a 100-point grid scored on the search's episodes,
-  its worst model measured on the fresh episodes (as the audit's is, the same episodes:
-  the difference is paired), and the grid's minimum over the fresh episodes themselves
+  its worst per seed; and the grid's minimum over the audit's fresh episodes themselves
   (selected on them: biased low).
 
-Per seed: the audit's worst against random's and dense's (lower is a worse model found);
-and the evaluations each used, the audit's counting its search and its shortlist's
-validation, in models and in episodes.
+Each reference's model and the audit's are then measured on the same
+``--compare-episodes`` episodes (1,000 by default; a stream neither search saw): each
+search's own score is biased low by its selection, and on flat stretches of a range
+(Acrobot's heavy end) two models' 100-episode means differ by their noise, a rare failed
+episode moving one by several returns. The audit passes a seed when its mean there is
+at or below the upper end of the reference's 95% interval; the paired difference's
+interval is printed beside it. Also printed: the evaluations each search used, the
+audit's counting its search and its shortlist's validation, in models and in episodes.
 
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
@@ -78,12 +80,27 @@ def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.n
     return np.concatenate(out, axis=1)
 
 
-def fresh_of(built: Any, state: Any, task: str, box: uncertainty.Box, worst: np.ndarray,
-             episodes: int, key: jax.Array) -> list[tuple[float, float, float]]:  # fmt: skip
-    """Per seed, ``(mean, ci_low, ci_high)`` of its own model ``worst[seed]`` on fresh keys."""
+def paired(built: Any, state: Any, task: str, box: uncertainty.Box, ours: np.ndarray,
+           theirs: np.ndarray, episodes: int) -> list[dict[str, Any]]:  # fmt: skip
+    """Per seed, its audit's model ``ours[seed]`` and a reference's ``theirs[seed]`` on the
+    same ``episodes`` comparison episodes (a stream neither search saw): each mean with a
+    95% interval, the paired difference ``ours - theirs`` with its interval, and verdicts:
+    ``in_ci`` (ours at or below the reference's upper end: the must-show's test),
+    ``diff_ci`` (the difference's lower end at or below 0: not significantly better)."""
     f = audit.returns_fn(built, task, box, episodes)
-    r = np.asarray(f(state, jnp.asarray(worst[:, None]), key))[:, 0]
-    return [(float(x.mean()), *stats.bootstrap_ci(x, np.mean)) for x in r]
+    key = jax.random.fold_in(audit.audit_keys(0).fresh, 1)
+    r = np.asarray(f(state, jnp.asarray(np.stack([ours, theirs], axis=1)), key))
+    out = []
+    for a, b in zip(r[:, 0], r[:, 1], strict=True):
+        ci, ref_ci, diff_ci = (stats.bootstrap_ci(x, np.mean) for x in (a, b, a - b))
+        out.append({"ours": (a.mean(), *ci), "theirs": (b.mean(), *ref_ci),
+                    "diff": ((a - b).mean(), *diff_ci), "in_ci": a.mean() <= ref_ci[1],
+                    "diff_ci": diff_ci[0] <= 0})  # fmt: skip
+    return out
+
+
+def interval(m: tuple[float, float, float]) -> str:
+    return f"{m[0]:.2f} [{m[1]:.2f}, {m[2]:.2f}]"
 
 
 def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any) -> Any:
@@ -111,29 +128,31 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     scores = scored(built, state, task, box, values, args.random_episodes, keys.search)
     print(f"  random: {args.random} models per seed in {time.perf_counter() - tic:.1f} s")
     worst = values[np.argmin(scores, axis=1)]
-    fresh = fresh_of(built, state, task, box, worst, args.fresh_episodes, keys.fresh)
+    ours = np.array([list(a.worst.values()) for a in result.seeds])
+    compared = paired(built, state, task, box, ours, worst, args.compare_episodes)
     # The audit's cost: its search and its shortlist's validation (the grid is a comparison).
     models = result.budget + result.shortlist
-    episodes = result.budget * result.search_episodes + result.shortlist * result.fresh_episodes
+    episodes = result.budget * result.search_episodes
+    episodes += result.shortlist * result.validation_episodes
     print(f"  evaluations per seed, audit / random: models {models} / {args.random} = "
           f"{models / args.random:.3f}, episodes {episodes} / {args.random * args.random_episodes}"
           f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip
     print(f"  seed | audit search ({result.search_episodes} ep.) | audit validation "
-          f"({result.fresh_episodes} ep.) | random search ({args.random_episodes} ep.) | audit "
-          f"fresh [95% CI] | random fresh [95% CI] | grid fresh | audit as bad (fresh, or in "
-          f"its CI)")  # fmt: skip
-    for s, a in enumerate(result.seeds):
-        r = fresh[s]
+          f"({result.validation_episodes} ep.) | random search ({args.random_episodes} ep.) | "
+          f"audit fresh ({result.fresh_episodes} ep.) | {args.compare_episodes} comparison "
+          f"episodes: audit, random, audit - random (paired) | audit in random's CI or below, "
+          f"difference's CI reaches 0")  # fmt: skip
+    for s, (a, c) in enumerate(zip(result.seeds, compared, strict=True)):
         print(f"  {s} | {a.search_return:.2f} | {a.validation_return:.2f} | {scores[s].min():.2f}"
-              f" | {a.fresh_return:.2f} [{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] | {r[0]:.2f} "
-              f"[{r[1]:.2f}, {r[2]:.2f}] | {a.grid_fresh_return:.2f} ({result.grid_points}^"
-              f"{box.dims}) | {a.fresh_ci[0] <= r[0]}")  # fmt: skip
+              f" | {interval((a.fresh_return, *a.fresh_ci))} | {interval(c['ours'])} | "
+              f"{interval(c['theirs'])} | {interval(c['diff'])} | {c['in_ci']}, "
+              f"{c['diff_ci']}")  # fmt: skip
         print(
             f"      audit worst {a.worst}; random worst "
             f"{dict(zip(box.fields, np.round(worst[s], 4).tolist(), strict=True))}"
         )
-    beaten = [a.fresh_ci[0] <= fresh[s][0] for s, a in enumerate(result.seeds)]
-    print(f"  audit as bad as random (fresh, or within its CI): {sum(beaten)}/{len(beaten)} seeds")
+    beaten = [c["in_ci"] for c in compared]
+    print(f"  audit in random's interval or below: {sum(beaten)}/{len(beaten)} seeds")
 
 
 def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
@@ -147,26 +166,20 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
     on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search)
     on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh)
     picked = dense[np.argmin(on_search, axis=1)]
-    both = np.stack([[list(a.worst.values()) for a in result.seeds], picked], axis=1)
-    fresh = np.asarray(
-        audit.returns_fn(built, task, box, args.fresh_episodes)(state, both, keys.fresh)
-    )  # (seeds, [audit, dense], episodes): the same episodes, paired
+    ours = np.array([list(a.worst.values()) for a in result.seeds])
+    compared = paired(built, state, task, box, ours, picked, args.compare_episodes)
     print(
-        f"  1-D {box}: seed | audit fresh [95% CI] (model) | dense worst picked on the search "
-        "episodes, fresh [95% CI] (model) | paired difference audit - dense [95% CI] | dense "
-        "min over the fresh episodes | audit CI reaches dense, audit in dense CI or below, "
-        "difference CI reaches 0, audit CI reaches the fresh min"
+        f"  1-D {box}: seed | audit model, fresh ({result.fresh_episodes} ep.) | dense worst "
+        f"(picked on the search episodes) | {args.compare_episodes} comparison episodes: audit, "
+        f"dense, audit - dense (paired) | dense min over {args.fresh_episodes} fresh episodes | "
+        "audit in dense's CI or below, difference's CI reaches 0, audit's fresh CI reaches "
+        "the fresh min"
     )
-    for s, a in enumerate(result.seeds):
-        d_mean, d_ci = fresh[s, 1].mean(), stats.bootstrap_ci(fresh[s, 1], np.mean)
-        diff = fresh[s, 0] - fresh[s, 1]
-        diff_ci = stats.bootstrap_ci(diff, np.mean)
-        ok = (a.fresh_ci[0] <= d_mean, a.fresh_return <= d_ci[1], diff_ci[0] <= 0,
-              a.fresh_ci[0] <= on_fresh[s].min())  # fmt: skip
-        print(f"  {s} | {a.fresh_return:.2f} [{a.fresh_ci[0]:.2f}, {a.fresh_ci[1]:.2f}] "
-              f"({a.worst[box.fields[0]]:.4f}) | {d_mean:.2f} [{d_ci[0]:.2f}, {d_ci[1]:.2f}] "
-              f"({picked[s, 0]:.4f}) | {diff.mean():.2f} [{diff_ci[0]:.2f}, {diff_ci[1]:.2f}] | "
-              f"{on_fresh[s].min():.2f} | {', '.join(map(str, ok))}")  # fmt: skip
+    for s, (a, c) in enumerate(zip(result.seeds, compared, strict=True)):
+        print(f"  {s} | {a.worst[box.fields[0]]:.4f}: {interval((a.fresh_return, *a.fresh_ci))} "
+              f"| {picked[s, 0]:.4f} | {interval(c['ours'])} | {interval(c['theirs'])} | "
+              f"{interval(c['diff'])} | {on_fresh[s].min():.2f} | {c['in_ci']}, {c['diff_ci']}, "
+              f"{a.fresh_ci[0] <= on_fresh[s].min()}")  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -180,11 +193,16 @@ def main(argv: list[str] | None = None) -> int:
         "--random-episodes", type=int, default=16, help="search episodes per random model"
     )
     parser.add_argument("--fresh-episodes", type=int, default=100)
+    parser.add_argument(
+        "--compare-episodes", type=int, default=1000,
+        help="episodes on which the audit's model and each reference's are compared",
+    )  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
     args = parser.parse_args(argv)
-    for name in ("budget", "random", "random_episodes", "fresh_episodes", "repeats"):
+    for name in ("budget", "random", "random_episodes", "fresh_episodes", "compare_episodes",
+                 "repeats"):  # fmt: skip
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.smoke:
@@ -198,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             4,
             2,
         )
+        args.compare_episodes = 8
     elif not args.run:
         parser.error("give a run directory (or --smoke)")
     else:

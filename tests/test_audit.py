@@ -130,8 +130,10 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     # validation episodes, the worst there re-evaluated on the fresh ones.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = uncertainty.paper_box("CartPole")
-    result = audit.audit_run(built, state, "CartPole", box, budget=64, search_episodes=4,
-                             fresh_episodes=16, shortlist=5, seed=3)  # fmt: skip
+    result = audit.audit_run(
+        built, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
+        shortlist=5, validation_episodes=12, seed=3,
+    )  # fmt: skip
     keys = audit.audit_keys(3)
     found = audit.search(
         lambda v: np.asarray(
@@ -142,7 +144,7 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
     on_validation = np.asarray(
-        audit.returns_fn(built, "CartPole", box, 16)(state, values, keys.validation)
+        audit.returns_fn(built, "CartPole", box, 12)(state, values, keys.validation)
     ).mean(axis=2)
     for s, seed_audit in enumerate(result.seeds):
         chosen = np.argmin(on_validation[s])
@@ -175,7 +177,7 @@ def tiny_run(tmp_path_factory):
 
 
 ATTACK = ["--attack", "CartPole:length=0.5:5,masspole=0.05:0.5", "--budget", "40",
-          "--search-episodes", "2", "--episodes", "4"]  # fmt: skip
+          "--search-episodes", "2", "--validation-episodes", "3", "--episodes", "4"]  # fmt: skip
 
 
 def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run, tmp_path):
@@ -189,7 +191,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert 0.5 <= float(r["worst_length"]) <= 5.0
         assert 0.05 <= float(r["worst_masspole"]) <= 0.5
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
-        assert int(r["shortlist"]) == audit.SHORTLIST
+        assert int(r["shortlist"]) == audit.SHORTLIST and r["validation_episodes"] == "3"
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
@@ -224,6 +226,7 @@ def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, at
         (["--budget", "0"], "--budget must be >= 1"),
         (["--budget", "-3"], "--budget must be >= 1"),
         (["--search-episodes", "0"], "--search-episodes must be >= 1"),
+        (["--validation-episodes", "0"], "--validation-episodes must be >= 1"),
     ],
 )
 def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):
@@ -236,6 +239,9 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
     assert not out.exists()
     with pytest.raises(SystemExit):
         eval_sweep.main([str(tiny_run), "--budget", "10", "--out", str(out)])  # no --attack
+    assert "belong to --attack" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        eval_sweep.main([str(tiny_run), "--validation-episodes", "10", "--out", str(out)])
     assert "belong to --attack" in capsys.readouterr().err
 
 

@@ -27,7 +27,10 @@ search's noise it may single out a lucky one. The audit therefore chooses in two
 steps, each on episodes no earlier step saw:
 
 1. *validate*: the :data:`SHORTLIST` best distinct models of the search are re-scored on
-   ``fresh_episodes`` validation episodes, and the worst there is the model found;
+   ``validation_episodes`` other episodes, and the worst there is the model found (on
+   flat stretches of a range, such as Acrobot's heavy end, the search's 32-episode means
+   differ by less than their noise; a rare failed episode moves a 100-episode mean by
+   several returns);
 2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
    whose mean and 95% percentile-bootstrap interval are the audit's answer.
 
@@ -67,6 +70,7 @@ SEARCH_EPISODES = 32
 STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
+VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 
@@ -116,6 +120,7 @@ class TaskAudit:
     search_episodes: int
     fresh_episodes: int
     shortlist: int
+    validation_episodes: int
     key_seed: int
     wall_s: float
 
@@ -390,6 +395,7 @@ def audit_run(
     search_episodes: int = SEARCH_EPISODES,
     fresh_episodes: int = 100,
     shortlist: int = SHORTLIST,
+    validation_episodes: int = VALIDATION_EPISODES,
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
@@ -398,13 +404,14 @@ def audit_run(
     """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
 
     Per seed: the search (``budget`` models on ``search_episodes`` episodes each), the
-    ``shortlist`` best distinct models re-scored on ``fresh_episodes`` validation
+    ``shortlist`` best distinct models re-scored on ``validation_episodes`` other
     episodes, the worst of those re-evaluated on ``fresh_episodes`` fresh ones. The
     streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
     """
     check_budget(budget)
-    for name, n in (("search_episodes", search_episodes), ("fresh_episodes", fresh_episodes),
-                    ("shortlist", shortlist)):  # fmt: skip
+    counts = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
+              "shortlist": shortlist, "validation_episodes": validation_episodes}  # fmt: skip
+    for name, n in counts.items():
         if n < 1:
             raise ValueError(f"{name} must be >= 1, got {n}")
     if task not in built.trainer.tasks:
@@ -434,22 +441,21 @@ def audit_run(
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
-    # The shortlist and the grid's worst, in one array: validation and fresh episodes
-    # are one compiled program.
     listed = best_distinct(found.unit, found.scores, shortlist, SHORTLIST_SPACING)
-    listed_unit = np.take_along_axis(found.unit, listed[..., None], axis=1)
-    candidates = np.concatenate([_in_box(box, listed_unit), grid_worst[:, None]], axis=1)
-    on_fresh = returns_fn(built, task, box, fresh_episodes)
-    validation = np.asarray(on_fresh(state, jnp.asarray(candidates), keys.validation))
-    chosen = np.argmin(validation[:, :shortlist].mean(axis=2), axis=1)
+    candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
+    on_validation = returns_fn(built, task, box, validation_episodes)
+    validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
+    chosen = np.argmin(validation.mean(axis=2), axis=1)
     rows_ = np.arange(num_seeds)
     worst = candidates[rows_, chosen]
     if log:
         shown = np.round(validation[rows_, chosen].mean(axis=1), 2).tolist()
-        log(f"shortlist of {shortlist} on {fresh_episodes} validation episodes: worst per "
-            f"seed {shown}")  # fmt: skip
+        log(f"shortlist of {shortlist} on {validation_episodes} validation episodes: worst "
+            f"per seed {shown}")  # fmt: skip
     fresh = np.asarray(
-        on_fresh(state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh)
+        returns_fn(built, task, box, fresh_episodes)(
+            state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
+        )
     )
     listed_search = found.scores[rows_, listed[rows_, chosen]]
     seeds = []
@@ -481,6 +487,7 @@ def audit_run(
         search_episodes=search_episodes,
         fresh_episodes=fresh_episodes,
         shortlist=shortlist,
+        validation_episodes=validation_episodes,
         key_seed=seed,
         wall_s=time.perf_counter() - tic,
     )
@@ -511,7 +518,7 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "grid_models": audit.grid_points**audit.box.dims,
                 "search_episodes": audit.search_episodes,
                 "shortlist": audit.shortlist,
-                "validation_episodes": audit.fresh_episodes,
+                "validation_episodes": audit.validation_episodes,
                 "fresh_episodes": audit.fresh_episodes,
             }
         )
@@ -531,6 +538,7 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "search_episodes": audit.search_episodes,
         "fresh_episodes": audit.fresh_episodes,
         "shortlist": audit.shortlist,
+        "validation_episodes": audit.validation_episodes,
         "seed": audit.key_seed,
         "wall_s": audit.wall_s,
         "seeds": [
