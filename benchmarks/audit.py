@@ -139,12 +139,14 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
           f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip
     print(f"  seed | audit search ({result.search_episodes} ep.) | audit validation "
           f"({result.validation_episodes} ep.) | random search ({args.random_episodes} ep.) | "
-          f"audit fresh ({result.fresh_episodes} ep.) | {args.compare_episodes} comparison "
-          f"episodes: audit, random, audit - random (paired) | audit in random's CI or below, "
-          f"difference's CI reaches 0")  # fmt: skip
+          f"audit fresh ({result.fresh_episodes} ep.) | {result.grid_points}^{box.dims} grid's "
+          f"worst, fresh | {args.compare_episodes} comparison episodes: audit, random, audit - "
+          f"random (paired) | audit in random's CI or below, difference's CI reaches "
+          f"0")  # fmt: skip
     for s, (a, c) in enumerate(zip(result.seeds, compared, strict=True)):
         print(f"  {s} | {a.search_return:.2f} | {a.validation_return:.2f} | {scores[s].min():.2f}"
-              f" | {interval((a.fresh_return, *a.fresh_ci))} | {interval(c['ours'])} | "
+              f" | {interval((a.fresh_return, *a.fresh_ci))} | {a.grid_fresh_return:.2f} | "
+              f"{interval(c['ours'])} | "
               f"{interval(c['theirs'])} | {interval(c['diff'])} | {c['in_ci']}, "
               f"{c['diff_ci']}")  # fmt: skip
         print(
