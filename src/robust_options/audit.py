@@ -274,34 +274,28 @@ def search(
             f"{population}, {starts} and {explore}"
         )
     d, batch = box.dims, starts * population
-    best = np.full(num_seeds, np.inf)
-    best_values = np.tile(_in_box(box, np.full(d, 0.5)), (num_seeds, 1))
     seen_unit: list[np.ndarray] = []
     seen_scores: list[np.ndarray] = []
     progress: list[np.ndarray] = []
 
+    def used() -> int:
+        return sum(u.shape[1] for u in seen_unit)
+
     def evaluate(unit: np.ndarray, label: str) -> np.ndarray:
         """Scores ``(seeds, batch, d)`` unit points; counts and records the first ones
         the budget allows."""
-        count = min(batch, budget - sum(u.shape[1] for u in seen_unit))
-        values = _in_box(box, unit)
-        scores = np.asarray(score(values), np.float64)
+        count = min(batch, budget - used())
+        scores = np.asarray(score(_in_box(box, unit)), np.float64)
         seen_unit.append(np.clip(unit[:, :count], 0.0, 1.0))
         seen_scores.append(scores[:, :count])
-        i = np.argmin(seen_scores[-1], axis=1)
-        rows = np.arange(num_seeds)
-        better = seen_scores[-1][rows, i] < best
-        best[better] = seen_scores[-1][rows, i][better]
-        best_values[better] = values[rows, i][better]
-        used = sum(u.shape[1] for u in seen_unit)
-        progress.append(np.stack([np.full(num_seeds, used), best.copy()], axis=1))
+        best = seen_scores[-1].min(axis=1)
+        if progress:
+            best = np.minimum(best, progress[-1][:, 1])
+        progress.append(np.stack([np.full(num_seeds, used()), best], axis=1))
         if log:
-            log(f"{label}: {used}/{budget} evaluations, worst so far per seed "
+            log(f"{label}: {used()}/{budget} evaluations, worst so far per seed "
                 f"{np.round(best, 2).tolist()}")  # fmt: skip
         return scores
-
-    def used() -> int:
-        return int(progress[-1][0, 0]) if progress else 0
 
     explore_key, refine_key = jax.random.split(key)
     keys = jax.random.split(explore_key, num_seeds)
@@ -337,11 +331,13 @@ def search(
             if full:
                 fitness = jnp.asarray(scores.reshape(-1, population), jnp.float32)
                 state = tell(gen_keys, unit, fitness, state)
+    unit, scores = np.concatenate(seen_unit, axis=1), np.concatenate(seen_scores, axis=1)
+    rows, first = np.arange(num_seeds), np.argmin(scores, axis=1)
     return SearchResult(
-        worst=best_values,
-        worst_score=best,
-        unit=np.concatenate(seen_unit, axis=1),
-        scores=np.concatenate(seen_scores, axis=1),
+        worst=_in_box(box, unit[rows, first]),
+        worst_score=scores[rows, first],
+        unit=unit,
+        scores=scores,
         progress=progress,
     )
 
