@@ -2,6 +2,7 @@
 determinism, and eval_sweep.py --attack's outputs and refusals (nothing written)."""
 
 import csv
+import itertools
 import json
 import os
 import shutil
@@ -135,12 +136,17 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         shortlist=5, validation_episodes=12, seed=3,
     )  # fmt: skip
     keys = audit.audit_keys(3)
+    grid = np.linspace(0.0, 1.0, audit.grid_points(box, 64))[:, None]
     found = audit.search(
         lambda v: np.asarray(
             audit.returns_fn(built, "CartPole", box, 4)(state, jnp.asarray(v), keys.search)
         ).mean(axis=2),
-        box, 2, 64, keys.search_noise,
+        box, 2, 64, keys.search_noise, first=grid,
     )  # fmt: skip
+    # The search starts from the comparison grid, whose worst is its first scores' worst.
+    np.testing.assert_allclose(found.unit[:, : len(grid)], np.tile(grid, (2, 1, 1)))
+    grid_search = found.scores[:, : len(grid)].min(axis=1)
+    np.testing.assert_array_equal([s.grid_search_return for s in result.seeds], grid_search)
     listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
     on_validation = np.asarray(
@@ -155,6 +161,23 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
         assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
     assert result.shortlist == 5
+
+
+def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
+    # A score flat everywhere but in a small ball around a 3^3 grid point off the
+    # vertices: uniform draws and the vertices almost never land in it; the grid does.
+    dip = np.array([0.5, 1.0, 0.0])
+
+    def score(values):
+        unit = np.asarray(BOX_3D.to_unit(values))
+        return -np.maximum(0.0, 1.0 - np.max(np.abs(unit - dip), axis=-1) / 0.03)
+
+    grid = np.array(list(itertools.product((0.0, 0.5, 1.0), repeat=3)))
+    with_grid = audit.search(score, BOX_3D, 2, 96, jax.random.key(4), first=grid)
+    np.testing.assert_array_equal(with_grid.worst_score, [-1.0, -1.0])
+    np.testing.assert_allclose(BOX_3D.to_unit(with_grid.worst), [dip, dip], atol=1e-6)
+    without = audit.search(score, BOX_3D, 2, 96, jax.random.key(4))
+    assert (without.worst_score > -0.5).all()  # the dip missed: what the grid is for
 
 
 def test_best_distinct_keeps_apart_and_fills_when_too_few_are():

@@ -9,14 +9,15 @@ does worst (nature fixes the model for the whole episode):
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
 The search runs in the box's unit cube ``[0, 1]^d`` (:func:`search`): first it explores
-(the box's ``2^d`` vertices when they fit in the first batch, then uniform draws), then
+(the box's per-axis comparison grid, its ends included, then uniform draws), then
 it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
 ``CMA_ES``), several instances per seed, each started at one of the best distinct points
 explored, each candidate clipped into the cube (the Euclidean projection onto the box)
-before it is scored and told. The vertices matter: the worst model of monotone physics (a
+before it is scored and told. The grid matters: the worst model of monotone physics (a
 longer pole, a heavier link) is often a corner, which a clipped search reaches only by
-chance; the several starts matter because returns over a box are multimodal (a policy
-can fail in an interior band of pole lengths and at a corner). A batch is one jitted
+chance, and CMA-ES refines locally, so a bad region no explored point falls in stays
+unvisited. The several starts matter because returns over a box are multimodal (a
+policy can fail in an interior band of pole lengths and at a corner). A batch is one jitted
 call: every seed's candidates, each scored by the mean return of the *same*
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
@@ -134,7 +135,7 @@ def check_budget(budget: int) -> None:
 def grid_points(box: Box, budget: int) -> int:
     """Points per axis of the comparison grid: :data:`GRID_POINTS` (the benchmarks' 10)
     when ``10^d`` models fit in half the ``budget``, else the most that do (at least 2),
-    so that the grid costs at most half as much as the search."""
+    so that the grid, which the search scores first, takes at most half its budget."""
     n = GRID_POINTS
     while n > 2 and n**box.dims > budget // 2:
         n -= 1
@@ -159,17 +160,6 @@ def returns_fn(
         return evaluate_grid(env, policy, box.params_at(values), key, episodes)[0]
 
     return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
-
-
-def _batches(values: np.ndarray, size: int) -> list[tuple[np.ndarray, int]]:
-    """``(seeds, n, d)`` values in batches of ``size`` models (the last padded by
-    repeating its last model, so every batch has one shape: one compilation), each with
-    its count of real models."""
-    out = []
-    for start in range(0, values.shape[1], size):
-        idx = np.minimum(np.arange(start, start + size), values.shape[1] - 1)
-        out.append((values[:, idx], min(size, values.shape[1] - start)))
-    return out
 
 
 @functools.cache
@@ -244,14 +234,16 @@ def search(
     population: int = POPULATION,
     starts: int = STARTS,
     explore: float = EXPLORE,
+    first: np.ndarray | None = None,
     log: Callable[[str], None] | None = None,
 ) -> SearchResult:
     """Minimises ``score`` over the box for each seed, in exactly ``budget`` evaluations.
 
     Two phases, in batches of ``starts * population`` models (one compiled call each):
 
-    1. *explore*: the box's ``2^d`` vertices (when they fit in the first batch) and
-       uniform draws, ``explore * budget`` models rounded to whole batches;
+    1. *explore*: ``first`` (unit points, e.g. the comparison grid's), else the box's
+       ``2^d`` vertices when they fit in the first batch, then uniform draws:
+       ``explore * budget`` models rounded to whole batches, and at least ``first``;
     2. *refine*: ``starts`` CMA-ES instances side by side, each started at one of the
        best distinct points explored, with step :data:`STD_INIT` in the unit cube, until
        the budget is spent (the last batch's leftover: the first members of one more draw).
@@ -265,6 +257,7 @@ def search(
       population: candidates per CMA-ES instance per generation (>= 2).
       starts: CMA-ES instances per seed (>= 1).
       explore: the fraction of the budget spent exploring (in ``[0, 1]``).
+      first: ``(m, d)`` unit points every seed's search scores first.
       log: called with a progress line after each batch.
     """
     check_budget(budget)
@@ -301,14 +294,17 @@ def search(
     keys = jax.random.split(explore_key, num_seeds)
     cma_keys = jax.random.split(refine_key, num_seeds * starts)  # seed-major
     draw = _uniform(batch, d)
+    if first is None:
+        first = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
+        first = first if len(first) <= batch else first[:0]
     explore_batches = max(1, round(explore * budget / batch)) if explore > 0 else 0
+    explore_batches = max(explore_batches, -(-len(first) // batch))
     for b in range(explore_batches):
         if used() >= budget:
             break
         unit = np.array(draw(keys, b))
-        if b == 0 and 2**d <= batch:
-            corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
-            unit[:, : 2**d] = corners
+        part = first[b * batch : (b + 1) * batch]
+        unit[:, : len(part)] = part
         evaluate(unit, f"explore {b + 1}/{explore_batches}")
     if used() < budget:
         init, ask, tell = _cma(d, population)
@@ -420,20 +416,19 @@ def audit_run(
     def score(values: np.ndarray) -> np.ndarray:
         return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
 
-    found = search(
-        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
-        log=log,
-    )  # fmt: skip
     n = grid_points(box, budget)
     grid = box.grid(n)
     grid_values = np.stack([grid.values[f] for f in box.fields], axis=1)
-    grid_scores = np.concatenate(
-        [score(b)[:, :count] for b, count in
-         _batches(np.tile(grid_values, (num_seeds, 1, 1)), starts * population)],
-        axis=1,
+    # The search starts from the grid: a bad region the grid reaches is refined, not
+    # missed, and the grid's scores are the search's first ones.
+    grid_unit = (grid_values - box.lows) / (box.highs - box.lows)
+    found = search(
+        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
+        first=grid_unit, log=log,
     )  # fmt: skip
+    grid_scores = found.scores[:, : len(grid_unit)]  # all of it unless 2^d > budget
     g = np.argmin(grid_scores, axis=1)
-    grid_worst = grid_values[g]
+    grid_worst = _in_box(box, grid_unit[g])
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
