@@ -36,8 +36,10 @@ def bowl(targets):
 def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     targets = [[0.3, 0.7, 0.55], [1.0, 0.0, 1.0]]  # an interior point, a vertex
     found = audit.search(bowl(targets), BOX_3D, 2, 320, jax.random.key(0))
-    np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=0.01)
-    assert found.worst_score[0] < 3e-4 and found.worst_score[1] == 0.0  # a vertex: exact
+    # Half the budget explores, so CMA-ES refines for 5 generations: to within the
+    # shortlist's spacing, finer than the search's noise on returns resolves.
+    np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=audit.SHORTLIST_SPACING)
+    assert found.worst_score[0] < 3e-3 and found.worst_score[1] == 0.0  # a vertex: exact
     best = np.stack([p[:, 1] for p in found.progress])
     assert (np.diff(best, axis=0) <= 0).all()  # best so far never gets worse
     np.testing.assert_array_equal(found.progress[-1][:, 0], 320)
@@ -49,7 +51,7 @@ def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     )
     # Each seed's score is its own: the same targets swapped give the results swapped.
     swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0)).worst_score
-    assert swapped[1] < 3e-4 and swapped[0] == 0.0
+    assert swapped[1] < 3e-3 and swapped[0] == 0.0
 
 
 @pytest.mark.parametrize("budget", [1, 2, 31, 33, 100])
@@ -178,6 +180,20 @@ def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
     np.testing.assert_allclose(BOX_3D.to_unit(with_grid.worst), [dip, dip], atol=1e-6)
     without = audit.search(score, BOX_3D, 2, 96, jax.random.key(4))
     assert (without.worst_score > -0.5).all()  # the dip missed: what the grid is for
+
+
+def test_the_cma_instances_alternate_a_local_and_a_wider_step():
+    centre = np.full(3, 0.5)
+    batch = audit.STARTS * audit.POPULATION
+    explored = round(audit.EXPLORE * 320 / batch) * batch  # the default budget's exploration
+    found = audit.search(bowl([centre]), BOX_3D, 1, explored + batch, jax.random.key(5))
+    starts = found.unit[0, audit.best_distinct(found.unit[:, :explored], found.scores[:, :explored],
+                                               audit.STARTS, audit.STARTS_SPACING)[0]]  # fmt: skip
+    first = found.unit[0, explored:].reshape(audit.STARTS, audit.POPULATION, 3)
+    spread = np.sqrt(np.mean((first - starts[:, None]) ** 2, axis=(1, 2)))  # ~ each step
+    expected = np.resize(audit.STEPS, audit.STARTS)
+    np.testing.assert_allclose(spread, expected, rtol=0.5)
+    assert spread[1::2].min() > 1.5 * spread[0::2].max()
 
 
 def test_best_distinct_keeps_apart_and_fills_when_too_few_are():

@@ -9,15 +9,18 @@ does worst (nature fixes the model for the whole episode):
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
 The search runs in the box's unit cube ``[0, 1]^d`` (:func:`search`): first it explores
-(the box's per-axis comparison grid, its ends included, then uniform draws), then
-it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
-``CMA_ES``), several instances per seed, each started at one of the best distinct points
-explored, each candidate clipped into the cube (the Euclidean projection onto the box)
-before it is scored and told. The grid matters: the worst model of monotone physics (a
-longer pole, a heavier link) is often a corner, which a clipped search reaches only by
-chance, and CMA-ES refines locally, so a bad region no explored point falls in stays
-unvisited. The several starts matter because returns over a box are multimodal (a
-policy can fail in an interior band of pole lengths and at a corner). A batch is one jitted
+(the box's per-axis comparison grid, its ends included, then uniform draws: half the
+budget), then it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A
+Tutorial"; evosax's ``CMA_ES``), several instances per seed, each started at one of the
+best distinct points explored, each candidate clipped into the cube (the Euclidean
+projection onto the box) before it is scored and told. The grid matters: the worst model
+of monotone physics (a longer pole, a heavier link) is often a corner, which a clipped
+search reaches only by chance. The exploration's share matters because returns over a
+box are multimodal at the level of their noise (a policy can fail in an interior band
+of pole lengths, at a corner, and where a heavy cart meets a weak push), and CMA-ES
+refines around the points it starts from: a bad region no explored point falls in stays
+unvisited. So the instances alternate two initial steps (:data:`STEPS`), a local
+refinement of the best start and a wider search around the next. A batch is one jitted
 call: every seed's candidates, each scored by the mean return of the *same*
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
@@ -35,8 +38,9 @@ steps, each on episodes no earlier step saw:
 2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
    whose mean and 95% percentile-bootstrap interval are the audit's answer.
 
-Beside it, the box's per-axis grid (as benchmarks grid it) is scored on the search's
-episodes, and its worst model re-evaluated on the same fresh episodes.
+Beside it, the worst model of the box's per-axis grid (as benchmarks grid it; the
+search's first models, so scored on its episodes) is re-evaluated on the same fresh
+episodes.
 """
 
 from __future__ import annotations
@@ -63,12 +67,18 @@ from robust_options.trainer import Built
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
 STARTS = 4  # CMA-ES instances per seed, from different explored points
-EXPLORE = 0.2  # the budget's fraction spent on the vertices and uniform draws
+# The budget's fraction spent exploring (the grid, then uniform draws). Returns over a box
+# are multimodal at the level of their noise, with bad regions of a few percent of it: a
+# fifth of the budget explored missed some on CartPole that 10^4 random models found.
+EXPLORE = 0.5
 DEFAULT_BUDGET = 320  # models per seed: 10 batches of 32
 # Episodes per candidate: with 16, the search's worst was 8-26 returns below its fresh
 # mean on CartPole (selection on noise); 32 at half the budget finds worse fresh models.
 SEARCH_EPISODES = 32
-STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
+# The CMA-ES instances' initial steps in the unit cube, in turn over the starts (best
+# first): a local refinement of the best explored point, a wider search around the next,
+# the two regimes of BIPOP-CMA-ES (Hansen 2009) side by side instead of in restarts.
+STEPS = (0.1, 0.3)
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
 VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
@@ -172,11 +182,11 @@ def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
 
     es = CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
 
-    def params() -> Any:  # inside the jitted functions: constants of one program each
-        return es.default_params.replace(std_init=jnp.asarray(STD_INIT))
+    def params(std: Any = 1.0) -> Any:  # the initial step is read by ``init`` only
+        return es.default_params.replace(std_init=jnp.asarray(std))
 
-    def init(keys: jax.Array, means: jax.Array) -> Any:
-        return jax.vmap(lambda k, mean: es.init(k, mean, params()))(keys, means)
+    def init(keys: jax.Array, means: jax.Array, steps: jax.Array) -> Any:
+        return jax.vmap(lambda k, mean, std: es.init(k, mean, params(std)))(keys, means, steps)
 
     def ask(keys: jax.Array, generation: int, state: Any) -> tuple[jax.Array, ...]:
         keys = jax.vmap(lambda k: jax.random.fold_in(k, generation))(keys)
@@ -245,7 +255,7 @@ def search(
        ``2^d`` vertices when they fit in the first batch, then uniform draws:
        ``explore * budget`` models rounded to whole batches, and at least ``first``;
     2. *refine*: ``starts`` CMA-ES instances side by side, each started at one of the
-       best distinct points explored, with step :data:`STD_INIT` in the unit cube, until
+       best distinct points explored, with the steps :data:`STEPS` in turn, until
        the budget is spent (the last batch's leftover: the first members of one more draw).
 
     Args:
@@ -315,7 +325,8 @@ def search(
         means = np.take_along_axis(
             unit, best_distinct(unit, scores, starts, STARTS_SPACING)[..., None], axis=1
         )
-        state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32))
+        steps = np.tile(np.resize(np.asarray(STEPS, np.float32), starts), num_seeds)
+        state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32), steps)
         generation = 0
         while used() < budget:
             generation += 1
