@@ -2,6 +2,7 @@
 determinism, and eval_sweep.py --attack's outputs and refusals (nothing written)."""
 
 import csv
+import itertools
 import json
 import os
 import shutil
@@ -35,8 +36,10 @@ def bowl(targets):
 def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     targets = [[0.3, 0.7, 0.55], [1.0, 0.0, 1.0]]  # an interior point, a vertex
     found = audit.search(bowl(targets), BOX_3D, 2, 320, jax.random.key(0))
-    np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=0.01)
-    assert found.worst_score[0] < 3e-4 and found.worst_score[1] == 0.0  # a vertex: exact
+    # Half the budget explores, so CMA-ES refines for 5 generations: to within the
+    # shortlist's spacing, finer than the search's noise on returns resolves.
+    np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=audit.SHORTLIST_SPACING)
+    assert found.worst_score[0] < 3e-3 and found.worst_score[1] == 0.0  # a vertex: exact
     best = np.stack([p[:, 1] for p in found.progress])
     assert (np.diff(best, axis=0) <= 0).all()  # best so far never gets worse
     np.testing.assert_array_equal(found.progress[-1][:, 0], 320)
@@ -48,7 +51,7 @@ def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     )
     # Each seed's score is its own: the same targets swapped give the results swapped.
     swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0)).worst_score
-    assert swapped[1] < 3e-4 and swapped[0] == 0.0
+    assert swapped[1] < 3e-3 and swapped[0] == 0.0
 
 
 @pytest.mark.parametrize("budget", [1, 2, 31, 33, 100])
@@ -135,12 +138,17 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         shortlist=5, validation_episodes=12, seed=3,
     )  # fmt: skip
     keys = audit.audit_keys(3)
+    grid = np.linspace(0.0, 1.0, audit.grid_points(box, 64))[:, None]
     found = audit.search(
         lambda v: np.asarray(
             audit.returns_fn(built, "CartPole", box, 4)(state, jnp.asarray(v), keys.search)
         ).mean(axis=2),
-        box, 2, 64, keys.search_noise,
+        box, 2, 64, keys.search_noise, first=grid,
     )  # fmt: skip
+    # The search starts from the comparison grid, whose worst is its first scores' worst.
+    np.testing.assert_allclose(found.unit[:, : len(grid)], np.tile(grid, (2, 1, 1)))
+    grid_search = found.scores[:, : len(grid)].min(axis=1)
+    np.testing.assert_array_equal([s.grid_search_return for s in result.seeds], grid_search)
     listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
     on_validation = np.asarray(
@@ -155,6 +163,37 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
         assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
     assert result.shortlist == 5
+
+
+def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
+    # A score flat everywhere but in a small ball around a 3^3 grid point off the
+    # vertices: uniform draws and the vertices almost never land in it; the grid does.
+    dip = np.array([0.5, 1.0, 0.0])
+
+    def score(values):
+        unit = np.asarray(BOX_3D.to_unit(values))
+        return -np.maximum(0.0, 1.0 - np.max(np.abs(unit - dip), axis=-1) / 0.03)
+
+    grid = np.array(list(itertools.product((0.0, 0.5, 1.0), repeat=3)))
+    with_grid = audit.search(score, BOX_3D, 2, 96, jax.random.key(4), first=grid)
+    np.testing.assert_array_equal(with_grid.worst_score, [-1.0, -1.0])
+    np.testing.assert_allclose(BOX_3D.to_unit(with_grid.worst), [dip, dip], atol=1e-6)
+    without = audit.search(score, BOX_3D, 2, 96, jax.random.key(4))
+    assert (without.worst_score > -0.5).all()  # the dip missed: what the grid is for
+
+
+def test_the_cma_instances_alternate_a_local_and_a_wider_step():
+    centre = np.full(3, 0.5)
+    batch = audit.STARTS * audit.POPULATION
+    explored = round(audit.EXPLORE * 320 / batch) * batch  # the default budget's exploration
+    found = audit.search(bowl([centre]), BOX_3D, 1, explored + batch, jax.random.key(5))
+    starts = found.unit[0, audit.best_distinct(found.unit[:, :explored], found.scores[:, :explored],
+                                               audit.STARTS, audit.STARTS_SPACING)[0]]  # fmt: skip
+    first = found.unit[0, explored:].reshape(audit.STARTS, audit.POPULATION, 3)
+    spread = np.sqrt(np.mean((first - starts[:, None]) ** 2, axis=(1, 2)))  # ~ each step
+    expected = np.resize(audit.STEPS, audit.STARTS)
+    np.testing.assert_allclose(spread, expected, rtol=0.5)
+    assert spread[1::2].min() > 1.5 * spread[0::2].max()
 
 
 def test_best_distinct_keeps_apart_and_fills_when_too_few_are():

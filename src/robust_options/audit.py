@@ -9,14 +9,18 @@ does worst (nature fixes the model for the whole episode):
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
 The search runs in the box's unit cube ``[0, 1]^d`` (:func:`search`): first it explores
-(the box's ``2^d`` vertices when they fit in the first batch, then uniform draws), then
-it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A Tutorial"; evosax's
-``CMA_ES``), several instances per seed, each started at one of the best distinct points
-explored, each candidate clipped into the cube (the Euclidean projection onto the box)
-before it is scored and told. The vertices matter: the worst model of monotone physics (a
-longer pole, a heavier link) is often a corner, which a clipped search reaches only by
-chance; the several starts matter because returns over a box are multimodal (a policy
-can fail in an interior band of pole lengths and at a corner). A batch is one jitted
+(the box's per-axis comparison grid, its ends included, then uniform draws: half the
+budget), then it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A
+Tutorial"; evosax's ``CMA_ES``), several instances per seed, each started at one of the
+best distinct points explored, each candidate clipped into the cube (the Euclidean
+projection onto the box) before it is scored and told. The grid matters: the worst model
+of monotone physics (a longer pole, a heavier link) is often a corner, which a clipped
+search reaches only by chance. The exploration's share matters because returns over a
+box are multimodal at the level of their noise (a policy can fail in an interior band
+of pole lengths, at a corner, and where a heavy cart meets a weak push), and CMA-ES
+refines around the points it starts from: a bad region no explored point falls in stays
+unvisited. So the instances alternate two initial steps (:data:`STEPS`), a local
+refinement of the best start and a wider search around the next. A batch is one jitted
 call: every seed's candidates, each scored by the mean return of the *same*
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
@@ -34,8 +38,9 @@ steps, each on episodes no earlier step saw:
 2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
    whose mean and 95% percentile-bootstrap interval are the audit's answer.
 
-Beside it, the box's per-axis grid (as benchmarks grid it) is scored on the search's
-episodes, and its worst model re-evaluated on the same fresh episodes.
+Beside it, the worst model of the box's per-axis grid (as benchmarks grid it; the
+search's first models, so scored on its episodes) is re-evaluated on the same fresh
+episodes.
 """
 
 from __future__ import annotations
@@ -62,12 +67,18 @@ from robust_options.trainer import Built
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
 STARTS = 4  # CMA-ES instances per seed, from different explored points
-EXPLORE = 0.2  # the budget's fraction spent on the vertices and uniform draws
+# The budget's fraction spent exploring (the grid, then uniform draws). Returns over a box
+# are multimodal at the level of their noise, with bad regions of a few percent of it: a
+# fifth of the budget explored missed some on CartPole that 10^4 random models found.
+EXPLORE = 0.5
 DEFAULT_BUDGET = 320  # models per seed: 10 batches of 32
 # Episodes per candidate: with 16, the search's worst was 8-26 returns below its fresh
 # mean on CartPole (selection on noise); 32 at half the budget finds worse fresh models.
 SEARCH_EPISODES = 32
-STD_INIT = 0.1  # each CMA-ES instance's initial step in the unit cube: a local refinement
+# The CMA-ES instances' initial steps in the unit cube, in turn over the starts (best
+# first): a local refinement of the best explored point, a wider search around the next,
+# the two regimes of BIPOP-CMA-ES (Hansen 2009) side by side instead of in restarts.
+STEPS = (0.1, 0.3)
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
 VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
@@ -134,7 +145,7 @@ def check_budget(budget: int) -> None:
 def grid_points(box: Box, budget: int) -> int:
     """Points per axis of the comparison grid: :data:`GRID_POINTS` (the benchmarks' 10)
     when ``10^d`` models fit in half the ``budget``, else the most that do (at least 2),
-    so that the grid costs at most half as much as the search."""
+    so that the grid, which the search scores first, takes at most half its budget."""
     n = GRID_POINTS
     while n > 2 and n**box.dims > budget // 2:
         n -= 1
@@ -161,17 +172,6 @@ def returns_fn(
     return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
 
 
-def _batches(values: np.ndarray, size: int) -> list[tuple[np.ndarray, int]]:
-    """``(seeds, n, d)`` values in batches of ``size`` models (the last padded by
-    repeating its last model, so every batch has one shape: one compilation), each with
-    its count of real models."""
-    out = []
-    for start in range(0, values.shape[1], size):
-        idx = np.minimum(np.arange(start, start + size), values.shape[1] - 1)
-        out.append((values[:, idx], min(size, values.shape[1] - start)))
-    return out
-
-
 @functools.cache
 def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
     """evosax's CMA-ES over ``num_dims`` unit coordinates, as ``init``, ``ask`` and
@@ -182,11 +182,11 @@ def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
 
     es = CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
 
-    def params() -> Any:  # inside the jitted functions: constants of one program each
-        return es.default_params.replace(std_init=jnp.asarray(STD_INIT))
+    def params(std: Any = 1.0) -> Any:  # the initial step is read by ``init`` only
+        return es.default_params.replace(std_init=jnp.asarray(std))
 
-    def init(keys: jax.Array, means: jax.Array) -> Any:
-        return jax.vmap(lambda k, mean: es.init(k, mean, params()))(keys, means)
+    def init(keys: jax.Array, means: jax.Array, steps: jax.Array) -> Any:
+        return jax.vmap(lambda k, mean, std: es.init(k, mean, params(std)))(keys, means, steps)
 
     def ask(keys: jax.Array, generation: int, state: Any) -> tuple[jax.Array, ...]:
         keys = jax.vmap(lambda k: jax.random.fold_in(k, generation))(keys)
@@ -244,16 +244,18 @@ def search(
     population: int = POPULATION,
     starts: int = STARTS,
     explore: float = EXPLORE,
+    first: np.ndarray | None = None,
     log: Callable[[str], None] | None = None,
 ) -> SearchResult:
     """Minimises ``score`` over the box for each seed, in exactly ``budget`` evaluations.
 
     Two phases, in batches of ``starts * population`` models (one compiled call each):
 
-    1. *explore*: the box's ``2^d`` vertices (when they fit in the first batch) and
-       uniform draws, ``explore * budget`` models rounded to whole batches;
+    1. *explore*: ``first`` (unit points, e.g. the comparison grid's), else the box's
+       ``2^d`` vertices when they fit in the first batch, then uniform draws:
+       ``explore * budget`` models rounded to whole batches, and at least ``first``;
     2. *refine*: ``starts`` CMA-ES instances side by side, each started at one of the
-       best distinct points explored, with step :data:`STD_INIT` in the unit cube, until
+       best distinct points explored, with the steps :data:`STEPS` in turn, until
        the budget is spent (the last batch's leftover: the first members of one more draw).
 
     Args:
@@ -265,6 +267,7 @@ def search(
       population: candidates per CMA-ES instance per generation (>= 2).
       starts: CMA-ES instances per seed (>= 1).
       explore: the fraction of the budget spent exploring (in ``[0, 1]``).
+      first: ``(m, d)`` unit points every seed's search scores first.
       log: called with a progress line after each batch.
     """
     check_budget(budget)
@@ -301,14 +304,17 @@ def search(
     keys = jax.random.split(explore_key, num_seeds)
     cma_keys = jax.random.split(refine_key, num_seeds * starts)  # seed-major
     draw = _uniform(batch, d)
+    if first is None:
+        first = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
+        first = first if len(first) <= batch else first[:0]
     explore_batches = max(1, round(explore * budget / batch)) if explore > 0 else 0
+    explore_batches = max(explore_batches, -(-len(first) // batch))
     for b in range(explore_batches):
         if used() >= budget:
             break
         unit = np.array(draw(keys, b))
-        if b == 0 and 2**d <= batch:
-            corners = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
-            unit[:, : 2**d] = corners
+        part = first[b * batch : (b + 1) * batch]
+        unit[:, : len(part)] = part
         evaluate(unit, f"explore {b + 1}/{explore_batches}")
     if used() < budget:
         init, ask, tell = _cma(d, population)
@@ -319,7 +325,8 @@ def search(
         means = np.take_along_axis(
             unit, best_distinct(unit, scores, starts, STARTS_SPACING)[..., None], axis=1
         )
-        state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32))
+        steps = np.tile(np.resize(np.asarray(STEPS, np.float32), starts), num_seeds)
+        state = init(cma_keys, jnp.asarray(means.reshape(-1, d), jnp.float32), steps)
         generation = 0
         while used() < budget:
             generation += 1
@@ -420,20 +427,19 @@ def audit_run(
     def score(values: np.ndarray) -> np.ndarray:
         return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
 
-    found = search(
-        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
-        log=log,
-    )  # fmt: skip
     n = grid_points(box, budget)
     grid = box.grid(n)
     grid_values = np.stack([grid.values[f] for f in box.fields], axis=1)
-    grid_scores = np.concatenate(
-        [score(b)[:, :count] for b, count in
-         _batches(np.tile(grid_values, (num_seeds, 1, 1)), starts * population)],
-        axis=1,
+    # The search starts from the grid: a bad region the grid reaches is refined, not
+    # missed, and the grid's scores are the search's first ones.
+    grid_unit = (grid_values - box.lows) / (box.highs - box.lows)
+    found = search(
+        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
+        first=grid_unit, log=log,
     )  # fmt: skip
+    grid_scores = found.scores[:, : len(grid_unit)]  # all of it unless 2^d > budget
     g = np.argmin(grid_scores, axis=1)
-    grid_worst = grid_values[g]
+    grid_worst = _in_box(box, grid_unit[g])
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
