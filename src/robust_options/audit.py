@@ -84,6 +84,9 @@ SHORTLIST = 8  # the search's best distinct models, re-scored on validation epis
 VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
+# Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
+# starts the next episode, so Acrobot's rare 500-step episodes do not hold a whole batch.
+LANES = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,21 +156,22 @@ def grid_points(box: Box, budget: int) -> int:
 
 
 def returns_fn(
-    built: Built, task: str, box: Box, episodes: int
+    built: Built, task: str, box: Box, episodes: int, lanes: int | None = LANES
 ) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
     """``f(state, values, key) -> returns``: every seed's returns in its own models.
 
     ``state`` holds every seed (leading axis), ``values`` is ``(seeds, models, d)`` in
     the box's fields and units; the returns are ``(seeds, models, episodes)``. ``key``
     drives the episodes, the same for every seed and model (common random numbers).
-    One jitted ``vmap`` over seeds x models x episodes (:func:`evaluate_grid`).
+    One jitted ``vmap`` over seeds of :func:`evaluate_grid`, ``lanes`` episodes per seed
+    stepped side by side (``None``: all of them).
     """
     index = built.trainer.tasks.index(task)
     env = envs.make(task)
 
     def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> jax.Array:
         policy = built.trainer.policy(seed_state, index)
-        return evaluate_grid(env, policy, box.params_at(values), key, episodes)[0]
+        return evaluate_grid(env, policy, box.params_at(values), key, episodes, lanes=lanes)[0]
 
     return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
 

@@ -8,6 +8,14 @@ batched params grid turns one policy into a whole robustness sweep in one compil
 Common random numbers: episode ``e`` starts from the same initial state (and draws the
 same policy keys) at every grid point and for every policy evaluated with the same
 ``key``, so differences between settings and between agents are not sampling noise.
+
+A vmapped ``while_loop`` runs until its longest episode ends, every lane stepping all the
+while; where episode lengths vary (Acrobot: mostly 70-200 steps, a few to the cap of
+500) most of that work is on finished episodes. ``evaluate_grid(..., lanes=L)`` runs the
+same episodes as a work queue instead (Gymnax-style auto-reset, with the episodes in a
+fixed order): ``L`` lanes step side by side, and a lane whose episode ends starts the
+next one not yet begun, so the work is about the sum of the episodes' lengths plus one
+cap per lane, not the longest times their number.
 """
 
 from __future__ import annotations
@@ -43,7 +51,13 @@ def episode_return(
 
 
 def evaluate_grid(
-    env: Any, policy: Policy, params_grid: Any, key: jax.Array, num_episodes: int
+    env: Any,
+    policy: Policy,
+    params_grid: Any,
+    key: jax.Array,
+    num_episodes: int,
+    *,
+    lanes: int | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Returns and lengths, each of shape ``(grid_size, num_episodes)``.
 
@@ -53,7 +67,67 @@ def evaluate_grid(
       params_grid: batched params, leading axis = settings (``UncertaintySet.params``).
       key: drives initial states and policy noise, shared by every setting (CRN).
       num_episodes: episodes per setting.
+      lanes: episodes stepped side by side by a work queue (see the module doc); ``None``
+        (or at least ``grid_size * num_episodes``) steps them all at once. The same
+        episodes either way.
     """
     episode_keys = jax.random.split(key, num_episodes)
-    per_episode = jax.vmap(lambda p, k: episode_return(env, policy, p, k), in_axes=(None, 0))
-    return jax.vmap(per_episode, in_axes=(0, None))(params_grid, episode_keys)
+    settings = jax.tree.leaves(params_grid)[0].shape[0]
+    if lanes is not None and lanes < 1:
+        raise ValueError(f"lanes must be >= 1 or None, got {lanes}")
+    if lanes is None or lanes >= settings * num_episodes:
+        per_episode = jax.vmap(lambda p, k: episode_return(env, policy, p, k), in_axes=(None, 0))
+        return jax.vmap(per_episode, in_axes=(0, None))(params_grid, episode_keys)
+    returns, lengths = _queued(env, policy, params_grid, episode_keys, settings, lanes)
+    return returns.reshape(settings, num_episodes), lengths.reshape(settings, num_episodes)
+
+
+def _queued(
+    env: Any, policy: Policy, params_grid: Any, episode_keys: jax.Array, settings: int, lanes: int
+) -> tuple[jax.Array, jax.Array]:
+    """Episode ``i = setting * num_episodes + e`` (setting-major), run by ``lanes`` lanes
+    that each take the next episode not yet begun when theirs ends; flat results."""
+    num_episodes = episode_keys.shape[0]
+    total = settings * num_episodes
+
+    def params_of(item: jax.Array) -> Any:
+        return jax.tree.map(lambda x: x[item // num_episodes], params_grid)
+
+    def keys_of(item: jax.Array) -> tuple[jax.Array, jax.Array]:  # (reset, policy)
+        return jax.random.split(episode_keys[item % num_episodes])
+
+    def begin(item: jax.Array) -> tuple[jax.Array, Any]:
+        return env.reset(keys_of(item)[0], params_of(item))
+
+    def step(item: jax.Array, obs: jax.Array, state: Any) -> tuple:
+        action = policy(jax.random.fold_in(keys_of(item)[1], state.time), obs)
+        return env.step_env(state, action, params_of(item))
+
+    def not_finished(carry: tuple) -> jax.Array:
+        return jnp.any(carry[0] < total)
+
+    def one_step(carry: tuple) -> tuple:
+        item, obs, state, ret, following, returns, lengths = carry
+        obs, state, reward, terminated, truncated = jax.vmap(step)(item, obs, state)
+        ret = ret + reward
+        ended = (terminated | truncated) & (item < total)
+        slot = jnp.where(ended, item, total)  # out of range: dropped
+        returns = returns.at[slot].set(ret, mode="drop")
+        lengths = lengths.at[slot].set(state.time, mode="drop")
+        # Each lane whose episode ended takes the next one not yet begun, in lane order.
+        item = jnp.where(ended, following + jnp.cumsum(ended) - 1, item)
+        following = following + jnp.sum(ended)
+
+        def restart(new: jax.Array, old: jax.Array) -> jax.Array:
+            return jnp.where(ended.reshape(ended.shape + (1,) * (old.ndim - 1)), new, old)
+
+        obs, state = jax.tree.map(restart, jax.vmap(begin)(jnp.minimum(item, total - 1)),
+                                  (obs, state))  # fmt: skip
+        return item, obs, state, jnp.where(ended, 0.0, ret), following, returns, lengths
+
+    item = jnp.arange(lanes)
+    obs, state = jax.vmap(begin)(item)
+    init = (item, obs, state, jnp.zeros(lanes, jnp.float32), jnp.asarray(lanes),
+            jnp.zeros(total, jnp.float32), jnp.zeros(total, jnp.int32))  # fmt: skip
+    out = jax.lax.while_loop(not_finished, one_step, init)
+    return out[5], out[6]
