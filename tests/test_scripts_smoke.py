@@ -23,6 +23,7 @@ SLOW = pytest.mark.skipif(
 SCRIPTS = {
     "benchmarks/audit.py": ["--smoke"],
     "benchmarks/env_throughput.py": ["--smoke"],
+    "benchmarks/evaluate_queue.py": ["--smoke"],
     "benchmarks/episode_budget.py": ["--smoke"],
     "benchmarks/paper_budget.py": ["--smoke"],
     "benchmarks/rejax_dqn.py": ["--smoke"],

@@ -1,0 +1,112 @@
+"""The work-queue evaluation (``evaluate_grid(..., lanes=L)``) against the vmapped loop.
+
+``evaluate_grid`` steps every episode of a batch side by side in one vmapped
+``while_loop``, which runs until the batch's longest episode ends. With ``lanes=L`` the
+same episodes (the same initial states and keys) run as a work queue: ``L`` lanes, each
+starting the next episode when its own ends. Measured on the audit's batch shape: every
+seed of a saved run, 32 models drawn uniformly from ``benchmarks/audit.py``'s 4-D box of
+the task, 32 episodes each; per lane count, the median of ``--repeats`` warm calls
+(compiled first), its ratio to the vmapped loop (``lanes=None``, the reference, in the
+same run), the mean episode length and the longest, and the fraction of episodes whose
+return differs from the reference's. Returns are not bit-equal in general: a batch laid
+out differently may round a Q-value differently, which flips a near-tie between actions,
+and in chaotic dynamics (Acrobot) a rounding difference grows into another trajectory.
+
+    python benchmarks/evaluate_queue.py runs/dr-worst runs/static-robust-dr
+    python benchmarks/evaluate_queue.py --smoke      # a fresh network, 2 repeats: it runs
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from robust_options import algorithms, audit, envs
+from robust_options.evaluate import evaluate_grid
+
+sys.path.insert(0, os.path.dirname(__file__))
+import audit as audit_benchmark  # benchmarks/audit.py: its boxes, its smoke agent
+
+LANES = (None, 512, 256, 128)
+
+
+def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None) -> Any:
+    """``f(state, values, key) -> (returns, lengths)``, every seed's, jitted."""
+    index, env = built.trainer.tasks.index(task), envs.make(task)
+
+    def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> Any:
+        policy = built.trainer.policy(seed_state, index)
+        return evaluate_grid(env, policy, box.params_at(values), key, episodes, lanes=lanes)
+
+    return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+
+
+def measure(built: Any, state: Any, task: str, args: Any) -> None:
+    task, box = audit_benchmark.box_of(audit_benchmark.BOXES[task], built)
+    seeds = jax.tree.leaves(state)[0].shape[0]
+    unit = jax.random.uniform(jax.random.key(7), (seeds, args.models, box.dims))
+    values = jnp.asarray(box.lows + np.asarray(unit) * (box.highs - box.lows))
+    key = audit.audit_keys(0).search
+    reference, reference_s = None, None
+    print(f"{task}: {seeds} seeds x {args.models} models x {args.episodes} episodes")
+    print("  lanes per seed | warm call, median | vs the vmapped loop | mean length, longest | "
+          "returns differing")  # fmt: skip
+    for lanes in LANES:
+        f = batch_fn(built, task, box, args.episodes, lanes)
+        out = jax.block_until_ready(f(state, values, key))
+        times = []
+        for _ in range(args.repeats):
+            tic = time.perf_counter()
+            out = jax.block_until_ready(f(state, values, key))
+            times.append(time.perf_counter() - tic)
+        median = statistics.median(times)
+        returns, lengths = (np.asarray(x) for x in out)
+        if reference is None:
+            reference, reference_s = returns, median
+        differ = float(np.mean(returns != reference))
+        print(f"  {lanes or 'all (the vmapped loop)'} | {median:.3f} s | "
+              f"{reference_s / median:.2f}x | {lengths.mean():.0f}, {lengths.max()} | "
+              f"{differ:.2%}", flush=True)  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("runs", nargs="*", help="run directories written by train.py")
+    parser.add_argument("--models", type=int, default=32, help="models per seed")
+    parser.add_argument("--episodes", type=int, default=audit.SEARCH_EPISODES)
+    parser.add_argument("--repeats", type=int, default=5, help="warm calls per lane count")
+    parser.add_argument("--smoke", action="store_true", help="a fresh network, tiny batches")
+    args = parser.parse_args(argv)
+    for name in ("models", "episodes", "repeats"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.smoke:
+        built = algorithms.build("dqn", audit_benchmark.SMOKE_CONFIG)
+        state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
+        loaded = [("--smoke", built, state)]
+        args.models, args.episodes, args.repeats = 8, 4, 2
+    elif not args.runs:
+        parser.error("give run directories (or --smoke)")
+    else:
+        loaded = [(run, *algorithms.restore(run)[:2]) for run in args.runs]
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}; {audit_benchmark.load()}")
+    for run, built, state in loaded:
+        print(f"{run}: {built.trainer.tasks}", flush=True)
+        for task in built.trainer.tasks:
+            measure(built, state, task, args)
+    print(f"({audit_benchmark.load()})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
