@@ -20,8 +20,8 @@ a failed sweep leaves nothing behind.
 ``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
-models re-scored on ``--validation-episodes`` other episodes), and writes into ``--out``
-``audit.csv`` (per agent, task and seed: the model found, its mean return on
+models and the grid's worst re-scored on ``--validation-episodes`` other episodes), and
+writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
 it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
 searches' progress per task (:mod:`robust_options.audit`).
@@ -101,7 +101,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--validation-episodes",
         type=int,
         default=None,
-        help="episodes that re-score each of the search's best distinct models (default "
+        help="episodes that re-score each of the search's best distinct models and the grid's "
+        "worst (default "
         f"{audit.VALIDATION_EPISODES})",
     )
     args = parser.parse_args(argv)

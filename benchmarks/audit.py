@@ -130,10 +130,11 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     worst = values[np.argmin(scores, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
     compared = paired(built, state, task, box, ours, worst, args.compare_episodes)
-    # The audit's cost: its search and its shortlist's validation (the grid is a comparison).
-    models = result.budget + result.shortlist
+    # The audit's cost: its search (the grid's models among them) and the validation of its
+    # shortlist and of the grid's worst.
+    models = result.budget + result.shortlist + 1
     episodes = result.budget * result.search_episodes
-    episodes += result.shortlist * result.validation_episodes
+    episodes += (result.shortlist + 1) * result.validation_episodes
     print(f"  evaluations per seed, audit / random: models {models} / {args.random} = "
           f"{models / args.random:.3f}, episodes {episodes} / {args.random * args.random_episodes}"
           f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip

@@ -129,8 +129,9 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
 
 
 def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
-    # The audit's choice, recomputed: the search's best distinct models re-scored on the
-    # validation episodes, the worst there re-evaluated on the fresh ones.
+    # The audit's choice, recomputed: the search's best distinct models and the grid's
+    # worst re-scored on the validation episodes, the worst there re-evaluated on the
+    # fresh ones.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = uncertainty.paper_box("CartPole")
     result = audit.audit_run(
@@ -150,6 +151,8 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     grid_search = found.scores[:, : len(grid)].min(axis=1)
     np.testing.assert_array_equal([s.grid_search_return for s in result.seeds], grid_search)
     listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
+    grid_worst = np.argmin(found.scores[:, : len(grid)], axis=1)
+    listed = np.concatenate([listed, grid_worst[:, None]], axis=1)
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
     on_validation = np.asarray(
         audit.returns_fn(built, "CartPole", box, 12)(state, values, keys.validation)

@@ -30,8 +30,9 @@ winner's curse), and where the true returns of distant models differ by less tha
 search's noise it may single out a lucky one. The audit therefore chooses in two more
 steps, each on episodes no earlier step saw:
 
-1. *validate*: the :data:`SHORTLIST` best distinct models of the search are re-scored on
-   ``validation_episodes`` other episodes, and the worst there is the model found (on
+1. *validate*: the :data:`SHORTLIST` best distinct models of the search and the
+   comparison grid's worst are re-scored on ``validation_episodes`` other episodes, and
+   the worst there is the model found (on
    flat stretches of a range, such as Acrobot's heavy end, the search's 32-episode means
    differ by less than their noise; a rare failed episode moves a 100-episode mean by
    several returns);
@@ -95,8 +96,8 @@ class SeedAudit:
 
     Attributes:
       seed: the seed's index in the run.
-      worst: the worst model found, field -> value: of the search's shortlist, the one
-        with the lowest mean return on the validation episodes.
+      worst: the worst model found, field -> value: of the search's shortlist and the
+        grid's worst, the one with the lowest mean return on the validation episodes.
       search_return: its mean return on the search's episodes (biased low: shortlisted
         there).
       validation_return: its mean return on the validation episodes (biased low: chosen
@@ -411,8 +412,9 @@ def audit_run(
     """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
 
     Per seed: the search (``budget`` models on ``search_episodes`` episodes each), the
-    ``shortlist`` best distinct models re-scored on ``validation_episodes`` other
-    episodes, the worst of those re-evaluated on ``fresh_episodes`` fresh ones. The
+    ``shortlist`` best distinct models and the grid's worst re-scored on
+    ``validation_episodes`` other episodes, the worst of those re-evaluated on
+    ``fresh_episodes`` fresh ones. The
     streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
     """
     check_budget(budget)
@@ -447,7 +449,12 @@ def audit_run(
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
-    listed = best_distinct(found.unit, found.scores, shortlist, SHORTLIST_SPACING)
+    # The grid's worst is validated beside the shortlist, so the model found is at least
+    # as bad as it on the validation episodes, also where the search's noise ranked a
+    # neighbour of it first and the shortlist's spacing left it out.
+    listed = np.concatenate(
+        [best_distinct(found.unit, found.scores, shortlist, SHORTLIST_SPACING), g[:, None]], axis=1
+    )
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
     on_validation = returns_fn(built, task, box, validation_episodes)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
@@ -456,8 +463,8 @@ def audit_run(
     worst = candidates[rows_, chosen]
     if log:
         shown = np.round(validation[rows_, chosen].mean(axis=1), 2).tolist()
-        log(f"shortlist of {shortlist} on {validation_episodes} validation episodes: worst "
-            f"per seed {shown}")  # fmt: skip
+        log(f"shortlist of {shortlist} and the grid's worst on {validation_episodes} validation "
+            f"episodes: worst per seed {shown}")  # fmt: skip
     fresh = np.asarray(
         returns_fn(built, task, box, fresh_episodes)(
             state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
