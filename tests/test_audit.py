@@ -187,12 +187,13 @@ def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
 
 def test_the_cma_instances_alternate_a_local_and_a_wider_step():
     centre = np.full(3, 0.5)
-    batch = audit.STARTS * audit.POPULATION
-    explored = round(audit.EXPLORE * 320 / batch) * batch  # the default budget's exploration
-    found = audit.search(bowl([centre]), BOX_3D, 1, explored + batch, jax.random.key(5))
+    batch, budget = audit.STARTS * audit.POPULATION, 320
+    explored = round(audit.EXPLORE * budget / batch) * batch
+    found = audit.search(bowl([centre]), BOX_3D, 1, budget, jax.random.key(5))
     starts = found.unit[0, audit.best_distinct(found.unit[:, :explored], found.scores[:, :explored],
                                                audit.STARTS, audit.STARTS_SPACING)[0]]  # fmt: skip
-    first = found.unit[0, explored:].reshape(audit.STARTS, audit.POPULATION, 3)
+    # CMA-ES's first generation, instance by instance
+    first = found.unit[0, explored : explored + batch].reshape(audit.STARTS, audit.POPULATION, 3)
     spread = np.sqrt(np.mean((first - starts[:, None]) ** 2, axis=(1, 2)))  # ~ each step
     expected = np.resize(audit.STEPS, audit.STARTS)
     np.testing.assert_allclose(spread, expected, rtol=0.5)

@@ -187,19 +187,21 @@ def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
 
     es = CMA_ES(population_size=population, solution=jnp.zeros(num_dims))
 
-    def params(std: Any = 1.0) -> Any:  # the initial step is read by ``init`` only
-        return es.default_params.replace(std_init=jnp.asarray(std))
+    params = es.default_params  # its ``std_init`` is read by ``init`` only: set per instance
 
     def init(keys: jax.Array, means: jax.Array, steps: jax.Array) -> Any:
-        return jax.vmap(lambda k, mean, std: es.init(k, mean, params(std)))(keys, means, steps)
+        def one(key: jax.Array, mean: jax.Array, std: jax.Array) -> Any:
+            return es.init(key, mean, params.replace(std_init=std))
+
+        return jax.vmap(one)(keys, means, steps)
 
     def ask(keys: jax.Array, generation: int, state: Any) -> tuple[jax.Array, ...]:
         keys = jax.vmap(lambda k: jax.random.fold_in(k, generation))(keys)
-        unit, state = jax.vmap(lambda k, s: es.ask(k, s, params()))(keys, state)
+        unit, state = jax.vmap(lambda k, s: es.ask(k, s, params))(keys, state)
         return keys, jnp.clip(unit, 0.0, 1.0), state
 
     def tell(keys: jax.Array, unit: jax.Array, fitness: jax.Array, state: Any) -> Any:
-        told = jax.vmap(lambda k, u, f, s: es.tell(k, u, f, s, params())[0])
+        told = jax.vmap(lambda k, u, f, s: es.tell(k, u, f, s, params)[0])
         return told(keys, unit, fitness, state)
 
     return jax.jit(init), jax.jit(ask), jax.jit(tell)

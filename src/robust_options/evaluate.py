@@ -69,7 +69,9 @@ def evaluate_grid(
       num_episodes: episodes per setting.
       lanes: episodes stepped side by side by a work queue (see the module doc); ``None``
         (or at least ``grid_size * num_episodes``) steps them all at once. The same
-        episodes either way.
+        episodes either way (initial states and keys), but a batch laid out otherwise
+        may round a network's Q-values otherwise: a near-tie between actions can flip,
+        and chaotic dynamics (Acrobot) carry the difference into another trajectory.
     """
     episode_keys = jax.random.split(key, num_episodes)
     settings = jax.tree.leaves(params_grid)[0].shape[0]
