@@ -447,7 +447,7 @@ def audit_run(
     )  # fmt: skip
     grid_scores = found.scores[:, : len(grid_unit)]  # all of it unless 2^d > budget
     g = np.argmin(grid_scores, axis=1)
-    grid_worst = _in_box(box, grid_unit[g])
+    grid_worst = _in_box(box, found.unit[np.arange(num_seeds), g])  # as scored: float32
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
