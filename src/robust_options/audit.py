@@ -32,10 +32,9 @@ steps, each on episodes no earlier step saw:
 
 1. *validate*: the :data:`SHORTLIST` best distinct models of the search and the
    comparison grid's worst are re-scored on ``validation_episodes`` other episodes, and
-   the worst there is the model found (on
-   flat stretches of a range, such as Acrobot's heavy end, the search's 32-episode means
-   differ by less than their noise; a rare failed episode moves a 100-episode mean by
-   several returns);
+   the worst there is the model found (on flat stretches of a range, such as Acrobot's
+   heavy end, the search's 32-episode means differ by less than their noise; a rare
+   failed episode moves a 100-episode mean by several returns);
 2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
    whose mean and 95% percentile-bootstrap interval are the audit's answer.
 
@@ -416,8 +415,8 @@ def audit_run(
     Per seed: the search (``budget`` models on ``search_episodes`` episodes each), the
     ``shortlist`` best distinct models and the grid's worst re-scored on
     ``validation_episodes`` other episodes, the worst of those re-evaluated on
-    ``fresh_episodes`` fresh ones. The
-    streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
+    ``fresh_episodes`` fresh ones. The streams come from :func:`audit_keys`: the same
+    ``seed`` gives the same audit.
     """
     check_budget(budget)
     counts = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
@@ -447,7 +446,6 @@ def audit_run(
     )  # fmt: skip
     grid_scores = found.scores[:, : len(grid_unit)]  # all of it unless 2^d > budget
     g = np.argmin(grid_scores, axis=1)
-    grid_worst = _in_box(box, found.unit[np.arange(num_seeds), g])  # as scored: float32
     if log:
         shown = np.round(grid_scores.min(axis=1), 2).tolist()
         log(f"grid of {n}^{box.dims}: worst per seed {shown}")
@@ -458,6 +456,7 @@ def audit_run(
         [best_distinct(found.unit, found.scores, shortlist, SHORTLIST_SPACING), g[:, None]], axis=1
     )
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
+    grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
     on_validation = returns_fn(built, task, box, validation_episodes)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
     chosen = np.argmin(validation.mean(axis=2), axis=1)
