@@ -185,6 +185,23 @@ def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
     assert (without.worst_score > -0.5).all()  # the dip missed: what the grid is for
 
 
+def test_the_draws_put_half_the_mass_on_the_faces_and_none_on_the_vertices():
+    keys = jax.random.split(jax.random.key(6), 2)
+    unit = np.asarray(audit._draws(4096, 4)(keys, 0))
+    on_end = (unit == 0.0) | (unit == 1.0)
+    # Each coordinate snaps with probability 1/2, unless all four would (1/16): a vertex.
+    np.testing.assert_allclose(on_end.mean(), 0.5 - 1 / 16, atol=0.01)
+    assert not on_end.all(axis=2).any()
+    np.testing.assert_allclose(unit[on_end].mean(), 0.5, atol=0.02)  # both ends alike
+    inside = unit[~on_end]
+    np.testing.assert_allclose(np.histogram(inside, bins=4, range=(0, 1))[0] / inside.size,
+                               0.25, atol=0.01)  # fmt: skip
+    assert not np.array_equal(unit[0], unit[1])  # each seed its own draws
+    np.testing.assert_array_equal(unit, np.asarray(audit._draws(4096, 4)(keys, 0)))
+    line = np.asarray(audit._draws(4096, 1)(keys, 0))  # in 1-D the ends are the vertices
+    assert ((line > 0) & (line < 1)).all()
+
+
 def test_the_cma_instances_alternate_a_local_and_a_wider_step():
     centre = np.full(3, 0.5)
     batch, budget = audit.STARTS * audit.POPULATION, 320

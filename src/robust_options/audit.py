@@ -9,19 +9,21 @@ does worst (nature fixes the model for the whole episode):
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
 The search runs in the box's unit cube ``[0, 1]^d`` (:func:`search`): first it explores
-(the box's per-axis comparison grid, its ends included, then uniform draws: half the
-budget), then it refines with CMA-ES (Hansen 2016, "The CMA Evolution Strategy: A
-Tutorial"; evosax's ``CMA_ES``), several instances per seed, each started at one of the
-best distinct points explored, each candidate clipped into the cube (the Euclidean
-projection onto the box) before it is scored and told. The grid matters: the worst model
-of monotone physics (a longer pole, a heavier link) is often a corner, which a clipped
-search reaches only by chance. The exploration's share matters because returns over a
-box are multimodal at the level of their noise (a policy can fail in an interior band
-of pole lengths, at a corner, and where a heavy cart meets a weak push), and CMA-ES
-refines around the points it starts from: a bad region no explored point falls in stays
-unvisited. So the instances alternate two initial steps (:data:`STEPS`), a local
-refinement of the best start and a wider search around the next. A batch is one jitted
-call: every seed's candidates, each scored by the mean return of the *same*
+(the box's per-axis comparison grid, its ends included, then random draws, half their
+mass on the box's faces: half the budget), then it refines with CMA-ES (Hansen 2016,
+"The CMA Evolution Strategy: A Tutorial"; evosax's ``CMA_ES``), several instances per
+seed, each started at one of the best distinct points explored, each candidate clipped
+into the cube (the Euclidean projection onto the box) before it is scored and told. The
+grid matters: the worst model of monotone physics (a longer pole, a heavier link) is
+often a corner, which a clipped search reaches only by chance; and often it lies on a
+face in the interior band of one field (a heavy cart and a weak push at a short pole),
+which uniform draws reach a few times in 10^4. The exploration's share matters because
+returns over a box are multimodal at the level of their noise (a policy can fail in an
+interior band of pole lengths, at a corner, and where a heavy cart meets a weak push),
+and CMA-ES refines around the points it starts from: a bad region no explored point
+falls in stays unvisited. So the instances alternate two initial steps (:data:`STEPS`),
+a local refinement of the best start and a wider search around the next. A batch is one
+jitted call: every seed's candidates, each scored by the mean return of the *same*
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
 
@@ -67,7 +69,7 @@ from robust_options.trainer import Built
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
 STARTS = 4  # CMA-ES instances per seed, from different explored points
-# The budget's fraction spent exploring (the grid, then uniform draws). Returns over a box
+# The budget's fraction spent exploring (the grid, then random draws). Returns over a box
 # are multimodal at the level of their noise, with bad regions of a few percent of it: a
 # fifth of the budget explored missed some on CartPole that 10^4 random models found.
 EXPLORE = 0.5
@@ -214,11 +216,24 @@ def _in_box(box: Box, unit: np.ndarray) -> np.ndarray:
 
 
 @functools.cache
-def _uniform(batch: int, d: int) -> Callable[[jax.Array, int], jax.Array]:
-    """``draw(keys, b)``: per key, ``batch`` uniform points of ``[0, 1]^d`` (jitted, cached)."""
-    return jax.jit(
-        jax.vmap(lambda k, b: jax.random.uniform(jax.random.fold_in(k, b), (batch, d)), (0, None))
-    )
+def _draws(batch: int, d: int) -> Callable[[jax.Array, int], jax.Array]:
+    """``draw(keys, b)``: per key, ``batch`` points of ``[0, 1]^d``, each coordinate
+    uniform or, with probability 1/2, snapped to its nearer end (jitted, cached).
+
+    Half the mass on the box's faces and edges: the worst model of monotone physics often
+    sits on them (a heavy cart, a weak push) in an interior band of another field, a
+    region of a few parts in 10^4 of the box's volume that these draws land in a few
+    times in 10^3. A point whose every coordinate would snap (a vertex: the grid's) stays
+    uniform, so in 1-D every draw is uniform."""
+
+    def one(key: jax.Array, b: int) -> jax.Array:
+        uniform_key, snap_key = jax.random.split(jax.random.fold_in(key, b))
+        unit = jax.random.uniform(uniform_key, (batch, d))
+        snap = jax.random.bernoulli(snap_key, 0.5, (batch, d))
+        snap &= ~snap.all(axis=1, keepdims=True)
+        return jnp.where(snap, jnp.round(unit), unit)
+
+    return jax.jit(jax.vmap(one, (0, None)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,7 +273,8 @@ def search(
     Two phases, in batches of ``starts * population`` models (one compiled call each):
 
     1. *explore*: ``first`` (unit points, e.g. the comparison grid's), else the box's
-       ``2^d`` vertices when they fit in the first batch, then uniform draws:
+       ``2^d`` vertices when they fit in the first batch, then random draws
+       (:func:`_draws`, half their mass on the faces):
        ``explore * budget`` models rounded to whole batches, and at least ``first``;
     2. *refine*: ``starts`` CMA-ES instances side by side, each started at one of the
        best distinct points explored, with the steps :data:`STEPS` in turn, until
@@ -309,7 +325,7 @@ def search(
     explore_key, refine_key = jax.random.split(key)
     keys = jax.random.split(explore_key, num_seeds)
     cma_keys = jax.random.split(refine_key, num_seeds * starts)  # seed-major
-    draw = _uniform(batch, d)
+    draw = _draws(batch, d)
     if first is None:
         first = np.array(list(itertools.product((0.0, 1.0), repeat=d)))
         first = first if len(first) <= batch else first[:0]
