@@ -20,7 +20,8 @@ a failed sweep leaves nothing behind.
 ``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
-models and the grid's worst re-scored on ``--validation-episodes`` other episodes), and
+models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
+worst few of those on ``--final-episodes`` more), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
 it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
@@ -105,6 +106,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "worst (default "
         f"{audit.VALIDATION_EPISODES})",
     )
+    parser.add_argument(
+        "--final-episodes",
+        type=int,
+        default=None,
+        help=f"further episodes that re-score the {audit.FINALISTS} worst of the validation "
+        f"(default {audit.FINAL_EPISODES})",
+    )
     args = parser.parse_args(argv)
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
@@ -113,9 +121,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     if args.max_batch < 1:
         parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
     audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
-                   "validation_episodes": audit.VALIDATION_EPISODES}  # fmt: skip
+                   "validation_episodes": audit.VALIDATION_EPISODES,
+                   "final_episodes": audit.FINAL_EPISODES}  # fmt: skip
     if not args.attack and any(getattr(args, name) is not None for name in audit_flags):
-        parser.error("--budget, --search-episodes and --validation-episodes belong to --attack")
+        parser.error(
+            "--budget, --search-episodes, --validation-episodes and --final-episodes belong to "
+            "--attack"
+        )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
     for name, default in audit_flags.items():
@@ -357,7 +369,8 @@ def attack(args: argparse.Namespace) -> int:
         built, state, _ = restored[agent]
         results.setdefault(task, {})[agent] = audit.audit_run(
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
-            validation_episodes=args.validation_episodes, fresh_episodes=args.episodes,
+            validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
+            fresh_episodes=args.episodes,
             seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip

@@ -131,15 +131,17 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     ours = np.array([list(a.worst.values()) for a in result.seeds])
     compared = paired(built, state, task, box, ours, worst, args.compare_episodes)
     # The audit's cost: its search (the grid's models among them) and the validation of its
-    # shortlist and of the grid's worst.
+    # shortlist and of the grid's worst, its finalists' further episodes among them.
     models = result.budget + result.shortlist + 1
     episodes = result.budget * result.search_episodes
     episodes += (result.shortlist + 1) * result.validation_episodes
+    episodes += result.finalists * result.final_episodes
     print(f"  evaluations per seed, audit / random: models {models} / {args.random} = "
           f"{models / args.random:.3f}, episodes {episodes} / {args.random * args.random_episodes}"
           f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip
     print(f"  seed | audit search ({result.search_episodes} ep.) | audit validation "
-          f"({result.validation_episodes} ep.) | random search ({args.random_episodes} ep.) | "
+          f"({result.validation_episodes} ep., its finalists' {result.final_episodes} more too) | "
+          f"random search ({args.random_episodes} ep.) | "
           f"audit fresh ({result.fresh_episodes} ep.) | {result.grid_points}^{box.dims} grid's "
           f"worst, fresh | {args.compare_episodes} comparison episodes: audit, random, audit - "
           f"random (paired) | audit in random's CI or below, difference's CI reaches "

@@ -130,13 +130,13 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
 
 def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     # The audit's choice, recomputed: the search's best distinct models and the grid's
-    # worst re-scored on the validation episodes, the worst there re-evaluated on the
-    # fresh ones.
+    # worst re-scored on the validation episodes, the worst 2 there on 20 more, the worst
+    # of those over their 32 re-evaluated on the fresh ones.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = uncertainty.paper_box("CartPole")
     result = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
-        shortlist=5, validation_episodes=12, seed=3,
+        shortlist=5, validation_episodes=12, finalists=2, final_episodes=20, seed=3,
     )  # fmt: skip
     keys = audit.audit_keys(3)
     grid = np.linspace(0.0, 1.0, audit.grid_points(box, 64))[:, None]
@@ -156,16 +156,19 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
     on_validation = np.asarray(
         audit.returns_fn(built, "CartPole", box, 12)(state, values, keys.validation)
-    ).mean(axis=2)
+    )
+    further = np.asarray(audit.returns_fn(built, "CartPole", box, 20)(state, values, keys.final))
     for s, seed_audit in enumerate(result.seeds):
-        chosen = np.argmin(on_validation[s])
+        final = np.argsort(on_validation[s].mean(axis=1), kind="stable")[:2]
+        pooled = np.concatenate([on_validation[s], further[s]], axis=1).mean(axis=1)
+        chosen = final[np.argmin(pooled[final])]
         assert seed_audit.worst["length"] == pytest.approx(values[s, chosen, 0], abs=1e-6)
-        assert seed_audit.validation_return == pytest.approx(on_validation[s, chosen], abs=1e-4)
+        assert seed_audit.validation_return == pytest.approx(pooled[chosen], abs=1e-4)
         assert seed_audit.search_return == found.scores[s, listed[s, chosen]]
         assert seed_audit.search_return >= found.worst_score[s]  # shortlisted, not the min
         fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
         assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
-    assert result.shortlist == 5
+    assert result.shortlist == 5 and result.finalists == 2
 
 
 def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
@@ -237,7 +240,8 @@ def tiny_run(tmp_path_factory):
 
 
 ATTACK = ["--attack", "CartPole:length=0.5:5,masspole=0.05:0.5", "--budget", "40",
-          "--search-episodes", "2", "--validation-episodes", "3", "--episodes", "4"]  # fmt: skip
+          "--search-episodes", "2", "--validation-episodes", "3", "--final-episodes", "5",
+          "--episodes", "4"]  # fmt: skip
 
 
 def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run, tmp_path):
@@ -252,6 +256,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert 0.05 <= float(r["worst_masspole"]) <= 0.5
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
         assert int(r["shortlist"]) == audit.SHORTLIST and r["validation_episodes"] == "3"
+        assert int(r["finalists"]) == audit.FINALISTS and r["final_episodes"] == "5"
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
@@ -287,6 +292,7 @@ def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, at
         (["--budget", "-3"], "--budget must be >= 1"),
         (["--search-episodes", "0"], "--search-episodes must be >= 1"),
         (["--validation-episodes", "0"], "--validation-episodes must be >= 1"),
+        (["--final-episodes", "0"], "--final-episodes must be >= 1"),
     ],
 )
 def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):
@@ -300,9 +306,10 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
     with pytest.raises(SystemExit):
         eval_sweep.main([str(tiny_run), "--budget", "10", "--out", str(out)])  # no --attack
     assert "belong to --attack" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        eval_sweep.main([str(tiny_run), "--validation-episodes", "10", "--out", str(out)])
-    assert "belong to --attack" in capsys.readouterr().err
+    for flag in ("--validation-episodes", "--final-episodes"):
+        with pytest.raises(SystemExit):
+            eval_sweep.main([str(tiny_run), flag, "10", "--out", str(out)])
+        assert "belong to --attack" in capsys.readouterr().err
 
 
 def test_a_run_without_saved_policies_fails_clearly(tiny_run, tmp_path, capsys):

@@ -33,10 +33,12 @@ search's noise it may single out a lucky one. The audit therefore chooses in two
 steps, each on episodes no earlier step saw:
 
 1. *validate*: the :data:`SHORTLIST` best distinct models of the search and the
-   comparison grid's worst are re-scored on ``validation_episodes`` other episodes, and
-   the worst there is the model found (on flat stretches of a range, such as Acrobot's
-   heavy end, the search's 32-episode means differ by less than their noise; a rare
-   failed episode moves a 100-episode mean by several returns);
+   comparison grid's worst are re-scored on ``validation_episodes`` other episodes, the
+   :data:`FINALISTS` worst there on ``final_episodes`` more (two rounds of a race, as in
+   successive halving), and the worst of those over all their validation episodes is the
+   model found (on flat stretches of a range, such as Acrobot's heavy end, the search's
+   32-episode means differ by less than their noise; a rare failed episode moves a
+   100-episode mean by several returns);
 2. *report*: that model is re-evaluated on ``fresh_episodes`` other (fresh) episodes,
    whose mean and 95% percentile-bootstrap interval are the audit's answer.
 
@@ -84,6 +86,11 @@ STEPS = (0.1, 0.3)
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
 VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
+# The validation's worst, re-scored on more episodes (a second round of racing): on
+# Acrobot a 256-episode mean's standard error reaches 5 returns, where its rare failed
+# episodes (-500) fall, and the 1-D audit's choice there missed a model 8 returns worse.
+FINALISTS = 3
+FINAL_EPISODES = 768
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 # Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
@@ -98,11 +105,12 @@ class SeedAudit:
     Attributes:
       seed: the seed's index in the run.
       worst: the worst model found, field -> value: of the search's shortlist and the
-        grid's worst, the one with the lowest mean return on the validation episodes.
+        grid's worst, the one with the lowest mean return on the validation episodes
+        (the finalists' on theirs and their further ones).
       search_return: its mean return on the search's episodes (biased low: shortlisted
         there).
-      validation_return: its mean return on the validation episodes (biased low: chosen
-        there).
+      validation_return: its mean return on the validation and further episodes (biased
+        low: chosen there).
       fresh_return, fresh_ci: its mean return on fresh episodes and a 95% interval.
       grid_worst, grid_search_return, grid_fresh_return, grid_fresh_ci: the same for the
         worst model of the comparison grid (selected on the search's episodes).
@@ -137,6 +145,8 @@ class TaskAudit:
     fresh_episodes: int
     shortlist: int
     validation_episodes: int
+    finalists: int
+    final_episodes: int
     key_seed: int
     wall_s: float
 
@@ -392,17 +402,19 @@ def best_distinct(unit: np.ndarray, scores: np.ndarray, count: int, spacing: flo
 
 
 class AuditKeys(NamedTuple):
-    """The four independent streams of an audit."""
+    """The five independent streams of an audit."""
 
     search: jax.Array  # the search's episodes
     validation: jax.Array  # the shortlist's episodes
+    final: jax.Array  # the finalists' further episodes (folded from ``validation``)
     fresh: jax.Array  # the reported episodes
     search_noise: jax.Array  # the search's own randomness (draws, CMA-ES)
 
 
 def audit_keys(seed: int) -> AuditKeys:
     """The keys of an audit with ``seed``, split from ``jax.random.key(seed)``."""
-    return AuditKeys(*jax.random.split(jax.random.key(seed), 4))
+    search, validation, fresh, search_noise = jax.random.split(jax.random.key(seed), 4)
+    return AuditKeys(search, validation, jax.random.fold_in(validation, 1), fresh, search_noise)
 
 
 def _fresh(returns: np.ndarray, seed: int) -> tuple[float, tuple[float, float]]:
@@ -421,6 +433,8 @@ def audit_run(
     fresh_episodes: int = 100,
     shortlist: int = SHORTLIST,
     validation_episodes: int = VALIDATION_EPISODES,
+    finalists: int = FINALISTS,
+    final_episodes: int = FINAL_EPISODES,
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
@@ -430,13 +444,15 @@ def audit_run(
 
     Per seed: the search (``budget`` models on ``search_episodes`` episodes each), the
     ``shortlist`` best distinct models and the grid's worst re-scored on
-    ``validation_episodes`` other episodes, the worst of those re-evaluated on
+    ``validation_episodes`` other episodes, the ``finalists`` worst there on
+    ``final_episodes`` more, the worst of those (over both) re-evaluated on
     ``fresh_episodes`` fresh ones. The streams come from :func:`audit_keys`: the same
     ``seed`` gives the same audit.
     """
     check_budget(budget)
     counts = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
-              "shortlist": shortlist, "validation_episodes": validation_episodes}  # fmt: skip
+              "shortlist": shortlist, "validation_episodes": validation_episodes,
+              "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
     for name, n in counts.items():
         if n < 1:
             raise ValueError(f"{name} must be >= 1, got {n}")
@@ -475,13 +491,27 @@ def audit_run(
     grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
     on_validation = returns_fn(built, task, box, validation_episodes)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
-    chosen = np.argmin(validation.mean(axis=2), axis=1)
+    validation = validation.mean(axis=2)
+    # A race's second round: the worst few on more episodes, where a rare failed episode
+    # (Acrobot's -500) moves a 256-episode mean by several returns.
+    final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, listed.shape[1])]
+    on_final = returns_fn(built, task, box, final_episodes)
+    more = np.asarray(
+        on_final(
+            state, jnp.asarray(np.take_along_axis(candidates, final[..., None], 1)), keys.final
+        )
+    ).mean(axis=2)
+    pooled = np.take_along_axis(validation, final, 1) * validation_episodes
+    pooled = (pooled + more * final_episodes) / (validation_episodes + final_episodes)
     rows_ = np.arange(num_seeds)
+    pick = np.argmin(pooled, axis=1)
+    chosen = final[rows_, pick]
     worst = candidates[rows_, chosen]
     if log:
-        shown = np.round(validation[rows_, chosen].mean(axis=1), 2).tolist()
+        shown = np.round(pooled[rows_, pick], 2).tolist()
         log(f"shortlist of {shortlist} and the grid's worst on {validation_episodes} validation "
-            f"episodes: worst per seed {shown}")  # fmt: skip
+            f"episodes, their worst {final.shape[1]} on {final_episodes} more: worst per seed "
+            f"{shown}")  # fmt: skip
     fresh = np.asarray(
         returns_fn(built, task, box, fresh_episodes)(
             state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
@@ -497,7 +527,7 @@ def audit_run(
                 seed=s,
                 worst=dict(zip(box.fields, worst[s].tolist(), strict=True)),
                 search_return=float(listed_search[s]),
-                validation_return=float(validation[s, chosen[s]].mean()),
+                validation_return=float(pooled[s, pick[s]]),
                 fresh_return=mean,
                 fresh_ci=ci,
                 grid_worst=dict(zip(box.fields, grid_worst[s].tolist(), strict=True)),
@@ -518,6 +548,8 @@ def audit_run(
         fresh_episodes=fresh_episodes,
         shortlist=shortlist,
         validation_episodes=validation_episodes,
+        finalists=final.shape[1],
+        final_episodes=final_episodes,
         key_seed=seed,
         wall_s=time.perf_counter() - tic,
     )
@@ -549,6 +581,8 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "search_episodes": audit.search_episodes,
                 "shortlist": audit.shortlist,
                 "validation_episodes": audit.validation_episodes,
+                "finalists": audit.finalists,
+                "final_episodes": audit.final_episodes,
                 "fresh_episodes": audit.fresh_episodes,
             }
         )
@@ -569,6 +603,8 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "fresh_episodes": audit.fresh_episodes,
         "shortlist": audit.shortlist,
         "validation_episodes": audit.validation_episodes,
+        "finalists": audit.finalists,
+        "final_episodes": audit.final_episodes,
         "seed": audit.key_seed,
         "wall_s": audit.wall_s,
         "seeds": [
