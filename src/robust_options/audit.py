@@ -86,9 +86,9 @@ STEPS = (0.1, 0.3)
 GRID_POINTS = 10  # per axis, the benchmarks' grid, as long as it fits in half the budget
 SHORTLIST = 8  # the search's best distinct models, re-scored on validation episodes
 VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's episodes
-# The validation's worst, re-scored on more episodes (a second round of racing): on
-# Acrobot a 256-episode mean's standard error reaches 5 returns, where its rare failed
-# episodes (-500) fall, and the 1-D audit's choice there missed a model 8 returns worse.
+# The validation's worst, re-scored on more episodes (a race's second round): where
+# Acrobot's rare failed episodes (-500) fall, a 256-episode mean's standard error reaches
+# 5 returns, more than the differences between the models the choice is made among.
 FINALISTS = 3
 FINAL_EPISODES = 768
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
