@@ -508,7 +508,7 @@ def audit_run(
     chosen = final[rows_, pick]
     worst = candidates[rows_, chosen]
     if log:
-        shown = np.round(pooled[rows_, pick], 2).tolist()
+        shown = np.round(pooled[rows_, pick].astype(np.float64), 2).tolist()
         log(f"shortlist of {shortlist} and the grid's worst on {validation_episodes} validation "
             f"episodes, their worst {final.shape[1]} on {final_episodes} more: worst per seed "
             f"{shown}")  # fmt: skip
