@@ -25,6 +25,7 @@ audit's counting its search and its shortlist's validation, in models and in epi
 
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
+    python benchmarks/audit.py RUN --box CartPole:gravity=5:15,length=0.5:2.5 --random-key 777
     python benchmarks/audit.py --smoke              # fresh networks, tiny budgets: it runs
 """
 
@@ -122,7 +123,7 @@ def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: 
 def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, result: Any,
                       args: Any) -> None:  # fmt: skip
     keys = audit.audit_keys(0)
-    u = np.asarray(jax.random.uniform(jax.random.key(12345), (args.random, box.dims)))
+    u = np.asarray(jax.random.uniform(jax.random.key(args.random_key), (args.random, box.dims)))
     values = box.lows + u * (box.highs - box.lows)
     tic = time.perf_counter()
     scores = scored(built, state, task, box, values, args.random_episodes, keys.search)
@@ -202,10 +203,21 @@ def main(argv: list[str] | None = None) -> int:
         "--compare-episodes", type=int, default=1000,
         help="episodes on which the audit's model and each reference's are compared",
     )  # fmt: skip
+    parser.add_argument("--random-key", type=int, default=12345, help="seed of the random draw")
+    parser.add_argument(
+        "--box", action="append", default=[], metavar="TASK:field=lo:hi,...",
+        help="a task's 4-D box instead of the default (repeatable, one per task)",
+    )  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
     args = parser.parse_args(argv)
+    boxes = dict(BOXES)
+    for spec in args.box:
+        try:
+            boxes[uncertainty.box_from_spec(spec)[0]] = spec
+        except ValueError as error:
+            parser.error(f"--box {spec!r}: {error}")
     for name in ("budget", "random", "random_episodes", "fresh_episodes", "compare_episodes",
                  "repeats"):  # fmt: skip
         if getattr(args, name) < 1:
@@ -232,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )
     for task in args.tasks or built.trainer.tasks:
-        task, box = box_of(BOXES[task], built)
+        task, box = box_of(boxes[task], built)
         print(f"{task} {box}", flush=True)
         result = timed_audits(built, state, task, box, args)
         random_comparison(built, state, task, box, result, args)
