@@ -492,8 +492,7 @@ def audit_run(
     on_validation = returns_fn(built, task, box, validation_episodes)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
     validation = validation.mean(axis=2)
-    # A race's second round: the worst few on more episodes, where a rare failed episode
-    # (Acrobot's -500) moves a 256-episode mean by several returns.
+    # A race's second round (:data:`FINALISTS`): the worst few on more episodes.
     final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, listed.shape[1])]
     on_final = returns_fn(built, task, box, final_episodes)
     more = np.asarray(
