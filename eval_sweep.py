@@ -21,7 +21,8 @@ a failed sweep leaves nothing behind.
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
-worst few of those on ``--final-episodes`` more), and
+worst few of those on ``--final-episodes`` more; ``--lanes`` episodes stepped side by
+side per seed), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
 it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
@@ -113,6 +114,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help=f"further episodes that re-score the {audit.FINALISTS} worst of the validation "
         f"(default {audit.FINAL_EPISODES})",
     )
+    parser.add_argument(
+        "--lanes",
+        type=int,
+        default=None,
+        help=f"episodes the audit steps side by side per seed (default {audit.LANES}; the "
+        "best count is the hardware's)",
+    )
     args = parser.parse_args(argv)
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
@@ -122,11 +130,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
     audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
                    "validation_episodes": audit.VALIDATION_EPISODES,
-                   "final_episodes": audit.FINAL_EPISODES}  # fmt: skip
+                   "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
     if not args.attack and any(getattr(args, name) is not None for name in audit_flags):
         parser.error(
-            "--budget, --search-episodes, --validation-episodes and --final-episodes belong to "
-            "--attack"
+            "--budget, --search-episodes, --validation-episodes, --final-episodes and --lanes "
+            "belong to --attack"
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
@@ -370,7 +378,7 @@ def attack(args: argparse.Namespace) -> int:
         results.setdefault(task, {})[agent] = audit.audit_run(
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
             validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
-            fresh_episodes=args.episodes,
+            fresh_episodes=args.episodes, lanes=args.lanes,
             seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip

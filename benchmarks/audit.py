@@ -111,7 +111,7 @@ def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: 
         tic = time.perf_counter()
         result = audit.audit_run(
             built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
-            log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
+            lanes=args.lanes, log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
         )  # fmt: skip
         times.append(time.perf_counter() - tic)
         print(f"  audit {i + 1}/{args.repeats}: {times[-1]:.1f} s ({load()})", flush=True)
@@ -166,7 +166,7 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
         f"{f}={lo}:{hi}" for f, (lo, hi) in uncertainty.paper_box(task).bounds.items()
     ), built)[1]  # fmt: skip
     result = audit.audit_run(built, state, task, box, budget=args.budget,
-                             fresh_episodes=args.fresh_episodes)  # fmt: skip
+                             fresh_episodes=args.fresh_episodes, lanes=args.lanes)  # fmt: skip
     keys = audit.audit_keys(0)
     dense = np.linspace(*box.bounds[box.fields[0]], 100)[:, None]
     on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search)
@@ -209,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         help="a task's 4-D box instead of the default (repeatable, one per task)",
     )  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
+    parser.add_argument(
+        "--lanes", type=int, default=audit.LANES, help="the audit's episodes side by side per seed"
+    )
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
     args = parser.parse_args(argv)
@@ -219,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as error:
             parser.error(f"--box {spec!r}: {error}")
     for name in ("budget", "random", "random_episodes", "fresh_episodes", "compare_episodes",
-                 "repeats"):  # fmt: skip
+                 "repeats", "lanes"):  # fmt: skip
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.smoke:
@@ -240,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
         built, state, record = algorithms.restore(args.run)
     seeds = jax.tree.leaves(state)[0].shape[0]
     print(
-        f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed; "
+        f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed, "
+        f"{args.lanes} lanes; "
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )
     for task in args.tasks or built.trainer.tasks:

@@ -35,7 +35,7 @@ from robust_options.evaluate import evaluate_grid
 sys.path.insert(0, os.path.dirname(__file__))
 import audit as audit_benchmark  # benchmarks/audit.py: its boxes, its smoke agent
 
-LANES = (None, 512, 256, 128)
+LANES = (None, 512, 256, 128, 64)
 
 
 def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None) -> Any:

@@ -169,6 +169,9 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
         assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
     assert result.shortlist == 5 and result.finalists == 2
+    for lanes in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match=f"lanes must be an integer >= 1 or None, got {lanes}"):
+            audit.audit_run(built, state, "CartPole", box, budget=8, lanes=lanes)
 
 
 def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
@@ -241,7 +244,7 @@ def tiny_run(tmp_path_factory):
 
 ATTACK = ["--attack", "CartPole:length=0.5:5,masspole=0.05:0.5", "--budget", "40",
           "--search-episodes", "2", "--validation-episodes", "3", "--final-episodes", "5",
-          "--episodes", "4"]  # fmt: skip
+          "--episodes", "4", "--lanes", "3"]  # fmt: skip
 
 
 def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run, tmp_path):
@@ -257,7 +260,9 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
         assert int(r["shortlist"]) == audit.SHORTLIST and r["validation_episodes"] == "3"
         assert int(r["finalists"]) == audit.FINALISTS and r["final_episodes"] == "5"
+        assert r["lanes"] == "3"
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
+    assert saved["lanes"] == 3
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
     assert saved["seeds"][1]["progress"][-1][0] == 40
@@ -293,6 +298,7 @@ def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, at
         (["--search-episodes", "0"], "--search-episodes must be >= 1"),
         (["--validation-episodes", "0"], "--validation-episodes must be >= 1"),
         (["--final-episodes", "0"], "--final-episodes must be >= 1"),
+        (["--lanes", "0"], "--lanes must be >= 1"),
     ],
 )
 def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):
@@ -306,7 +312,7 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
     with pytest.raises(SystemExit):
         eval_sweep.main([str(tiny_run), "--budget", "10", "--out", str(out)])  # no --attack
     assert "belong to --attack" in capsys.readouterr().err
-    for flag in ("--validation-episodes", "--final-episodes"):
+    for flag in ("--validation-episodes", "--final-episodes", "--lanes"):
         with pytest.raises(SystemExit):
             eval_sweep.main([str(tiny_run), flag, "10", "--out", str(out)])
         assert "belong to --attack" in capsys.readouterr().err

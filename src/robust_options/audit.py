@@ -95,6 +95,7 @@ STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 # Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
 # starts the next episode, so Acrobot's rare 500-step episodes do not hold a whole batch.
+# The best count is the hardware's: ``audit_run(..., lanes=)``.
 LANES = 256
 
 
@@ -147,6 +148,7 @@ class TaskAudit:
     validation_episodes: int
     finalists: int
     final_episodes: int
+    lanes: int | None
     key_seed: int
     wall_s: float
 
@@ -438,6 +440,7 @@ def audit_run(
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
+    lanes: int | None = LANES,
     log: Callable[[str], None] | None = None,
 ) -> TaskAudit:
     """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
@@ -447,9 +450,13 @@ def audit_run(
     ``validation_episodes`` other episodes, the ``finalists`` worst there on
     ``final_episodes`` more, the worst of those (over both) re-evaluated on
     ``fresh_episodes`` fresh ones. The streams come from :func:`audit_keys`: the same
-    ``seed`` gives the same audit.
+    ``seed`` gives the same audit. ``lanes``: episodes stepped side by side per seed
+    (:data:`LANES`; ``None``: a stage's all at once); another lane count runs the same
+    episodes, laid out otherwise (see :func:`~robust_options.evaluate.evaluate_grid`).
     """
     check_budget(budget)
+    if lanes is not None and (isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1):
+        raise ValueError(f"lanes must be an integer >= 1 or None, got {lanes!r}")
     counts = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
               "shortlist": shortlist, "validation_episodes": validation_episodes,
               "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
@@ -461,7 +468,7 @@ def audit_run(
     tic = time.perf_counter()
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     keys = audit_keys(seed)
-    on_search = returns_fn(built, task, box, search_episodes)
+    on_search = returns_fn(built, task, box, search_episodes, lanes)
 
     def score(values: np.ndarray) -> np.ndarray:
         return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
@@ -489,12 +496,12 @@ def audit_run(
     )
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
     grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
-    on_validation = returns_fn(built, task, box, validation_episodes)
+    on_validation = returns_fn(built, task, box, validation_episodes, lanes)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
     validation = validation.mean(axis=2)
     # A race's second round (:data:`FINALISTS`): the worst few on more episodes.
     final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, listed.shape[1])]
-    on_final = returns_fn(built, task, box, final_episodes)
+    on_final = returns_fn(built, task, box, final_episodes, lanes)
     more = np.asarray(
         on_final(
             state, jnp.asarray(np.take_along_axis(candidates, final[..., None], 1)), keys.final
@@ -512,7 +519,7 @@ def audit_run(
             f"episodes, their worst {final.shape[1]} on {final_episodes} more: worst per seed "
             f"{shown}")  # fmt: skip
     fresh = np.asarray(
-        returns_fn(built, task, box, fresh_episodes)(
+        returns_fn(built, task, box, fresh_episodes, lanes)(
             state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
         )
     )
@@ -549,6 +556,7 @@ def audit_run(
         validation_episodes=validation_episodes,
         finalists=final.shape[1],
         final_episodes=final_episodes,
+        lanes=lanes,
         key_seed=seed,
         wall_s=time.perf_counter() - tic,
     )
@@ -583,6 +591,7 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "finalists": audit.finalists,
                 "final_episodes": audit.final_episodes,
                 "fresh_episodes": audit.fresh_episodes,
+                "lanes": audit.lanes,
             }
         )
     return out
@@ -604,6 +613,7 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "validation_episodes": audit.validation_episodes,
         "finalists": audit.finalists,
         "final_episodes": audit.final_episodes,
+        "lanes": audit.lanes,
         "seed": audit.key_seed,
         "wall_s": audit.wall_s,
         "seeds": [
