@@ -1,7 +1,8 @@
 """Short fixed-seed runs of every ``--algo``: the numbers a refactor must not change.
 
-``python tests/golden_runs.py [ALGO ...]`` records them in ``tests/data/golden_runs.json``;
-``test_golden_runs.py`` recomputes them and compares bit for bit (same CPU, same jax).
+``python tests/golden_runs.py [ALGO ...]`` records them in ``tests/data/golden_runs.json``,
+one record per machine (:func:`machine`); ``test_golden_runs.py`` recomputes them and
+compares bit for bit with the record of the machine it runs on.
 """
 
 from __future__ import annotations
@@ -50,18 +51,36 @@ MACHINE_KEY = "_machine"
 
 
 def machine() -> dict[str, str]:
-    """What decides the bits of a run besides the code: the CPU's vector units and jax.
+    """What decides the bits of a run besides the code: the CPU and jax.
 
-    XLA compiles for the host's instruction set, so another CPU (or jaxlib) may sum in
-    another order; the record is compared bit for bit only where these match.
+    XLA compiles for the host CPU (its instruction set and its model's tuning), so another
+    CPU (or jaxlib) may sum in another order: two CPUs with the same vector units gave
+    ROPI's gradient norms 1e-7 apart. A record is compared bit for bit only where all of
+    these match.
     """
-    flags = ""
+    flags = model = ""
     if os.path.exists("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
-            line = next((x for x in f if x.startswith("flags")), "")
+            lines = f.readlines()
+        line = next((x for x in lines if x.startswith("flags")), "")
         wanted = ("avx", "avx2", "avx512f", "fma", "sse4_2", "neon", "asimd")
         flags = " ".join(x for x in wanted if x in line.split())
-    return {"jax": jax.__version__, "jaxlib": jax.lib.__version__, "cpu_flags": flags}
+        model = next((x.split(":", 1)[1].strip() for x in lines if x.startswith("model name")), "")
+    return {"jax": jax.__version__, "jaxlib": jax.lib.__version__, "cpu_flags": flags,
+            "cpu_model": model}  # fmt: skip
+
+
+def load_records() -> list[dict]:
+    """Every machine's record: its :data:`MACHINE_KEY` and, per algo, its fingerprint."""
+    if not os.path.exists(PATH):
+        return []
+    with open(PATH) as f:
+        return json.load(f)["records"]
+
+
+def record_of(records: list[dict], here: dict[str, str]) -> dict | None:
+    """The record made on a machine like ``here``, if any."""
+    return next((r for r in records if r[MACHINE_KEY] == here), None)
 
 
 def leaf_sum(x: jax.Array) -> float:
@@ -92,18 +111,21 @@ def fingerprint(algo: str) -> dict[str, list]:
 
 def main() -> None:
     algos = sys.argv[1:] or list(RUNS)
-    record = {}
-    if sys.argv[1:] and os.path.exists(PATH):  # re-recording some algos keeps the others
-        with open(PATH) as f:
-            record = json.load(f)
-    if record.get(MACHINE_KEY, machine()) != machine():
-        raise SystemExit(f"{PATH} was recorded on {record[MACHINE_KEY]}; re-record all algos")
+    unknown = sorted(set(algos) - set(RUNS))
+    if unknown:
+        raise SystemExit(f"no golden run for {unknown}; known: {sorted(RUNS)}")
+    here, records = machine(), load_records()
+    record = record_of(records, here)
+    if sys.argv[1:] and record is None:
+        raise SystemExit(f"{PATH} holds no record of this machine ({here}); record all algos")
+    record = dict(record or {}) if sys.argv[1:] else {}  # some algos re-recorded: keep the rest
     record.update({algo: fingerprint(algo) for algo in algos})
-    record[MACHINE_KEY] = machine()
+    record[MACHINE_KEY] = here
+    records = [r for r in records if r[MACHINE_KEY] != here] + [record]
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
-        json.dump(record, f, indent=1)
-    print(f"wrote {PATH}: {', '.join(algos)}")
+        json.dump({"records": records}, f, indent=1)
+    print(f"wrote {PATH} ({len(records)} machines): {', '.join(algos)} on {here}")
 
 
 if __name__ == "__main__":
