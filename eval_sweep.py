@@ -22,7 +22,7 @@ for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
 worst few of those on ``--final-episodes`` more; ``--lanes`` episodes stepped side by
-side per seed), and
+side per seed, split over ``--devices`` devices: on a CPU one per core), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
 it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
@@ -44,8 +44,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from robust_options import algorithms, audit, envs, plots, sweep
-from robust_options.envs import uncertainty
+from robust_options.evaluate import check_devices, request_cpu_devices
+
+# One CPU device per core, asked for before jax starts (the imports below start it): the
+# audit splits its episodes over them.
+request_cpu_devices()
+
+from robust_options import algorithms, audit, envs, plots, sweep  # noqa: E402
+from robust_options.envs import uncertainty  # noqa: E402
 
 # train.py flags of the tiny run --smoke sweeps (experiments/deep_runs.py trains the same).
 SMOKE_TRAIN = ["--algo=rodqn", "--seeds=2", "--total-episodes=3000", "--max-steps=200",
@@ -121,6 +127,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help=f"episodes the audit steps side by side per seed (default {audit.LANES}; the "
         "best count is the hardware's)",
     )
+    parser.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        help="devices the audit splits those lanes over (default: all jax has, on a CPU one "
+        "per core)",
+    )
     args = parser.parse_args(argv)
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
@@ -131,10 +144,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
                    "validation_episodes": audit.VALIDATION_EPISODES,
                    "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
-    if not args.attack and any(getattr(args, name) is not None for name in audit_flags):
+    if not args.attack and any(getattr(args, n) is not None for n in [*audit_flags, "devices"]):
         parser.error(
-            "--budget, --search-episodes, --validation-episodes, --final-episodes and --lanes "
-            "belong to --attack"
+            "--budget, --search-episodes, --validation-episodes, --final-episodes, --lanes and "
+            "--devices belong to --attack"
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
@@ -143,6 +156,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             setattr(args, name, default)
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.attack:
+        args.devices = audit.default_devices(args.lanes) if args.devices is None else args.devices
+        try:
+            check_devices(args.devices)
+        except ValueError as err:
+            parser.error(f"--devices: {err}")
     return args
 
 
@@ -378,7 +397,7 @@ def attack(args: argparse.Namespace) -> int:
         results.setdefault(task, {})[agent] = audit.audit_run(
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
             validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
-            fresh_episodes=args.episodes, lanes=args.lanes,
+            fresh_episodes=args.episodes, lanes=args.lanes, devices=args.devices,
             seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip

@@ -5,7 +5,9 @@ range, three measurements:
 
 - **time**: ``robust_options.audit.audit_run`` with the default budget, end to end
   (compilation included, ``jax.clear_caches()`` first), then ``--repeats - 1`` more times
-  warm; the first and the median of the rest are printed.
+  warm; the first and the median of the rest are printed, for each of ``--devices`` (the
+  devices its episodes are split over; default: all, one per core), and each count's
+  times over the first count's;
 - **random**: ``--random`` models drawn uniformly from the 4-D box (10^4 by default, more
   than ten times the audit's budget), each scored on ``--random-episodes`` episodes of the
   audit's search key (16 by default: 10^4 models x 32 episodes would take the
@@ -26,6 +28,7 @@ audit's counting its search and its shortlist's validation, in models and in epi
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
     python benchmarks/audit.py RUN --box CartPole:gravity=5:15,length=0.5:2.5 --random-key 777
+    python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
     python benchmarks/audit.py --smoke              # fresh networks, tiny budgets: it runs
 """
 
@@ -42,8 +45,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options import algorithms, audit, stats
-from robust_options.envs import uncertainty
+from robust_options.evaluate import check_devices, request_cpu_devices
+
+request_cpu_devices()  # one CPU device per core, before jax starts (as eval_sweep.py)
+
+from robust_options import algorithms, audit, stats  # noqa: E402
+from robust_options.envs import uncertainty  # noqa: E402
 
 # One 4-D box per task: four fields of the dynamics each (Acrobot's link_length_2 is not in
 # its dynamics, as gymnasium's, so the moment of inertia is the fourth).
@@ -69,9 +76,10 @@ def box_of(spec: str, built: Any) -> tuple[str, uncertainty.Box]:
 
 
 def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.ndarray,
-           episodes: int, key: jax.Array, batch: int = 128) -> np.ndarray:  # fmt: skip
+           episodes: int, key: jax.Array, devices: int,
+           batch: int = 128) -> np.ndarray:  # fmt: skip
     """``(seeds, n)`` mean returns of the same ``n`` models for every seed, in batches."""
-    f = audit.returns_fn(built, task, box, episodes)
+    f = audit.returns_fn(built, task, box, episodes, devices=devices)
     seeds = jax.tree.leaves(state)[0].shape[0]
     out = []
     for start in range(0, len(values), batch):
@@ -82,13 +90,13 @@ def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.n
 
 
 def paired(built: Any, state: Any, task: str, box: uncertainty.Box, ours: np.ndarray,
-           theirs: np.ndarray, episodes: int) -> list[dict[str, Any]]:  # fmt: skip
+           theirs: np.ndarray, episodes: int, devices: int) -> list[dict[str, Any]]:  # fmt: skip
     """Per seed, its audit's model ``ours[seed]`` and a reference's ``theirs[seed]`` on the
     same ``episodes`` comparison episodes (a stream neither search saw): each mean with a
     95% interval, the paired difference ``ours - theirs`` with its interval, and verdicts:
     ``in_ci`` (ours at or below the reference's upper end: the must-show's test),
     ``diff_ci`` (the difference's lower end at or below 0: not significantly better)."""
-    f = audit.returns_fn(built, task, box, episodes)
+    f = audit.returns_fn(built, task, box, episodes, devices=devices)
     key = jax.random.fold_in(audit.audit_keys(0).fresh, 1)
     r = np.asarray(f(state, jnp.asarray(np.stack([ours, theirs], axis=1)), key))
     out = []
@@ -105,19 +113,30 @@ def interval(m: tuple[float, float, float]) -> str:
 
 
 def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any) -> Any:
-    jax.clear_caches()
-    times, result = [], None
-    for i in range(args.repeats):
-        tic = time.perf_counter()
-        result = audit.audit_run(
-            built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
-            lanes=args.lanes, log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
-        )  # fmt: skip
-        times.append(time.perf_counter() - tic)
-        print(f"  audit {i + 1}/{args.repeats}: {times[-1]:.1f} s ({load()})", flush=True)
-    warm = statistics.median(times[1:]) if len(times) > 1 else float("nan")
-    print(f"  time: first (compile included) {times[0]:.1f} s, median of the rest {warm:.1f} s")
-    return result
+    """The audit timed at each of ``--devices`` in turn (the first's result returned), each
+    count's first run after ``jax.clear_caches()``; each count's times over the first's."""
+    results, firsts, warms = [], [], []
+    for devices in args.devices:
+        jax.clear_caches()
+        times = []
+        for i in range(args.repeats):
+            tic = time.perf_counter()
+            result = audit.audit_run(
+                built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
+                lanes=args.lanes, devices=devices,
+                log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
+            )  # fmt: skip
+            times.append(time.perf_counter() - tic)
+            print(f"  audit {i + 1}/{args.repeats}, {devices} device(s): {times[-1]:.1f} s "
+                  f"({load()})", flush=True)  # fmt: skip
+        warm = statistics.median(times[1:]) if len(times) > 1 else float("nan")
+        results.append(result)
+        firsts.append(times[0])
+        warms.append(warm)
+        print(f"  time, {devices} device(s): first (compile included) {times[0]:.1f} s, "
+              f"median of the rest {warm:.1f} s; this over the first count's: first "
+              f"{times[0] / firsts[0]:.2f}x, warm {warm / warms[0]:.2f}x")  # fmt: skip
+    return results[0]
 
 
 def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, result: Any,
@@ -126,11 +145,13 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     u = np.asarray(jax.random.uniform(jax.random.key(args.random_key), (args.random, box.dims)))
     values = box.lows + u * (box.highs - box.lows)
     tic = time.perf_counter()
-    scores = scored(built, state, task, box, values, args.random_episodes, keys.search)
+    scores = scored(
+        built, state, task, box, values, args.random_episodes, keys.search, args.devices[0]
+    )
     print(f"  random: {args.random} models per seed in {time.perf_counter() - tic:.1f} s")
     worst = values[np.argmin(scores, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
-    compared = paired(built, state, task, box, ours, worst, args.compare_episodes)
+    compared = paired(built, state, task, box, ours, worst, args.compare_episodes, args.devices[0])
     # The audit's cost: its search (the grid's models among them) and the validation of its
     # shortlist and of the grid's worst, its finalists' further episodes among them.
     models = result.budget + result.shortlist + 1
@@ -165,15 +186,17 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
     box = box_of(f"{task}:" + ",".join(
         f"{f}={lo}:{hi}" for f, (lo, hi) in uncertainty.paper_box(task).bounds.items()
     ), built)[1]  # fmt: skip
+    devices = args.devices[0]
     result = audit.audit_run(built, state, task, box, budget=args.budget,
-                             fresh_episodes=args.fresh_episodes, lanes=args.lanes)  # fmt: skip
+                             fresh_episodes=args.fresh_episodes, lanes=args.lanes,
+                             devices=devices)  # fmt: skip
     keys = audit.audit_keys(0)
     dense = np.linspace(*box.bounds[box.fields[0]], 100)[:, None]
-    on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search)
-    on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh)
+    on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search, devices)
+    on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh, devices)
     picked = dense[np.argmin(on_search, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
-    compared = paired(built, state, task, box, ours, picked, args.compare_episodes)
+    compared = paired(built, state, task, box, ours, picked, args.compare_episodes, devices)
     print(
         f"  1-D {box}: seed | audit model, fresh ({result.fresh_episodes} ep.) | dense worst "
         f"(picked on the search episodes) | {args.compare_episodes} comparison episodes: audit, "
@@ -212,6 +235,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--lanes", type=int, default=audit.LANES, help="the audit's episodes side by side per seed"
     )
+    parser.add_argument(
+        "--devices", type=int, nargs="+", default=None,
+        help="device counts the audit is timed at, in turn (default: all jax has, one per "
+        "core); the first also runs the comparisons",
+    )  # fmt: skip
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
     args = parser.parse_args(argv)
@@ -225,6 +253,12 @@ def main(argv: list[str] | None = None) -> int:
                  "repeats", "lanes"):  # fmt: skip
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    args.devices = args.devices or [audit.default_devices(args.lanes)]
+    for devices in args.devices:
+        try:
+            check_devices(devices)
+        except ValueError as error:
+            parser.error(f"--devices: {error}")
     if args.smoke:
         built = algorithms.build("dqn", SMOKE_CONFIG)
         state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
@@ -244,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = jax.tree.leaves(state)[0].shape[0]
     print(
         f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed, "
-        f"{args.lanes} lanes; "
+        f"{args.lanes} lanes over {args.devices} device(s); "
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )
     for task in args.tasks or built.trainer.tasks:

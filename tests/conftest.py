@@ -7,11 +7,17 @@ from collections.abc import Sequence
 from typing import Any
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-from robust_options import deep, envs
-from robust_options.envs.uncertainty import UncertaintySet
+# Three CPU devices, so that the work queue split over devices (evaluate_grid's
+# ``devices``) runs here, unevenly too; set before jax's first computation, which
+# importing robust_options makes (its params constants).
+jax.config.update("jax_num_cpu_devices", 3)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from robust_options import deep, envs  # noqa: E402
+from robust_options.envs.uncertainty import UncertaintySet  # noqa: E402
 
 # A CartPole-only deep config small enough to compile and run in a second or two.
 SMALL_DEEP: dict[str, Any] = dict(

@@ -2,6 +2,7 @@
 determinism, and eval_sweep.py --attack's outputs and refusals (nothing written)."""
 
 import csv
+import dataclasses
 import itertools
 import json
 import os
@@ -172,6 +173,26 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     for lanes in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match=f"lanes must be an integer >= 1 or None, got {lanes}"):
             audit.audit_run(built, state, "CartPole", box, budget=8, lanes=lanes)
+    for devices in (0, 99, 1.5):
+        with pytest.raises(ValueError, match=f"devices must be an integer in .*got {devices}"):
+            audit.audit_run(built, state, "CartPole", box, budget=8, devices=devices)
+
+
+def test_the_audit_split_over_devices_is_the_same_audit():
+    # A linear policy's actions do not depend on how a batch is laid out, so the same
+    # episodes give the same returns: one device and three find, choose and report alike.
+    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    box = uncertainty.paper_box("CartPole")
+    settings = dict(budget=24, search_episodes=4, fresh_episodes=8, validation_episodes=6,
+                    final_episodes=6, lanes=5)  # fmt: skip
+    one = audit.audit_run(built, state, "CartPole", box, devices=1, **settings)
+    split = audit.audit_run(built, state, "CartPole", box, devices=3, **settings)
+    assert (one.devices, split.devices) == (1, 3)
+    for a, b in zip(one.seeds, split.seeds, strict=True):
+        assert a == dataclasses.replace(b, progress=a.progress)
+        np.testing.assert_array_equal(a.progress, b.progress)
+    assert audit.default_devices(None) == jax.device_count()
+    assert audit.default_devices(2) == min(2, jax.device_count())
 
 
 def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
@@ -260,9 +281,9 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert float(r["fresh_ci_low"]) <= float(r["fresh_return"]) <= float(r["fresh_ci_high"])
         assert int(r["shortlist"]) == audit.SHORTLIST and r["validation_episodes"] == "3"
         assert int(r["finalists"]) == audit.FINALISTS and r["final_episodes"] == "5"
-        assert r["lanes"] == "3"
+        assert r["lanes"] == "3" and r["devices"] == str(min(3, jax.device_count()))
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
-    assert saved["lanes"] == 3
+    assert saved["lanes"] == 3 and saved["devices"] == min(3, jax.device_count())
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
     assert saved["seeds"][1]["progress"][-1][0] == 40
@@ -299,6 +320,8 @@ def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, at
         (["--validation-episodes", "0"], "--validation-episodes must be >= 1"),
         (["--final-episodes", "0"], "--final-episodes must be >= 1"),
         (["--lanes", "0"], "--lanes must be >= 1"),
+        (["--devices", "0"], "--devices: devices must be an integer in [1, "),
+        (["--devices", "99"], "--devices: devices must be an integer in [1, "),
     ],
 )
 def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):
@@ -312,7 +335,7 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
     with pytest.raises(SystemExit):
         eval_sweep.main([str(tiny_run), "--budget", "10", "--out", str(out)])  # no --attack
     assert "belong to --attack" in capsys.readouterr().err
-    for flag in ("--validation-episodes", "--final-episodes", "--lanes"):
+    for flag in ("--validation-episodes", "--final-episodes", "--lanes", "--devices"):
         with pytest.raises(SystemExit):
             eval_sweep.main([str(tiny_run), flag, "10", "--out", str(out)])
         assert "belong to --attack" in capsys.readouterr().err

@@ -1,5 +1,6 @@
-"""Batched evaluation: the work queue (``lanes``) runs the same episodes as the vmapped
-loop, every one of them once, and refuses a bad lane count."""
+"""Batched evaluation: the work queue (``lanes``), alone or split over devices, runs the
+same episodes as the vmapped loop, every one of them once, and refuses a bad lane or
+device count (the suite runs with two CPU devices: ``conftest.py``)."""
 
 import jax
 import jax.numpy as jnp
@@ -55,3 +56,32 @@ def test_the_queue_runs_under_vmap_with_each_rows_own_episodes():
 def test_bad_lanes_are_refused(lanes):
     with pytest.raises(ValueError, match=f"lanes must be >= 1 or None, got {lanes}"):
         evaluate_grid(ENV, random_policy, GRID, jax.random.key(0), 2, lanes=lanes)
+
+
+# 50 episodes over 2 devices: 25 each; over 3: 17, 17 and 16 (the last position of the
+# third device is past the episodes). Lanes from one per device to more than its share.
+@pytest.mark.parametrize(("devices", "lanes"), [(2, 2), (2, 7), (2, None), (3, 5), (3, 64)])
+def test_the_queue_split_over_devices_runs_the_same_episodes(devices, lanes):
+    if jax.device_count() < devices:
+        pytest.skip(f"needs {devices} devices, jax has {jax.device_count()}")
+    key = jax.random.key(5)
+    returns, lengths = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 10))(key)
+    split = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 10, lanes=lanes,
+                                            devices=devices))  # fmt: skip
+    split_returns, split_lengths = split(key)
+    np.testing.assert_array_equal(split_lengths, lengths)
+    np.testing.assert_array_equal(split_returns, returns)
+
+
+def test_the_split_queue_runs_under_vmap_with_each_rows_own_episodes():
+    keys = jax.random.split(jax.random.key(6), 3)
+    f = jax.vmap(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 6, lanes=4, devices=2)[1])
+    g = jax.vmap(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 6)[1])
+    np.testing.assert_array_equal(jax.jit(f)(keys), jax.jit(g)(keys))
+
+
+@pytest.mark.parametrize("devices", [0, -1, 2.0, True, 99])
+def test_bad_device_counts_are_refused(devices):
+    expected = rf"devices must be an integer in \[1, \d+\].*got {devices!r}"
+    with pytest.raises(ValueError, match=expected):
+        evaluate_grid(ENV, random_policy, GRID, jax.random.key(0), 2, lanes=4, devices=devices)

@@ -66,7 +66,7 @@ import numpy as np
 
 from robust_options import envs, stats
 from robust_options.envs.uncertainty import Box
-from robust_options.evaluate import evaluate_grid
+from robust_options.evaluate import check_devices, evaluate_grid, replicated
 from robust_options.trainer import Built
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
@@ -149,6 +149,7 @@ class TaskAudit:
     finalists: int
     final_episodes: int
     lanes: int | None
+    devices: int
     key_seed: int
     wall_s: float
 
@@ -169,8 +170,19 @@ def grid_points(box: Box, budget: int) -> int:
     return n
 
 
+def default_devices(lanes: int | None) -> int:
+    """Every device jax has (on a CPU, :func:`~robust_options.evaluate.request_cpu_devices`
+    makes one per core), but no more than ``lanes``."""
+    return min(jax.device_count(), lanes or jax.device_count())
+
+
 def returns_fn(
-    built: Built, task: str, box: Box, episodes: int, lanes: int | None = LANES
+    built: Built,
+    task: str,
+    box: Box,
+    episodes: int,
+    lanes: int | None = LANES,
+    devices: int = 1,
 ) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
     """``f(state, values, key) -> returns``: every seed's returns in its own models.
 
@@ -178,16 +190,21 @@ def returns_fn(
     the box's fields and units; the returns are ``(seeds, models, episodes)``. ``key``
     drives the episodes, the same for every seed and model (common random numbers).
     One jitted ``vmap`` over seeds of :func:`evaluate_grid`, ``lanes`` episodes per seed
-    stepped side by side (``None``: all of them).
+    stepped side by side (``None``: all of them), split over ``devices`` devices.
     """
     index = built.trainer.tasks.index(task)
     env = envs.make(task)
 
     def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> jax.Array:
         policy = built.trainer.policy(seed_state, index)
-        return evaluate_grid(env, policy, box.params_at(values), key, episodes, lanes=lanes)[0]
+        params = box.params_at(values)
+        return evaluate_grid(env, policy, params, key, episodes, lanes=lanes, devices=devices)[0]
 
-    return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+    f = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+    if devices == 1:
+        return f
+    sharding = replicated(devices)
+    return lambda state, values, key: f(*jax.device_put((state, values, key), sharding))
 
 
 @functools.cache
@@ -441,6 +458,7 @@ def audit_run(
     population: int = POPULATION,
     starts: int = STARTS,
     lanes: int | None = LANES,
+    devices: int | None = None,
     log: Callable[[str], None] | None = None,
 ) -> TaskAudit:
     """Audits every seed of a saved run on ``task`` over ``box`` (see the module doc).
@@ -451,12 +469,15 @@ def audit_run(
     ``final_episodes`` more, the worst of those (over both) re-evaluated on
     ``fresh_episodes`` fresh ones. The streams come from :func:`audit_keys`: the same
     ``seed`` gives the same audit. ``lanes``: episodes stepped side by side per seed
-    (:data:`LANES`; ``None``: a stage's all at once); another lane count runs the same
+    (:data:`LANES`; ``None``: a stage's all at once), split over ``devices`` devices
+    (default: :func:`default_devices`); another lane or device count runs the same
     episodes, laid out otherwise (see :func:`~robust_options.evaluate.evaluate_grid`).
     """
     check_budget(budget)
     if lanes is not None and (isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1):
         raise ValueError(f"lanes must be an integer >= 1 or None, got {lanes!r}")
+    devices = default_devices(lanes) if devices is None else devices
+    check_devices(devices)
     counts = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
               "shortlist": shortlist, "validation_episodes": validation_episodes,
               "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
@@ -468,7 +489,7 @@ def audit_run(
     tic = time.perf_counter()
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     keys = audit_keys(seed)
-    on_search = returns_fn(built, task, box, search_episodes, lanes)
+    on_search = returns_fn(built, task, box, search_episodes, lanes, devices)
 
     def score(values: np.ndarray) -> np.ndarray:
         return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
@@ -496,12 +517,12 @@ def audit_run(
     )
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
     grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
-    on_validation = returns_fn(built, task, box, validation_episodes, lanes)
+    on_validation = returns_fn(built, task, box, validation_episodes, lanes, devices)
     validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
     validation = validation.mean(axis=2)
     # A race's second round (:data:`FINALISTS`): the worst few on more episodes.
     final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, listed.shape[1])]
-    on_final = returns_fn(built, task, box, final_episodes, lanes)
+    on_final = returns_fn(built, task, box, final_episodes, lanes, devices)
     more = np.asarray(
         on_final(
             state, jnp.asarray(np.take_along_axis(candidates, final[..., None], 1)), keys.final
@@ -519,7 +540,7 @@ def audit_run(
             f"episodes, their worst {final.shape[1]} on {final_episodes} more: worst per seed "
             f"{shown}")  # fmt: skip
     fresh = np.asarray(
-        returns_fn(built, task, box, fresh_episodes, lanes)(
+        returns_fn(built, task, box, fresh_episodes, lanes, devices)(
             state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
         )
     )
@@ -557,6 +578,7 @@ def audit_run(
         finalists=final.shape[1],
         final_episodes=final_episodes,
         lanes=lanes,
+        devices=devices,
         key_seed=seed,
         wall_s=time.perf_counter() - tic,
     )
@@ -592,6 +614,7 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "final_episodes": audit.final_episodes,
                 "fresh_episodes": audit.fresh_episodes,
                 "lanes": audit.lanes,
+                "devices": audit.devices,
             }
         )
     return out
@@ -614,6 +637,7 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "finalists": audit.finalists,
         "final_episodes": audit.final_episodes,
         "lanes": audit.lanes,
+        "devices": audit.devices,
         "seed": audit.key_seed,
         "wall_s": audit.wall_s,
         "seeds": [

@@ -16,15 +16,25 @@ same episodes as a work queue instead (Gymnax-style auto-reset, with the episode
 fixed order): ``L`` lanes step side by side, and a lane whose episode ends starts the
 next one not yet begun, so the work is about the sum of the episodes' lengths plus one
 cap per lane, not the longest times their number.
+
+``evaluate_grid(..., devices=D)`` splits that queue over ``D`` devices (on a CPU, one
+per core: ``jax.config.update("jax_num_cpu_devices", D)`` before jax starts): device
+``d`` runs every ``D``-th episode from ``d`` in its own lanes, with no communication
+until the returns are gathered. XLA's CPU backend spreads one device's small matrix
+products over its cores poorly, so the split is what puts every core to work.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import PartitionSpec
 
 Policy = Callable[[jax.Array, jax.Array], jax.Array]  # (key, obs) -> action
 
@@ -58,6 +68,7 @@ def evaluate_grid(
     num_episodes: int,
     *,
     lanes: int | None = None,
+    devices: int = 1,
 ) -> tuple[jax.Array, jax.Array]:
     """Returns and lengths, each of shape ``(grid_size, num_episodes)``.
 
@@ -72,31 +83,114 @@ def evaluate_grid(
         episodes either way (initial states and keys), but a batch laid out otherwise
         may round a network's Q-values otherwise: a near-tie between actions can flip,
         and chaotic dynamics (Acrobot) carry the difference into another trajectory.
+      devices: the first ``devices`` of ``jax.devices()`` share the queue (see the module
+        doc), ``lanes`` (default: all the episodes) split evenly among them. The same
+        episodes, laid out otherwise. Arrays committed to one device go to all of them
+        first (:func:`replicated`).
     """
     episode_keys = jax.random.split(key, num_episodes)
     settings = jax.tree.leaves(params_grid)[0].shape[0]
+    total = settings * num_episodes
     if lanes is not None and lanes < 1:
         raise ValueError(f"lanes must be >= 1 or None, got {lanes}")
-    if lanes is None or lanes >= settings * num_episodes:
+    check_devices(devices)
+    if devices > 1:
+        per_device = -(-(lanes or total) // devices)
+        returns, lengths = _sharded(env, policy, params_grid, episode_keys, per_device, devices)
+    elif lanes is None or lanes >= total:
         per_episode = jax.vmap(lambda p, k: episode_return(env, policy, p, k), in_axes=(None, 0))
         return jax.vmap(per_episode, in_axes=(0, None))(params_grid, episode_keys)
-    returns, lengths = _queued(env, policy, params_grid, episode_keys, settings, lanes)
+    else:
+        returns, lengths = _queued(env, policy, params_grid, episode_keys, lanes)
     return returns.reshape(settings, num_episodes), lengths.reshape(settings, num_episodes)
 
 
-def _queued(
-    env: Any, policy: Policy, params_grid: Any, episode_keys: jax.Array, settings: int, lanes: int
+def request_cpu_devices(count: int | None = None) -> None:
+    """Asks jax for ``count`` CPU devices (default: one per core this process may run on),
+    so that ``evaluate_grid(..., devices=)`` can split a queue over the cores.
+
+    Only jax's start reads it: call it before jax's first computation (importing
+    ``robust_options.envs`` is one); afterwards jax's devices stay as they are.
+    """
+    if count is None:
+        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    with contextlib.suppress(RuntimeError):  # raised once jax has started
+        jax.config.update("jax_num_cpu_devices", count or 1)
+
+
+def check_devices(devices: int) -> None:
+    """``devices`` must be a count of the devices jax has, at least 1."""
+    available = jax.device_count()
+    if isinstance(devices, bool) or not isinstance(devices, int) or not 1 <= devices <= available:
+        raise ValueError(
+            f"devices must be an integer in [1, {available}] (the devices jax has), got "
+            f"{devices!r}; for more CPU devices, jax.config.update('jax_num_cpu_devices', n) "
+            "before jax's first computation"
+        )
+
+
+def replicated(devices: int) -> jax.sharding.NamedSharding:
+    """Every array whole on each of the first ``devices`` devices: where arrays committed to
+    one device (restored, or computed there) go before ``evaluate_grid(..., devices=)``."""
+    return jax.sharding.NamedSharding(_mesh(devices), PartitionSpec())
+
+
+def _mesh(devices: int) -> jax.sharding.Mesh:
+    return jax.sharding.Mesh(np.asarray(jax.devices()[:devices]), ("queue",))
+
+
+def _sharded(
+    env: Any, policy: Policy, params_grid: Any, episode_keys: jax.Array, lanes: int, devices: int
 ) -> tuple[jax.Array, jax.Array]:
-    """Episode ``i = setting * num_episodes + e`` (setting-major), run by ``lanes`` lanes
-    that each take the next episode not yet begun when theirs ends; flat results."""
+    """:func:`_queued` split over ``devices`` devices, device ``d`` running episodes
+    ``d, d + devices, ...`` in ``lanes`` lanes; flat results in episode order."""
+
+    def one_device(params_grid: Any, episode_keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+        part = jax.lax.axis_index("queue")
+        out = _queued(env, policy, params_grid, episode_keys, lanes, part, devices)
+        return jax.tree.map(lambda x: x[None], out)
+
+    # check_vma=False: the queue's carry starts replicated and varies by device after a
+    # step, which the check would refuse; each device's output is its own by design.
+    replicated = PartitionSpec()
+    parts = jax.shard_map(
+        one_device, mesh=_mesh(devices), in_specs=(replicated, replicated),
+        out_specs=PartitionSpec("queue"), check_vma=False,
+    )(params_grid, episode_keys)  # fmt: skip
+    settings = jax.tree.leaves(params_grid)[0].shape[0]
+    total = settings * episode_keys.shape[0]
+    # Row d holds episodes d, d + devices, ...: column-major order is episode order.
+    return tuple(x.T.reshape(-1)[:total] for x in parts)
+
+
+def _queued(
+    env: Any,
+    policy: Policy,
+    params_grid: Any,
+    episode_keys: jax.Array,
+    lanes: int,
+    part: int | jax.Array = 0,
+    parts: int = 1,
+) -> tuple[jax.Array, jax.Array]:
+    """Episode ``i = setting * num_episodes + e`` (setting-major) for every
+    ``i = part + parts * j``, run in the order of ``j`` by ``lanes`` lanes that each take
+    the next episode not yet begun when theirs ends; results by ``j``, ``ceil(episodes /
+    parts)`` of them (the last is zero where ``part + parts * j`` is past the episodes)."""
     num_episodes = episode_keys.shape[0]
-    total = settings * num_episodes
+    settings = jax.tree.leaves(params_grid)[0].shape[0]
+    episodes = settings * num_episodes
+    total = -(-episodes // parts)  # queue positions j
+    valid = (episodes - part + parts - 1) // parts  # those that are episodes
+    lanes = min(lanes, total)
+
+    def episode_of(item: jax.Array) -> jax.Array:
+        return jnp.minimum(part + parts * item, episodes - 1)
 
     def params_of(item: jax.Array) -> Any:
-        return jax.tree.map(lambda x: x[item // num_episodes], params_grid)
+        return jax.tree.map(lambda x: x[episode_of(item) // num_episodes], params_grid)
 
     def keys_of(item: jax.Array) -> tuple[jax.Array, jax.Array]:  # (reset, policy)
-        return jax.random.split(episode_keys[item % num_episodes])
+        return jax.random.split(episode_keys[episode_of(item) % num_episodes])
 
     def begin(item: jax.Array) -> tuple[jax.Array, Any]:
         return env.reset(keys_of(item)[0], params_of(item))
@@ -106,13 +200,13 @@ def _queued(
         return env.step_env(state, action, params_of(item))
 
     def not_finished(carry: tuple) -> jax.Array:
-        return jnp.any(carry[0] < total)
+        return jnp.any(carry[0] < valid)
 
     def one_step(carry: tuple) -> tuple:
         item, obs, state, ret, following, returns, lengths = carry
         obs, state, reward, terminated, truncated = jax.vmap(step)(item, obs, state)
         ret = ret + reward
-        ended = (terminated | truncated) & (item < total)
+        ended = (terminated | truncated) & (item < valid)
         slot = jnp.where(ended, item, total)  # out of range: dropped
         returns = returns.at[slot].set(ret, mode="drop")
         lengths = lengths.at[slot].set(state.time, mode="drop")
