@@ -5,12 +5,13 @@
 same episodes (the same initial states and keys) run as a work queue: ``L`` lanes, each
 starting the next episode when its own ends. Measured on the audit's batch shape: every
 seed of a saved run, 32 models drawn uniformly from ``benchmarks/audit.py``'s 4-D box of
-the task, 32 episodes each; per lane count, the median of ``--repeats`` warm calls
-(compiled first), its ratio to the vmapped loop (``lanes=None``, the reference, in the
-same run), the mean episode length and the longest, and the fraction of episodes whose
-return differs from the reference's. Returns are not bit-equal in general: a batch laid
-out differently may round a Q-value differently, which flips a near-tie between actions,
-and in chaotic dynamics (Acrobot) a rounding difference grows into another trajectory.
+the task, 32 episodes each; per lane count (last: 256 lanes split over every device, one
+per core), the median of ``--repeats`` warm calls (compiled first), its ratio to the
+vmapped loop (``lanes=None``, the reference, in the same run), the mean episode length
+and the longest, and the fraction of episodes whose return differs from the reference's.
+Returns are not bit-equal in general: a batch laid out differently may round a Q-value
+differently, which flips a near-tie between actions, and in chaotic dynamics (Acrobot) a
+rounding difference grows into another trajectory.
 
     python benchmarks/evaluate_queue.py runs/dr-worst runs/static-robust-dr
     python benchmarks/evaluate_queue.py --smoke      # a fresh network, 2 repeats: it runs
@@ -29,24 +30,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options import algorithms, audit, envs
-from robust_options.evaluate import evaluate_grid
-
 sys.path.insert(0, os.path.dirname(__file__))
-import audit as audit_benchmark  # benchmarks/audit.py: its boxes, its smoke agent
+import audit as audit_benchmark  # first: it asks for one CPU device per core
 
-LANES = (None, 512, 256, 128, 64)
+from robust_options import algorithms, audit, envs
+from robust_options.evaluate import evaluate_grid, replicated
+
+LANES = (None, 512, 256, 128, 64)  # on one device; then 256 split over every device
 
 
-def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None) -> Any:
+def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None,
+             devices: int = 1) -> Any:  # fmt: skip
     """``f(state, values, key) -> (returns, lengths)``, every seed's, jitted."""
     index, env = built.trainer.tasks.index(task), envs.make(task)
 
     def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> Any:
         policy = built.trainer.policy(seed_state, index)
-        return evaluate_grid(env, policy, box.params_at(values), key, episodes, lanes=lanes)
+        params = box.params_at(values)
+        return evaluate_grid(env, policy, params, key, episodes, lanes=lanes, devices=devices)
 
-    return jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+    f = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
+    if devices == 1:
+        return f
+    return lambda *args: f(*jax.device_put(args, replicated(devices)))
 
 
 def measure(built: Any, state: Any, task: str, args: Any) -> None:
@@ -59,8 +65,10 @@ def measure(built: Any, state: Any, task: str, args: Any) -> None:
     print(f"{task}: {seeds} seeds x {args.models} models x {args.episodes} episodes")
     print("  lanes per seed | warm call, median | vs the vmapped loop | mean length, longest | "
           "returns differing")  # fmt: skip
-    for lanes in LANES:
-        f = batch_fn(built, task, box, args.episodes, lanes)
+    layouts = [(lanes, 1) for lanes in LANES]
+    layouts += [(256, jax.device_count())] if jax.device_count() > 1 else []
+    for lanes, devices in layouts:
+        f = batch_fn(built, task, box, args.episodes, lanes, devices)
         out = jax.block_until_ready(f(state, values, key))
         times = []
         for _ in range(args.repeats):
@@ -72,7 +80,8 @@ def measure(built: Any, state: Any, task: str, args: Any) -> None:
         if reference is None:
             reference, reference_s = returns, median
         differ = float(np.mean(returns != reference))
-        print(f"  {lanes or 'all (the vmapped loop)'} | {median:.3f} s | "
+        where = f" over {devices} devices" if devices > 1 else ""
+        print(f"  {lanes or 'all (the vmapped loop)'}{where} | {median:.3f} s | "
               f"{reference_s / median:.2f}x | {lengths.mean():.0f}, {lengths.max()} | "
               f"{differ:.2%}", flush=True)  # fmt: skip
 
