@@ -95,7 +95,8 @@ STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 # Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
 # starts the next episode, so Acrobot's rare 500-step episodes do not hold a whole batch.
-# The best count is the hardware's: ``audit_run(..., lanes=)``.
+# The best count is the hardware's: ``audit_run(..., lanes=)``. The lanes are split over
+# the devices (``devices=``; :func:`default_devices`).
 LANES = 256
 
 
