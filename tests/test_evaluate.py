@@ -59,8 +59,9 @@ def test_bad_lanes_are_refused(lanes):
 
 
 # 50 episodes over 2 devices: 25 each; over 3: 17, 17 and 16 (the last position of the
-# third device is past the episodes). Lanes from one per device to more than its share.
-@pytest.mark.parametrize(("devices", "lanes"), [(2, 2), (2, 7), (2, None), (3, 5), (3, 64)])
+# third device is past the episodes). Lanes from one per device to more than its share
+# (40 over 3: 14 each, 17 episodes).
+@pytest.mark.parametrize(("devices", "lanes"), [(2, 2), (2, 7), (2, 49), (3, 5), (3, 40)])
 def test_the_queue_split_over_devices_runs_the_same_episodes(devices, lanes):
     if jax.device_count() < devices:
         pytest.skip(f"needs {devices} devices, jax has {jax.device_count()}")

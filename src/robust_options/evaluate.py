@@ -84,9 +84,10 @@ def evaluate_grid(
         may round a network's Q-values otherwise: a near-tie between actions can flip,
         and chaotic dynamics (Acrobot) carry the difference into another trajectory.
       devices: the first ``devices`` of ``jax.devices()`` share the queue (see the module
-        doc), ``lanes`` (default: all the episodes) split evenly among them. The same
-        episodes, laid out otherwise. Arrays committed to one device go to all of them
-        first (:func:`replicated`).
+        doc), its ``lanes`` split evenly among them; where the lanes hold every episode,
+        the vmapped loop runs on one device, as with ``devices=1``. The same episodes,
+        laid out otherwise. Arrays committed to one device go to all of them first
+        (:func:`replicated`).
     """
     episode_keys = jax.random.split(key, num_episodes)
     settings = jax.tree.leaves(params_grid)[0].shape[0]
@@ -94,12 +95,12 @@ def evaluate_grid(
     if lanes is not None and lanes < 1:
         raise ValueError(f"lanes must be >= 1 or None, got {lanes}")
     check_devices(devices)
-    if devices > 1:
-        per_device = -(-(lanes or total) // devices)
-        returns, lengths = _sharded(env, policy, params_grid, episode_keys, per_device, devices)
-    elif lanes is None or lanes >= total:
+    if lanes is None or lanes >= total:
         per_episode = jax.vmap(lambda p, k: episode_return(env, policy, p, k), in_axes=(None, 0))
         return jax.vmap(per_episode, in_axes=(0, None))(params_grid, episode_keys)
+    if devices > 1:
+        per_device = -(-lanes // devices)
+        returns, lengths = _sharded(env, policy, params_grid, episode_keys, per_device, devices)
     else:
         returns, lengths = _queued(env, policy, params_grid, episode_keys, lanes)
     return returns.reshape(settings, num_episodes), lengths.reshape(settings, num_episodes)
