@@ -8,10 +8,10 @@ from typing import Any
 
 import jax
 
-# Three CPU devices, so that the work queue split over devices (evaluate_grid's
-# ``devices``) runs here, unevenly too; set before jax's first computation, which
-# importing robust_options makes (its params constants).
-jax.config.update("jax_num_cpu_devices", 3)
+# Two CPU devices, as eval_sweep.py asks for on a 2-core machine, so that the work queue
+# split over devices (evaluate_grid's ``devices``) runs here; set before jax's first
+# computation, which importing robust_options makes (its params constants).
+jax.config.update("jax_num_cpu_devices", 2)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

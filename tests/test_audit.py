@@ -180,14 +180,14 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
 
 def test_the_audit_split_over_devices_is_the_same_audit():
     # A linear policy's actions do not depend on how a batch is laid out, so the same
-    # episodes give the same returns: one device and three find, choose and report alike.
+    # episodes give the same returns: one device and two find, choose and report alike.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = uncertainty.paper_box("CartPole")
     settings = dict(budget=24, search_episodes=4, fresh_episodes=8, validation_episodes=6,
                     final_episodes=6, lanes=5)  # fmt: skip
     one = audit.audit_run(built, state, "CartPole", box, devices=1, **settings)
-    split = audit.audit_run(built, state, "CartPole", box, devices=3, **settings)
-    assert (one.devices, split.devices) == (1, 3)
+    split = audit.audit_run(built, state, "CartPole", box, devices=2, **settings)
+    assert (one.devices, split.devices) == (1, 2)
     for a, b in zip(one.seeds, split.seeds, strict=True):
         assert a == dataclasses.replace(b, progress=a.progress)
         np.testing.assert_array_equal(a.progress, b.progress)

@@ -1,5 +1,5 @@
-"""Batched evaluation: the work queue (``lanes``), alone or split over devices, runs the
-same episodes as the vmapped loop, every one of them once, and refuses a bad lane or
+"""Batched evaluation: the work queue (``lanes``), alone or split over two devices, runs
+the same episodes as the vmapped loop, every one of them once, and refuses a bad lane or
 device count (the suite runs with two CPU devices: ``conftest.py``)."""
 
 import jax
@@ -58,17 +58,16 @@ def test_bad_lanes_are_refused(lanes):
         evaluate_grid(ENV, random_policy, GRID, jax.random.key(0), 2, lanes=lanes)
 
 
-# 50 episodes over 2 devices: 25 each; over 3: 17, 17 and 16 (the last position of the
-# third device is past the episodes). Lanes from one per device to more than its share
-# (40 over 3: 14 each, 17 episodes).
-@pytest.mark.parametrize(("devices", "lanes"), [(2, 2), (2, 7), (2, 49), (3, 5), (3, 40)])
-def test_the_queue_split_over_devices_runs_the_same_episodes(devices, lanes):
-    if jax.device_count() < devices:
-        pytest.skip(f"needs {devices} devices, jax has {jax.device_count()}")
+# 50 episodes over 2 devices: 25 each; 45: 23 and 22 (the second device's last position
+# is past the episodes). Lanes from one per device to more than its share.
+@pytest.mark.parametrize("num_episodes", [10, 9])
+@pytest.mark.parametrize("lanes", [2, 7, 30, 49])
+def test_the_queue_split_over_devices_runs_the_same_episodes(num_episodes, lanes):
     key = jax.random.key(5)
-    returns, lengths = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 10))(key)
-    split = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 10, lanes=lanes,
-                                            devices=devices))  # fmt: skip
+    reference = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, num_episodes))
+    returns, lengths = reference(key)
+    split = jax.jit(lambda k: evaluate_grid(ENV, random_policy, GRID, k, num_episodes,
+                                            lanes=lanes, devices=2))  # fmt: skip
     split_returns, split_lengths = split(key)
     np.testing.assert_array_equal(split_lengths, lengths)
     np.testing.assert_array_equal(split_returns, returns)
