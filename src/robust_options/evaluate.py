@@ -153,9 +153,9 @@ def _sharded(
 
     # check_vma=False: the queue's carry starts replicated and varies by device after a
     # step, which the check would refuse; each device's output is its own by design.
-    replicated = PartitionSpec()
+    whole = PartitionSpec()  # every device gets all the params and keys
     parts = jax.shard_map(
-        one_device, mesh=_mesh(devices), in_specs=(replicated, replicated),
+        one_device, mesh=_mesh(devices), in_specs=(whole, whole),
         out_specs=PartitionSpec("queue"), check_vma=False,
     )(params_grid, episode_keys)  # fmt: skip
     settings = jax.tree.leaves(params_grid)[0].shape[0]
