@@ -54,20 +54,21 @@ def machine() -> dict[str, str]:
     """What decides the bits of a run besides the code: the CPU and jax.
 
     XLA compiles for the host CPU (its instruction set and its model's tuning), so another
-    CPU (or jaxlib) may sum in another order: two CPUs with the same vector units gave
-    ROPI's gradient norms 1e-7 apart. A record is compared bit for bit only where all of
-    these match.
+    CPU (or jaxlib) may sum in another order: two CPUs with the same vector units and the
+    same model name gave ROPI's gradient norms 1e-7 apart, hence ``cpu_id`` (vendor,
+    family, model, stepping).
     """
-    flags = model = ""
+    info: dict[str, str] = {}
     if os.path.exists("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
-            lines = f.readlines()
-        line = next((x for x in lines if x.startswith("flags")), "")
-        wanted = ("avx", "avx2", "avx512f", "fma", "sse4_2", "neon", "asimd")
-        flags = " ".join(x for x in wanted if x in line.split())
-        model = next((x.split(":", 1)[1].strip() for x in lines if x.startswith("model name")), "")
+            for line in f:
+                name, _, value = line.partition(":")
+                info.setdefault(name.strip(), value.strip())
+    wanted = ("avx", "avx2", "avx512f", "fma", "sse4_2", "neon", "asimd")
+    flags = " ".join(x for x in wanted if x in info.get("flags", "").split())
+    cpu_id = " ".join(info.get(k, "?") for k in ("vendor_id", "cpu family", "model", "stepping"))
     return {"jax": jax.__version__, "jaxlib": jax.lib.__version__, "cpu_flags": flags,
-            "cpu_model": model}  # fmt: skip
+            "cpu_model": info.get("model name", ""), "cpu_id": cpu_id}  # fmt: skip
 
 
 def load_records() -> list[dict]:
@@ -78,9 +79,10 @@ def load_records() -> list[dict]:
         return json.load(f)["records"]
 
 
-def record_of(records: list[dict], here: dict[str, str]) -> dict | None:
-    """The record made on a machine like ``here``, if any."""
-    return next((r for r in records if r[MACHINE_KEY] == here), None)
+def records_like(records: list[dict], here: dict[str, str]) -> list[dict]:
+    """The records made on machines like ``here``: every field a record's key names is
+    here's (a record made before a field was added to :func:`machine` lacks that field)."""
+    return [r for r in records if all(here.get(k) == v for k, v in r[MACHINE_KEY].items())]
 
 
 def leaf_sum(x: jax.Array) -> float:
@@ -115,13 +117,13 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"no golden run for {unknown}; known: {sorted(RUNS)}")
     here, records = machine(), load_records()
-    record = record_of(records, here)
-    if sys.argv[1:] and record is None:
+    old = next((r for r in records if r[MACHINE_KEY] == here), None)
+    if sys.argv[1:] and old is None:
         raise SystemExit(f"{PATH} holds no record of this machine ({here}); record all algos")
-    record = dict(record or {}) if sys.argv[1:] else {}  # some algos re-recorded: keep the rest
+    record = dict(old or {}) if sys.argv[1:] else {}  # some algos re-recorded: keep the rest
     record.update({algo: fingerprint(algo) for algo in algos})
     record[MACHINE_KEY] = here
-    records = [r for r in records if r[MACHINE_KEY] != here] + [record]
+    records = [r for r in records if r is not old] + [record]
     os.makedirs(os.path.dirname(PATH), exist_ok=True)
     with open(PATH, "w") as f:
         json.dump({"records": records}, f, indent=1)

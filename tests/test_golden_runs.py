@@ -1,23 +1,37 @@
 """Behaviour is unchanged by refactors: every ``--algo``'s short fixed-seed run gives the
-numbers recorded in ``tests/data/golden_runs.json`` for this machine
-(``python tests/golden_runs.py``)."""
+numbers recorded in ``tests/data/golden_runs.json`` (``python tests/golden_runs.py``): bit for
+bit on a machine like a recorded one, and to float32 rounding on another CPU, whose XLA may
+sum in another order (a refactor that changes behaviour moves these numbers by far more)."""
 
 import numpy as np
 import pytest
-from golden_runs import MACHINE_KEY, ORIGINAL, fingerprint, load_records, machine, record_of
+from golden_runs import MACHINE_KEY, ORIGINAL, fingerprint, load_records, machine, records_like
 
 RECORDS = load_records()
-GOLDEN = record_of(RECORDS, machine())
+# Two CPUs alike in every field of machine() have still summed differently (ROPI's
+# gradient norms, 3e-6 relative): either's bits will do where both are alike to this one.
+ALIKE = records_like(RECORDS, machine())
+ACROSS_CPUS = dict(rtol=1e-5, atol=1e-7)
+
+
+def differences(got: dict, want: dict, **tolerance) -> list[str]:
+    """The metrics of ``got`` that differ from ``want`` (bit for bit without a tolerance)."""
+    if sorted(got) != sorted(want):
+        return [f"the metrics reported changed: {sorted(got)} vs {sorted(want)}"]
+    close = np.allclose if tolerance else np.array_equal
+    as_array = lambda x: np.asarray(x, np.float64)
+    return [
+        name for name in want if not close(as_array(got[name]), as_array(want[name]), **tolerance)
+    ]
 
 
 @pytest.mark.parametrize("algo", ORIGINAL)
 def test_short_run_matches_the_recorded_one(algo):
-    if GOLDEN is None:
-        seen = [r[MACHINE_KEY] for r in RECORDS]
-        pytest.skip(f"recorded on {seen}, this is {machine()}: the bits differ")
-    got, want = fingerprint(algo), GOLDEN[algo]
-    assert sorted(got) == sorted(want), "the metrics reported changed"
-    for name in want:
-        np.testing.assert_array_equal(
-            np.asarray(got[name], np.float64), np.asarray(want[name], np.float64), err_msg=name
-        )
+    got = fingerprint(algo)
+    exact = [r for r in ALIKE if algo in r]
+    recorded = exact or [r for r in RECORDS if algo in r]
+    if not recorded:
+        pytest.skip(f"no record of {algo}")
+    tolerance = {} if exact else ACROSS_CPUS
+    gaps = {str(r[MACHINE_KEY]): differences(got, r[algo], **tolerance) for r in recorded}
+    assert any(not gap for gap in gaps.values()), f"{machine()} unlike every record: {gaps}"
