@@ -46,9 +46,21 @@ import numpy as np
 
 from robust_options.evaluate import check_devices, request_cpu_devices
 
-# One CPU device per core, asked for before jax starts (the imports below start it): the
-# audit splits its episodes over them.
-request_cpu_devices()
+
+def cpu_devices_wanted(argv: Sequence[str]) -> int | None:
+    """The CPU devices to ask jax for: an audit's ``--devices`` (None: one per core); 1 for
+    a sweep, which runs on one device, and a lone device runs faster than one of several
+    (BENCHMARKS.md, "Audit"). Read before jax starts; parse_args checks the flags."""
+    early = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    early.add_argument("--attack", action="append")
+    early.add_argument("--devices")
+    known = early.parse_known_args(list(argv))[0]
+    if not known.attack:
+        return 1
+    return int(known.devices) if (known.devices or "").isdigit() else None
+
+
+request_cpu_devices(cpu_devices_wanted(sys.argv[1:]))  # before the imports below start jax
 
 from robust_options import algorithms, audit, envs, plots, sweep  # noqa: E402
 from robust_options.envs import uncertainty  # noqa: E402

@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import time
 from typing import Any
@@ -47,7 +48,17 @@ import numpy as np
 
 from robust_options.evaluate import check_devices, request_cpu_devices
 
-request_cpu_devices()  # one CPU device per core, before jax starts (as eval_sweep.py)
+
+def cpu_devices_asked(argv: list[str]) -> int | None:
+    """The first of ``--devices`` (None: one per core, as eval_sweep.py --attack asks)."""
+    early = argparse.ArgumentParser(add_help=False)
+    early.add_argument("--devices", type=int, nargs="+", default=None)
+    return (early.parse_known_args(argv)[0].devices or [None])[0]
+
+
+# As many CPU devices as the first count times, before jax starts: one of several CPU
+# devices runs slower than a lone one, so each further count is timed in a child process.
+request_cpu_devices(cpu_devices_asked(sys.argv[1:]))
 
 from robust_options import algorithms, audit, stats  # noqa: E402
 from robust_options.envs import uncertainty  # noqa: E402
@@ -112,31 +123,54 @@ def interval(m: tuple[float, float, float]) -> str:
     return f"{m[0]:.2f} [{m[1]:.2f}, {m[2]:.2f}]"
 
 
+def timed_audit(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any,
+                devices: int) -> tuple[Any, float, float]:  # fmt: skip
+    """The audit's result, its first time (after ``jax.clear_caches()``) and the median of
+    its ``--repeats - 1`` warm ones, on ``devices`` of this process's devices."""
+    jax.clear_caches()
+    times = []
+    for i in range(args.repeats):
+        tic = time.perf_counter()
+        result = audit.audit_run(
+            built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
+            lanes=args.lanes, devices=devices,
+            log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
+        )  # fmt: skip
+        times.append(time.perf_counter() - tic)
+        print(f"  audit {i + 1}/{args.repeats}, {devices} device(s): {times[-1]:.1f} s "
+              f"({load()})", flush=True)  # fmt: skip
+    warm = statistics.median(times[1:]) if len(times) > 1 else float("nan")
+    return result, times[0], warm
+
+
+def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
+    """:func:`timed_audit` in a fresh process with ``devices`` CPU devices, all of them used."""
+    command = [sys.executable, os.path.abspath(__file__), "--time-only",
+               "--tasks", task, "--devices", str(devices), "--repeats", str(args.repeats),
+               "--lanes", str(args.lanes), "--budget", str(args.budget),
+               "--fresh-episodes", str(args.fresh_episodes)]  # fmt: skip
+    command += [f"--box={spec}" for spec in args.box] + (["--smoke"] if args.smoke else [args.run])
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"timing on {devices} device(s) failed:\n{done.stderr[-3000:]}")
+    first, warm = done.stdout.strip().splitlines()[-1].split()[-2:]
+    return float(first), float(warm)
+
+
 def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any) -> Any:
-    """The audit timed at each of ``--devices`` in turn (the first's result returned), each
-    count's first run after ``jax.clear_caches()``; each count's times over the first's."""
-    results, firsts, warms = [], [], []
+    """The audit timed at each of ``--devices`` in turn: the first count in this process
+    (its result returned), each further one in a child process with that many CPU devices;
+    each count's times over the first's."""
+    result, first, warm = timed_audit(built, state, task, box, args, args.devices[0])
     for devices in args.devices:
-        jax.clear_caches()
-        times = []
-        for i in range(args.repeats):
-            tic = time.perf_counter()
-            result = audit.audit_run(
-                built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
-                lanes=args.lanes, devices=devices,
-                log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
-            )  # fmt: skip
-            times.append(time.perf_counter() - tic)
-            print(f"  audit {i + 1}/{args.repeats}, {devices} device(s): {times[-1]:.1f} s "
-                  f"({load()})", flush=True)  # fmt: skip
-        warm = statistics.median(times[1:]) if len(times) > 1 else float("nan")
-        results.append(result)
-        firsts.append(times[0])
-        warms.append(warm)
-        print(f"  time, {devices} device(s): first (compile included) {times[0]:.1f} s, "
-              f"median of the rest {warm:.1f} s; this over the first count's: first "
-              f"{times[0] / firsts[0]:.2f}x, warm {warm / warms[0]:.2f}x")  # fmt: skip
-    return results[0]
+        if devices != args.devices[0]:
+            first_here, warm_here = timed_in_child(task, args, devices)
+        else:
+            first_here, warm_here = first, warm
+        print(f"  time, {devices} device(s): first (compile included) {first_here:.1f} s, "
+              f"median of the rest {warm_here:.1f} s; this over the first count's: first "
+              f"{first_here / first:.2f}x, warm {warm_here / warm:.2f}x", flush=True)  # fmt: skip
+    return result
 
 
 def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, result: Any,
@@ -242,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     parser.add_argument("--tasks", nargs="*", default=None, help="default: the run's")
     parser.add_argument("--smoke", action="store_true", help="fresh networks, tiny budgets")
+    parser.add_argument(
+        "--time-only", action="store_true", help="only time the audit at the one --devices"
+    )
     args = parser.parse_args(argv)
     boxes = dict(BOXES)
     for spec in args.box:
@@ -254,11 +291,13 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     args.devices = args.devices or [audit.default_devices(args.lanes)]
-    for devices in args.devices:
-        try:
-            check_devices(devices)
-        except ValueError as error:
-            parser.error(f"--devices: {error}")
+    bad = [d for d in args.devices if d < 1]
+    if bad:
+        parser.error(f"--devices must be >= 1, got {bad[0]}")
+    try:
+        check_devices(args.devices[0])  # this process has as many; each child its own count
+    except ValueError as error:
+        parser.error(f"--devices: {error}")
     if args.smoke:
         built = algorithms.build("dqn", SMOKE_CONFIG)
         state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
@@ -284,6 +323,10 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks or built.trainer.tasks:
         task, box = box_of(boxes[task], built)
         print(f"{task} {box}", flush=True)
+        if args.time_only:
+            _, first, warm = timed_audit(built, state, task, box, args, args.devices[0])
+            print(f"first, warm: {first} {warm}")
+            continue
         result = timed_audits(built, state, task, box, args)
         random_comparison(built, state, task, box, result, args)
         dense_comparison(built, state, task, args)

@@ -6,7 +6,8 @@ same episodes (the same initial states and keys) run as a work queue: ``L`` lane
 starting the next episode when its own ends. Measured on the audit's batch shape: every
 seed of a saved run, 32 models drawn uniformly from ``benchmarks/audit.py``'s 4-D box of
 the task, 32 episodes each; per lane count (last: 256 lanes split over every device, one
-per core), the median of ``--repeats`` warm calls (compiled first), its ratio to the
+per core; the others run on one of those devices, slower than on a lone device), the median of
+``--repeats`` warm calls (compiled first), its ratio to the
 vmapped loop (``lanes=None``, the reference, in the same run), the mean episode length
 and the longest, and the fraction of episodes whose return differs from the reference's.
 Returns are not bit-equal in general: a batch laid out differently may round a Q-value

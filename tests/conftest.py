@@ -3,21 +3,38 @@
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Sequence
 from typing import Any
 
 import jax
 
-# Two CPU devices, as eval_sweep.py asks for on a 2-core machine, so that the work queue
-# split over devices (evaluate_grid's ``devices``) runs here; set before jax's first
-# computation, which importing robust_options makes (its params constants).
-jax.config.update("jax_num_cpu_devices", 2)
+# The tests marked ``two_devices`` (the work queue split over devices) need two CPU devices,
+# which would slow the rest: one of two CPU devices runs a single-device program slower
+# than a lone device does (BENCHMARKS.md, "Audit"). test_two_devices.py runs
+# them in a child process with this variable set; set before jax's first computation, which
+# importing robust_options makes (its params constants).
+TWO_DEVICES_VARIABLE = "ROBUST_OPTIONS_TEST_TWO_DEVICES"
+if os.environ.get(TWO_DEVICES_VARIABLE) == "1":
+    jax.config.update("jax_num_cpu_devices", 2)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 from robust_options import deep, envs  # noqa: E402
 from robust_options.envs.uncertainty import UncertaintySet  # noqa: E402
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Skips the ``two_devices`` tests where jax has one device (test_two_devices.py runs them)."""
+    if jax.device_count() >= 2:
+        return
+    skip = pytest.mark.skip(reason="needs 2 devices: run by test_two_devices.py in a child process")
+    for item in items:
+        if "two_devices" in item.keywords:
+            item.add_marker(skip)
+
 
 # A CartPole-only deep config small enough to compile and run in a second or two.
 SMALL_DEEP: dict[str, Any] = dict(

@@ -178,6 +178,7 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
             audit.audit_run(built, state, "CartPole", box, budget=8, devices=devices)
 
 
+@pytest.mark.two_devices
 def test_the_audit_split_over_devices_is_the_same_audit():
     # A linear policy's actions do not depend on how a batch is laid out, so the same
     # episodes give the same returns: one device and two find, choose and report alike.

@@ -1,6 +1,7 @@
 """Batched evaluation: the work queue (``lanes``), alone or split over two devices, runs
 the same episodes as the vmapped loop, every one of them once, and refuses a bad lane or
-device count (the suite runs with two CPU devices: ``conftest.py``)."""
+device count (the split's tests, marked ``two_devices``, run on two CPU devices in a child
+process: ``test_two_devices.py``)."""
 
 import jax
 import jax.numpy as jnp
@@ -58,8 +59,9 @@ def test_bad_lanes_are_refused(lanes):
         evaluate_grid(ENV, random_policy, GRID, jax.random.key(0), 2, lanes=lanes)
 
 
-# 50 episodes over 2 devices: 25 each; 45: 23 and 22 (the second device's last position
-# is past the episodes). Lanes from one per device to more than its share.
+# 10 episodes over 2 devices: 5 each; 9: 5 and 4 (the second device's last position is
+# past the episodes). Lanes from one per device to more than its share.
+@pytest.mark.two_devices
 @pytest.mark.parametrize("num_episodes", [10, 9])
 @pytest.mark.parametrize("lanes", [2, 7, 30, 49])
 def test_the_queue_split_over_devices_runs_the_same_episodes(num_episodes, lanes):
@@ -73,6 +75,7 @@ def test_the_queue_split_over_devices_runs_the_same_episodes(num_episodes, lanes
     np.testing.assert_array_equal(split_returns, returns)
 
 
+@pytest.mark.two_devices
 def test_the_split_queue_runs_under_vmap_with_each_rows_own_episodes():
     keys = jax.random.split(jax.random.key(6), 3)
     f = jax.vmap(lambda k: evaluate_grid(ENV, random_policy, GRID, k, 6, lanes=4, devices=2)[1])
