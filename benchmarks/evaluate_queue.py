@@ -6,7 +6,8 @@ same episodes (the same initial states and keys) run as a work queue: ``L`` lane
 starting the next episode when its own ends. Measured on the audit's batch shape: every
 seed of a saved run, 32 models drawn uniformly from ``benchmarks/audit.py``'s 4-D box of
 the task, 32 episodes each; per lane count (last: 256 lanes split over every device, one
-per core; the others run on one of those devices, slower than on a lone device), the median of
+per core; the others run on one of those devices, slower than on a lone device: ``--devices 1``
+runs them on a lone one), the median of
 ``--repeats`` warm calls (compiled first), its ratio to the
 vmapped loop (``lanes=None``, the reference, in the same run), the mean episode length
 and the longest, and the fraction of episodes whose return differs from the reference's.
@@ -32,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
-import audit as audit_benchmark  # first: it asks for one CPU device per core
+import audit as audit_benchmark  # first: it asks for --devices CPU devices (one per core)
 
 from robust_options import algorithms, audit, envs
 from robust_options.evaluate import evaluate_grid, replicated
@@ -95,8 +96,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", type=int, default=32, help="models per seed")
     parser.add_argument("--episodes", type=int, default=audit.SEARCH_EPISODES)
     parser.add_argument("--repeats", type=int, default=5, help="warm calls per lane count")
+    parser.add_argument(
+        "--devices", type=int, default=None,
+        help="CPU devices this process asks for, read before jax starts (default: one per "
+        "core; 1: every layout on a lone device, with no split row)",
+    )  # fmt: skip
     parser.add_argument("--smoke", action="store_true", help="a fresh network, tiny batches")
     args = parser.parse_args(argv)
+    if args.devices is not None and args.devices != jax.device_count():
+        parser.error(f"--devices {args.devices}: jax has {jax.device_count()} devices")
     for name in ("models", "episodes", "repeats"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
