@@ -6,10 +6,9 @@ same episodes (the same initial states and keys) run as a work queue: ``L`` lane
 starting the next episode when its own ends. Measured on the audit's batch shape: every
 seed of a saved run, 32 models drawn uniformly from ``benchmarks/audit.py``'s 4-D box of
 the task, 32 episodes each; per lane count (last: 256 lanes split over every device, one
-per core; the others run on one of those devices, slower than on a lone device: ``--devices 1``
-runs them on a lone one), the median of
-``--repeats`` warm calls (compiled first), its ratio to the
-vmapped loop (``lanes=None``, the reference, in the same run), the mean episode length
+per core; the others run on one of those devices, slower than on a lone device, which
+``--devices 1`` gives them), the median of ``--repeats`` warm calls (compiled first), its
+ratio to the vmapped loop (``lanes=None``, the reference, in the same run), the mean episode length
 and the longest, and the fraction of episodes whose return differs from the reference's.
 Returns are not bit-equal in general: a batch laid out differently may round a Q-value
 differently, which flips a near-tie between actions, and in chaotic dynamics (Acrobot) a

@@ -27,11 +27,10 @@ def differences(got: dict, want: dict, **tolerance) -> list[str]:
 
 @pytest.mark.parametrize("algo", ORIGINAL)
 def test_short_run_matches_the_recorded_one(algo):
-    got = fingerprint(algo)
     exact = [r for r in ALIKE if algo in r]
     recorded = exact or [r for r in RECORDS if algo in r]
-    if not recorded:
-        pytest.skip(f"no record of {algo}")
+    assert recorded, f"no record of {algo}: python tests/golden_runs.py {algo}"
+    got = fingerprint(algo)
     tolerance = {} if exact else ACROSS_CPUS
     gaps = {str(r[MACHINE_KEY]): differences(got, r[algo], **tolerance) for r in recorded}
     assert any(not gap for gap in gaps.values()), f"{machine()} unlike every record: {gaps}"
