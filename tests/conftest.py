@@ -2,12 +2,30 @@
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
+import shutil
+import tempfile
 from collections.abc import Sequence
 from typing import Any
 
 import jax
+
+# One persistent compilation cache per test process and the processes it starts: tests
+# build the same small programs anew (a new closure is a new jit; a script's smoke test,
+# a new process), and the cache keys a program by its HLO, so a rebuild loads the
+# executable compiled first (the same binary, so the same results). Each xdist worker has
+# a directory of its own (jax writes its entries without a lock); the process that made
+# them removes them all at its exit.
+CACHE_VARIABLE = "ROBUST_OPTIONS_TEST_CACHE"
+if not os.environ.get(CACHE_VARIABLE):
+    os.environ[CACHE_VARIABLE] = tempfile.mkdtemp(prefix="robust-options-test-cache-")
+    atexit.register(shutil.rmtree, os.environ[CACHE_VARIABLE], ignore_errors=True)
+_CACHE = os.path.join(os.environ[CACHE_VARIABLE], os.environ.get("PYTEST_XDIST_WORKER", "main"))
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # for the child processes
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # The tests marked ``two_devices`` (the work queue split over devices) need two CPU devices,
 # which would slow the rest: one of two CPU devices runs a single-device program slower
