@@ -17,7 +17,8 @@ import jax
 # a new process), and the cache keys a program by its HLO, so a rebuild loads the
 # executable compiled first (the same binary, so the same results). Each xdist worker has
 # a directory of its own (jax writes its entries without a lock); the process that made
-# them removes them all at its exit.
+# them removes them all at its exit, unless they are under a directory given in
+# ``ROBUST_OPTIONS_TEST_CACHE`` (kept across runs).
 CACHE_VARIABLE = "ROBUST_OPTIONS_TEST_CACHE"
 if not os.environ.get(CACHE_VARIABLE):
     os.environ[CACHE_VARIABLE] = tempfile.mkdtemp(prefix="robust-options-test-cache-")
