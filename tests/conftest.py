@@ -24,9 +24,10 @@ if not os.environ.get(CACHE_VARIABLE):
     os.environ[CACHE_VARIABLE] = tempfile.mkdtemp(prefix="robust-options-test-cache-")
     atexit.register(shutil.rmtree, os.environ[CACHE_VARIABLE], ignore_errors=True)
 _CACHE = os.path.join(os.environ[CACHE_VARIABLE], os.environ.get("PYTEST_XDIST_WORKER", "main"))
-os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # for the child processes
-jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# Every program, however fast it compiled: a test's programs are small, and many of them.
+os.environ.update(JAX_COMPILATION_CACHE_DIR=_CACHE, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0")
+jax.config.update("jax_compilation_cache_dir", _CACHE)  # jax read the variables on import
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 # The tests marked ``two_devices`` (the work queue split over devices) need two CPU devices,
 # which would slow the rest: one of two CPU devices runs a single-device program slower

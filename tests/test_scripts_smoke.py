@@ -1,8 +1,9 @@
 """Every script of benchmarks/ and experiments/ (and the top-level ones) runs: its --smoke.
 
-Each runs in a subprocess from the repository root, sharing one JAX compilation cache so
-that scripts training the same tiny run compile it once. The slowest are skipped unless
-``SLOW_SMOKE=1``; a script whose optional library is missing says so and is skipped.
+Each runs in a subprocess from the repository root, sharing the suite's compilation cache
+(``conftest.py``) so that scripts training the same tiny run compile it once. The slowest
+are skipped unless ``SLOW_SMOKE=1``; a script whose optional library is missing says so
+and is skipped.
 """
 
 from __future__ import annotations
@@ -81,17 +82,12 @@ def test_every_script_is_smoke_tested():
     assert found - HELPERS == {s for s in SCRIPTS if "/" in s}
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("jax-cache")
-
-
 @pytest.mark.parametrize(
     "script", [pytest.param(s, marks=SLOW) if s in SLOW_SCRIPTS else s for s in SCRIPTS]
 )
-def test_script_runs(script, cache, tmp_path):
+def test_script_runs(script, tmp_path):
     args = [a.format(tmp=tmp_path) for a in SCRIPTS[script]]
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache), "MPLBACKEND": "Agg"}
+    env = {**os.environ, "MPLBACKEND": "Agg"}
     done = subprocess.run(
         [sys.executable, str(ROOT / script), *args],
         cwd=ROOT,
