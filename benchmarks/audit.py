@@ -12,9 +12,10 @@ range, three measurements:
   than ten times the audit's budget), each scored on ``--random-episodes`` episodes of the
   audit's search key (16 by default: 10^4 models x 32 episodes would take the
   shared 2-core machine 30 min per task); the worst per seed;
-- **dense**: on the paper's 1-D range, a 100-point grid scored on the search's episodes,
-  its worst per seed; and the grid's minimum over the audit's fresh episodes themselves
-  (selected on them: biased low).
+- **dense**: on the paper's 1-D range, a 100-point grid scored on 32 of the search's
+  episodes (``DENSE_EPISODES``, whatever the audit's count), its worst per seed; and the
+  grid's minimum over the audit's fresh episodes themselves (selected on them: biased
+  low).
 
 Each reference's model and the audit's are then measured on the same
 ``--compare-episodes`` episodes (1,000 by default; a stream neither search saw): each
@@ -29,6 +30,8 @@ audit's counting its search and its shortlist's validation, in models and in epi
     python benchmarks/audit.py RUN --random 2000 --repeats 1
     python benchmarks/audit.py RUN --box CartPole:gravity=5:15,length=0.5:2.5 --random-key 777
     python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
+    python benchmarks/audit.py RUN --search-episodes 16 --validation-episodes 128 \
+        --final-episodes 384                        # the audit's stages at other sizes
     python benchmarks/audit.py --smoke              # fresh networks, tiny budgets: it runs
 """
 
@@ -69,9 +72,20 @@ BOXES = {
     "CartPole": "CartPole:length=0.5:5,masspole=0.05:0.5,masscart=0.5:2,force_mag=5:15",
     "Acrobot": "Acrobot:link_mass_1=1:5,link_mass_2=0.5:2,link_length_1=0.5:1.5,link_moi=0.5:2",
 }
+# The audit's flags, as eval_sweep.py --attack names them; the audit's defaults by default.
+PROTOCOL = ("budget", "search_episodes", "validation_episodes", "final_episodes",
+            "fresh_episodes")  # fmt: skip
+# The dense grid's worst is picked on this many of the search's episodes, whatever the
+# audit's own count: a reference that does not move with the protocol it is compared to.
+DENSE_EPISODES = 32
 # --smoke: two fresh (untrained) seeds of a small CartPole network.
 SMOKE_CONFIG = {"tasks": ("CartPole",), "hidden_size": 16, "buffer_size": 200,
                 "batch_size": 8, "learning_starts": 50}  # fmt: skip
+
+
+def protocol(args: Any) -> dict[str, int]:
+    """The audit's budget and stage sizes, as ``audit_run`` takes them."""
+    return {name: getattr(args, name) for name in PROTOCOL}
 
 
 def load() -> str:
@@ -132,8 +146,7 @@ def timed_audit(built: Any, state: Any, task: str, box: uncertainty.Box, args: A
     for i in range(args.repeats):
         tic = time.perf_counter()
         result = audit.audit_run(
-            built, state, task, box, budget=args.budget, fresh_episodes=args.fresh_episodes,
-            lanes=args.lanes, devices=devices,
+            built, state, task, box, **protocol(args), lanes=args.lanes, devices=devices,
             log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
         )  # fmt: skip
         times.append(time.perf_counter() - tic)
@@ -147,8 +160,8 @@ def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
     """:func:`timed_audit` in a fresh process with ``devices`` CPU devices, all of them used."""
     command = [sys.executable, os.path.abspath(__file__), "--time-only",
                "--tasks", task, "--devices", str(devices), "--repeats", str(args.repeats),
-               "--lanes", str(args.lanes), "--budget", str(args.budget),
-               "--fresh-episodes", str(args.fresh_episodes)]  # fmt: skip
+               "--lanes", str(args.lanes)]  # fmt: skip
+    command += [f"--{name.replace('_', '-')}={value}" for name, value in protocol(args).items()]
     command += [f"--box={spec}" for spec in args.box] + (["--smoke"] if args.smoke else [args.run])
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -221,20 +234,20 @@ def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
         f"{f}={lo}:{hi}" for f, (lo, hi) in uncertainty.paper_box(task).bounds.items()
     ), built)[1]  # fmt: skip
     devices = args.devices[0]
-    result = audit.audit_run(built, state, task, box, budget=args.budget,
-                             fresh_episodes=args.fresh_episodes, lanes=args.lanes,
+    result = audit.audit_run(built, state, task, box, **protocol(args), lanes=args.lanes,
                              devices=devices)  # fmt: skip
     keys = audit.audit_keys(0)
     dense = np.linspace(*box.bounds[box.fields[0]], 100)[:, None]
-    on_search = scored(built, state, task, box, dense, audit.SEARCH_EPISODES, keys.search, devices)
+    on_search = scored(built, state, task, box, dense, DENSE_EPISODES, keys.search, devices)
     on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh, devices)
     picked = dense[np.argmin(on_search, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
     compared = paired(built, state, task, box, ours, picked, args.compare_episodes, devices)
     print(
         f"  1-D {box}: seed | audit model, fresh ({result.fresh_episodes} ep.) | dense worst "
-        f"(picked on the search episodes) | {args.compare_episodes} comparison episodes: audit, "
-        f"dense, audit - dense (paired) | dense min over {args.fresh_episodes} fresh episodes | "
+        f"(picked on {DENSE_EPISODES} search episodes) | {args.compare_episodes} comparison "
+        f"episodes: audit, dense, audit - dense (paired) | dense min over {args.fresh_episodes} "
+        "fresh episodes | "
         "audit in dense's CI or below, difference's CI reaches 0, audit's fresh CI reaches "
         "the fresh min"
     )
@@ -251,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("run", nargs="?", help="a run directory written by train.py")
     parser.add_argument("--budget", type=int, default=audit.DEFAULT_BUDGET)
+    parser.add_argument("--search-episodes", type=int, default=audit.SEARCH_EPISODES)
+    parser.add_argument("--validation-episodes", type=int, default=audit.VALIDATION_EPISODES)
+    parser.add_argument("--final-episodes", type=int, default=audit.FINAL_EPISODES)
     parser.add_argument("--random", type=int, default=10_000, help="random models per seed")
     parser.add_argument(
         "--random-episodes", type=int, default=16, help="search episodes per random model"
@@ -286,8 +302,8 @@ def main(argv: list[str] | None = None) -> int:
             boxes[uncertainty.box_from_spec(spec)[0]] = spec
         except ValueError as error:
             parser.error(f"--box {spec!r}: {error}")
-    for name in ("budget", "random", "random_episodes", "fresh_episodes", "compare_episodes",
-                 "repeats", "lanes"):  # fmt: skip
+    for name in (*PROTOCOL, "random", "random_episodes", "compare_episodes", "repeats",
+                 "lanes"):  # fmt: skip
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     args.devices = args.devices or [audit.default_devices(args.lanes)]
