@@ -442,6 +442,31 @@ def _fresh(returns: np.ndarray, seed: int) -> tuple[float, tuple[float, float]]:
     return float(returns.mean()), stats.bootstrap_ci(returns, np.mean, seed=seed)
 
 
+def _race(
+    mean_returns: Callable[[int, np.ndarray, jax.Array], np.ndarray],
+    candidates: np.ndarray,
+    keys: AuditKeys,
+    finalists: int,
+    validation_episodes: int,
+    final_episodes: int,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The validation's two rounds, as in successive halving: every candidate
+    (``(seeds, m, d)``) on ``validation_episodes`` episodes, the ``finalists`` worst
+    there on ``final_episodes`` more. Per seed, the index of the candidate whose mean over
+    all its episodes is lowest and that mean; and the number of finalists raced.
+    ``mean_returns(episodes, values, key)`` gives ``(seeds, m)`` means."""
+    validation = mean_returns(validation_episodes, candidates, keys.validation)
+    final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, candidates.shape[1])]
+    more = mean_returns(
+        final_episodes, np.take_along_axis(candidates, final[..., None], 1), keys.final
+    )
+    pooled = np.take_along_axis(validation, final, 1) * validation_episodes
+    pooled = (pooled + more * final_episodes) / (validation_episodes + final_episodes)
+    rows_ = np.arange(candidates.shape[0])
+    pick = np.argmin(pooled, axis=1)
+    return final[rows_, pick], pooled[rows_, pick], final.shape[1]
+
+
 def audit_run(
     built: Built,
     state: Any,
@@ -495,6 +520,10 @@ def audit_run(
     def score(values: np.ndarray) -> np.ndarray:
         return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
 
+    def mean_returns(episodes: int, values: np.ndarray, key: jax.Array) -> np.ndarray:
+        f = returns_fn(built, task, box, episodes, lanes, devices)
+        return np.asarray(f(state, jnp.asarray(values), key)).mean(axis=2)
+
     n = grid_points(box, budget)
     grid = box.grid(n)
     grid_values = np.stack([grid.values[f] for f in box.fields], axis=1)
@@ -518,27 +547,15 @@ def audit_run(
     )
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
     grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
-    on_validation = returns_fn(built, task, box, validation_episodes, lanes, devices)
-    validation = np.asarray(on_validation(state, jnp.asarray(candidates), keys.validation))
-    validation = validation.mean(axis=2)
-    # A race's second round (:data:`FINALISTS`): the worst few on more episodes.
-    final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, listed.shape[1])]
-    on_final = returns_fn(built, task, box, final_episodes, lanes, devices)
-    more = np.asarray(
-        on_final(
-            state, jnp.asarray(np.take_along_axis(candidates, final[..., None], 1)), keys.final
-        )
-    ).mean(axis=2)
-    pooled = np.take_along_axis(validation, final, 1) * validation_episodes
-    pooled = (pooled + more * final_episodes) / (validation_episodes + final_episodes)
+    chosen, chosen_return, raced = _race(
+        mean_returns, candidates, keys, finalists, validation_episodes, final_episodes
+    )
     rows_ = np.arange(num_seeds)
-    pick = np.argmin(pooled, axis=1)
-    chosen = final[rows_, pick]
     worst = candidates[rows_, chosen]
     if log:
-        shown = np.round(pooled[rows_, pick].astype(np.float64), 2).tolist()
+        shown = np.round(chosen_return.astype(np.float64), 2).tolist()
         log(f"shortlist of {shortlist} and the grid's worst on {validation_episodes} validation "
-            f"episodes, their worst {final.shape[1]} on {final_episodes} more: worst per seed "
+            f"episodes, their worst {raced} on {final_episodes} more: worst per seed "
             f"{shown}")  # fmt: skip
     fresh = np.asarray(
         returns_fn(built, task, box, fresh_episodes, lanes, devices)(
@@ -555,7 +572,7 @@ def audit_run(
                 seed=s,
                 worst=dict(zip(box.fields, worst[s].tolist(), strict=True)),
                 search_return=float(listed_search[s]),
-                validation_return=float(pooled[s, pick[s]]),
+                validation_return=float(chosen_return[s]),
                 fresh_return=mean,
                 fresh_ci=ci,
                 grid_worst=dict(zip(box.fields, grid_worst[s].tolist(), strict=True)),
@@ -576,7 +593,7 @@ def audit_run(
         fresh_episodes=fresh_episodes,
         shortlist=shortlist,
         validation_episodes=validation_episodes,
-        finalists=final.shape[1],
+        finalists=raced,
         final_episodes=final_episodes,
         lanes=lanes,
         devices=devices,
