@@ -21,8 +21,9 @@ a failed sweep leaves nothing behind.
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
-worst few of those on ``--final-episodes`` more; ``--lanes`` episodes stepped side by
-side per seed, split over ``--devices`` devices: on a CPU one per core), and
+worst few of those on ``--final-episodes`` more; each model on half of a stage's
+episodes where its returns vary, unless ``--every-episode``; ``--lanes`` episodes stepped
+side by side per seed, split over ``--devices`` devices: on a CPU one per core), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
 it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
@@ -133,6 +134,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         f"(default {audit.FINAL_EPISODES})",
     )
     parser.add_argument(
+        "--every-episode",
+        action="store_true",
+        help="score every model on every episode of the search and the validation (default: "
+        "on half of them where its returns vary, on all where they are tied; see "
+        "robust_options.audit)",
+    )
+    parser.add_argument(
         "--lanes",
         type=int,
         default=None,
@@ -156,10 +164,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
                    "validation_episodes": audit.VALIDATION_EPISODES,
                    "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
-    if not args.attack and any(getattr(args, n) is not None for n in [*audit_flags, "devices"]):
+    given = [getattr(args, n) is not None for n in [*audit_flags, "devices"]]
+    if not args.attack and (any(given) or args.every_episode):
         parser.error(
-            "--budget, --search-episodes, --validation-episodes, --final-episodes, --lanes and "
-            "--devices belong to --attack"
+            "--budget, --search-episodes, --validation-episodes, --final-episodes, "
+            "--every-episode, --lanes and --devices belong to --attack"
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
@@ -410,7 +419,7 @@ def attack(args: argparse.Namespace) -> int:
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
             validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
             fresh_episodes=args.episodes, lanes=args.lanes, devices=args.devices,
-            seed=args.seed,
+            tie_mass=None if args.every_episode else audit.TIE_MASS, seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip
     parent = os.path.dirname(os.path.abspath(args.out))

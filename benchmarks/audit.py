@@ -32,6 +32,7 @@ audit's counting its search and its shortlist's validation, in models and in epi
     python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
     python benchmarks/audit.py RUN --search-episodes 16 --validation-episodes 128 \
         --final-episodes 384                        # the audit's stages at other sizes
+    python benchmarks/audit.py RUN --every-episode  # every model on every stage's episodes
     python benchmarks/audit.py --smoke              # fresh networks, tiny budgets: it runs
 """
 
@@ -83,9 +84,10 @@ SMOKE_CONFIG = {"tasks": ("CartPole",), "hidden_size": 16, "buffer_size": 200,
                 "batch_size": 8, "learning_starts": 50}  # fmt: skip
 
 
-def protocol(args: Any) -> dict[str, int]:
-    """The audit's budget and stage sizes, as ``audit_run`` takes them."""
-    return {name: getattr(args, name) for name in PROTOCOL}
+def protocol(args: Any) -> dict[str, Any]:
+    """The audit's budget, stage sizes and episode rule, as ``audit_run`` takes them."""
+    tie_mass = None if args.every_episode else audit.TIE_MASS
+    return {**{name: getattr(args, name) for name in PROTOCOL}, "tie_mass": tie_mass}
 
 
 def load() -> str:
@@ -104,13 +106,13 @@ def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.n
            episodes: int, key: jax.Array, devices: int,
            batch: int = 128) -> np.ndarray:  # fmt: skip
     """``(seeds, n)`` mean returns of the same ``n`` models for every seed, in batches."""
-    f = audit.returns_fn(built, task, box, episodes, devices=devices)
+    f, keys = audit.returns_fn(built, task, box, devices=devices), jax.random.split(key, episodes)
     seeds = jax.tree.leaves(state)[0].shape[0]
     out = []
     for start in range(0, len(values), batch):
         idx = np.minimum(np.arange(start, start + batch), len(values) - 1)
         chunk = jnp.asarray(np.tile(values[idx], (seeds, 1, 1)))
-        out.append(np.asarray(f(state, chunk, key)).mean(axis=2)[:, : len(values) - start])
+        out.append(np.asarray(f(state, chunk, keys)).mean(axis=2)[:, : len(values) - start])
     return np.concatenate(out, axis=1)
 
 
@@ -121,9 +123,9 @@ def paired(built: Any, state: Any, task: str, box: uncertainty.Box, ours: np.nda
     95% interval, the paired difference ``ours - theirs`` with its interval, and verdicts:
     ``in_ci`` (ours at or below the reference's upper end: the must-show's test),
     ``diff_ci`` (the difference's lower end at or below 0: not significantly better)."""
-    f = audit.returns_fn(built, task, box, episodes, devices=devices)
-    key = jax.random.fold_in(audit.audit_keys(0).fresh, 1)
-    r = np.asarray(f(state, jnp.asarray(np.stack([ours, theirs], axis=1)), key))
+    f = audit.returns_fn(built, task, box, devices=devices)
+    keys = jax.random.split(jax.random.fold_in(audit.audit_keys(0).fresh, 1), episodes)
+    r = np.asarray(f(state, jnp.asarray(np.stack([ours, theirs], axis=1)), keys))
     out = []
     for a, b in zip(r[:, 0], r[:, 1], strict=True):
         ci, ref_ci, diff_ci = (stats.bootstrap_ci(x, np.mean) for x in (a, b, a - b))
@@ -161,7 +163,8 @@ def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
     command = [sys.executable, os.path.abspath(__file__), "--time-only",
                "--tasks", task, "--devices", str(devices), "--repeats", str(args.repeats),
                "--lanes", str(args.lanes)]  # fmt: skip
-    command += [f"--{name.replace('_', '-')}={value}" for name, value in protocol(args).items()]
+    command += [f"--{name.replace('_', '-')}={getattr(args, name)}" for name in PROTOCOL]
+    command += ["--every-episode"] if args.every_episode else []
     command += [f"--box={spec}" for spec in args.box] + (["--smoke"] if args.smoke else [args.run])
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -202,9 +205,7 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     # The audit's cost: its search (the grid's models among them) and the validation of its
     # shortlist and of the grid's worst, its finalists' further episodes among them.
     models = result.budget + result.shortlist + 1
-    episodes = result.budget * result.search_episodes
-    episodes += (result.shortlist + 1) * result.validation_episodes
-    episodes += result.finalists * result.final_episodes
+    episodes = round(sum(c.episodes for c in result.stages.values()) / len(result.seeds))
     print(f"  evaluations per seed, audit / random: models {models} / {args.random} = "
           f"{models / args.random:.3f}, episodes {episodes} / {args.random * args.random_episodes}"
           f" = {episodes / (args.random * args.random_episodes):.3f}")  # fmt: skip
@@ -267,6 +268,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--search-episodes", type=int, default=audit.SEARCH_EPISODES)
     parser.add_argument("--validation-episodes", type=int, default=audit.VALIDATION_EPISODES)
     parser.add_argument("--final-episodes", type=int, default=audit.FINAL_EPISODES)
+    parser.add_argument(
+        "--every-episode", action="store_true",
+        help="the audit scores every model on every episode (default: half where returns vary)",
+    )  # fmt: skip
     parser.add_argument("--random", type=int, default=10_000, help="random models per seed")
     parser.add_argument(
         "--random-episodes", type=int, default=16, help="search episodes per random model"
@@ -333,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = jax.tree.leaves(state)[0].shape[0]
     print(
         f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed, "
+        f"{'every episode' if args.every_episode else 'halving where returns vary'}, "
         f"{args.lanes} lanes over {args.devices} device(s); "
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )

@@ -89,6 +89,81 @@ def test_grid_points_are_ten_per_axis_unless_the_budget_is_smaller():
     assert audit.grid_points(BOX_3D, 3) == 2
 
 
+def test_tied_returns_are_nearly_all_one_value_above_the_floor():
+    returns = np.array([
+        [200.0] * 9 + [150.0],  # 90% at the cap: tied
+        [200.0] * 8 + [150.0, 100.0],  # 80%
+        [-500.0] * 10,  # all at the floor: no rarer episode can undercut it
+        [-120.0] * 10,
+    ])  # fmt: skip
+    np.testing.assert_array_equal(audit.tied(returns, -500.0, 0.9), [True, False, False, True])
+    np.testing.assert_array_equal(audit.tied(returns, -500.0, 0.8), [True, True, False, True])
+    assert audit.tied(returns.reshape(2, 2, 10), -500.0, 0.9).shape == (2, 2)
+    assert audit.return_floor("Acrobot", uncertainty.paper_box("Acrobot")) == -500.0
+    assert audit.return_floor("CartPole", uncertainty.paper_box("CartPole")) == 0.0
+    short = uncertainty.Box(envs.AcrobotParams(max_steps_in_episode=200), ("link_mass_1",),
+                            np.array([1.0]), np.array([2.0]))  # fmt: skip
+    assert audit.return_floor("Acrobot", short) == -200.0
+
+
+def fake_returns(key, episodes):
+    """Returns that know each episode's place in ``split(key, episodes)``: models at
+    values >= 0.5 score 200 but 0 in the stream's last episode (a rare failure, in its
+    second half), models below 0.1 the floor 0, the others their episode's place."""
+    stream = [tuple(k) for k in np.asarray(jax.random.key_data(jax.random.split(key, episodes)))]
+    calls = []
+
+    def returns(state, values, keys):
+        del state
+        calls.append((values.shape, len(keys)))
+        place = np.array([stream.index(tuple(k)) for k in np.asarray(jax.random.key_data(keys))])
+        v = np.asarray(values)[..., :1]
+        out = np.where(v >= 0.5, np.where(place == episodes - 1, 0.0, 200.0), place + 0.0 * v)
+        return np.where(v < 0.1, 0.0, out)
+
+    return returns, calls
+
+
+def test_each_stage_halves_where_returns_vary_and_scores_tied_models_whole():
+    key, n = jax.random.key(7), 8
+    values = np.array([[[0.7], [0.3], [0.05], [0.9]], [[0.2], [0.2], [0.6], [0.2]]])
+    returns, calls = fake_returns(key, n)
+    counts = {}
+    score = audit.stage_scorer(returns, None, 0.0, 0.9, counts)
+    means, scored = score("validation", values, key, n)
+    whole = 200.0 * (n - 1) / n  # the tied models' rare failure, seen
+    first_half = np.mean(np.arange(n // 2))  # the varying models' first 4 places
+    np.testing.assert_allclose(means, [[whole, first_half, 0.0, whole],
+                                       [first_half, first_half, whole, first_half]])  # fmt: skip
+    np.testing.assert_array_equal(scored, [[n, n // 2, n // 2, n], [n // 2, n // 2, n, n // 2]])
+    # The second half scores only the tied models, padded to a power of two (2 here).
+    assert calls == [((2, 4, 1), n // 2), ((2, 2, 1), n // 2)]
+    assert counts == {"validation": audit.StageCount(8, 3, 8 * 4 + 3 * 4)}
+    score("validation", values, key, n)  # a stage's work adds up
+    assert counts["validation"] == audit.StageCount(16, 6, 2 * 44)
+    # tie_mass=None: every model on every episode, in one call.
+    returns, calls = fake_returns(key, n)
+    means, scored = audit.stage_scorer(returns, None, 0.0, None, {})("search", values, key, n)
+    np.testing.assert_allclose(means[1, 0], np.mean(np.arange(n)))
+    assert (scored == n).all() and calls == [((2, 4, 1), n)]
+
+
+def test_the_race_pools_each_finalist_over_the_episodes_it_was_scored_on():
+    # Finalists are the worst 2 of 3 on validation; a tied model's pooled mean counts its
+    # 8 + 4 episodes, a varying one's 4 + 2.
+    keys = audit.audit_keys(0)
+    values = np.array([[[0.7], [0.3], [0.9]]])
+
+    def score(stage, v, key, n):
+        returns, _ = fake_returns(key, n)
+        return audit.stage_scorer(returns, None, 0.0, 0.9, {})(stage, v, key, n)
+
+    chosen, pooled, raced = audit._race(score, values, keys, 2, 8, 4)
+    assert raced == 2 and chosen.tolist() == [1]  # the varying model: mean 1.5 < 175
+    varying = (np.mean(np.arange(4)) * 4 + np.mean(np.arange(2)) * 2) / 6
+    np.testing.assert_allclose(pooled, [varying])
+
+
 def feedback_built(gains):
     """A fake run whose seeds are linear feedback policies (gains on theta_dot, x_dot, x)."""
 
@@ -112,9 +187,10 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
     )
     keys = audit.audit_keys(0)
     dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
-    on_search = np.asarray(audit.returns_fn(built, "CartPole", box, 8)(state, dense, keys.search))
+    returns = audit.returns_fn(built, "CartPole", box)
+    on_search = np.asarray(returns(state, dense, jax.random.split(keys.search, 8)))
     worst = dense[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
-    fresh = audit.returns_fn(built, "CartPole", box, 32)(state, worst[:, None], keys.fresh)
+    fresh = returns(state, worst[:, None], jax.random.split(keys.fresh, 32))
     dense_worst = np.asarray(fresh).mean(axis=(1, 2))
     for s, seed_audit in enumerate(result.seeds):
         assert seed_audit.evaluations == 64
@@ -137,16 +213,19 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     box = uncertainty.paper_box("CartPole")
     result = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
-        shortlist=5, validation_episodes=12, finalists=2, final_episodes=20, seed=3,
+        shortlist=5, validation_episodes=12, finalists=2, final_episodes=20, tie_mass=None,
+        seed=3,
     )  # fmt: skip
     keys = audit.audit_keys(3)
     grid = np.linspace(0.0, 1.0, audit.grid_points(box, 64))[:, None]
+    returns = audit.returns_fn(built, "CartPole", box)
+
+    def on(values, key, episodes):
+        return np.asarray(returns(state, jnp.asarray(values), jax.random.split(key, episodes)))
+
     found = audit.search(
-        lambda v: np.asarray(
-            audit.returns_fn(built, "CartPole", box, 4)(state, jnp.asarray(v), keys.search)
-        ).mean(axis=2),
-        box, 2, 64, keys.search_noise, first=grid,
-    )  # fmt: skip
+        lambda v: on(v, keys.search, 4).mean(axis=2), box, 2, 64, keys.search_noise, first=grid
+    )
     # The search starts from the comparison grid, whose worst is its first scores' worst.
     np.testing.assert_allclose(found.unit[:, : len(grid)], np.tile(grid, (2, 1, 1)))
     grid_search = found.scores[:, : len(grid)].min(axis=1)
@@ -155,10 +234,7 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     grid_worst = np.argmin(found.scores[:, : len(grid)], axis=1)
     listed = np.concatenate([listed, grid_worst[:, None]], axis=1)
     values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
-    on_validation = np.asarray(
-        audit.returns_fn(built, "CartPole", box, 12)(state, values, keys.validation)
-    )
-    further = np.asarray(audit.returns_fn(built, "CartPole", box, 20)(state, values, keys.final))
+    on_validation, further = on(values, keys.validation, 12), on(values, keys.final, 20)
     for s, seed_audit in enumerate(result.seeds):
         final = np.argsort(on_validation[s].mean(axis=1), kind="stable")[:2]
         pooled = np.concatenate([on_validation[s], further[s]], axis=1).mean(axis=1)
@@ -167,15 +243,19 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
         assert seed_audit.validation_return == pytest.approx(pooled[chosen], abs=1e-4)
         assert seed_audit.search_return == found.scores[s, listed[s, chosen]]
         assert seed_audit.search_return >= found.worst_score[s]  # shortlisted, not the min
-        fresh = audit.returns_fn(built, "CartPole", box, 16)(state, values[:, [chosen]], keys.fresh)
+        fresh = on(values[:, [chosen]], keys.fresh, 16)
         assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
     assert result.shortlist == 5 and result.finalists == 2
+    assert result.stages["search"] == (2 * 64, 0, 2 * 64 * 4)  # every model, every episode
     for lanes in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match=f"lanes must be an integer >= 1 or None, got {lanes}"):
             audit.audit_run(built, state, "CartPole", box, budget=8, lanes=lanes)
     for devices in (0, 99, 1.5):
         with pytest.raises(ValueError, match=f"devices must be an integer in .*got {devices}"):
             audit.audit_run(built, state, "CartPole", box, budget=8, devices=devices)
+    for tie_mass in (0, 1.5, True):
+        with pytest.raises(ValueError, match=f"tie_mass must be in .*got {tie_mass}"):
+            audit.audit_run(built, state, "CartPole", box, budget=8, tie_mass=tie_mass)
 
 
 @pytest.mark.two_devices
@@ -288,10 +368,18 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
     assert saved["seeds"][1]["progress"][-1][0] == 40
+    assert saved["tie_mass"] == audit.TIE_MASS and rows[0]["tie_mass"] == str(audit.TIE_MASS)
+    search = saved["stages"]["search"]
+    assert search["models"] >= 2 * 40 and search["whole"] <= search["models"]
     assert (out / "audit_CartPole.png").stat().st_size > 0
     before = (out / "audit.csv").read_bytes()
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 2
     assert (out / "audit.csv").read_bytes() == before
+    every = tmp_path / "every"
+    assert eval_sweep.main([str(tiny_run), *ATTACK, "--every-episode", "--out", str(every)]) == 0
+    saved = json.loads((every / "audit.json").read_text())["audits"][0]
+    assert saved["tie_mass"] is None and saved["stages"]["search"]["whole"] == 0
+    assert saved["stages"]["search"]["episodes"] == search["models"] * saved["search_episodes"]
 
 
 @pytest.mark.parametrize(
@@ -340,6 +428,9 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
         with pytest.raises(SystemExit):
             eval_sweep.main([str(tiny_run), flag, "10", "--out", str(out)])
         assert "belong to --attack" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        eval_sweep.main([str(tiny_run), "--every-episode", "--out", str(out)])
+    assert "belong to --attack" in capsys.readouterr().err
 
 
 def test_a_run_without_saved_policies_fails_clearly(tiny_run, tmp_path, capsys):

@@ -27,6 +27,13 @@ jitted call: every seed's candidates, each scored by the mean return of the *sam
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
 
+The search and the validation below halve where returns vary (:func:`stage_scorer`): a
+model is scored on the first half of the stage's episodes, and on the rest only where
+those returns are nearly all one value above the task's floor (:func:`tied`). There a
+policy's rare failures decide the mean, and half the episodes may hold none of them;
+elsewhere half ranks models as well, at half the cost. Where every model is tied, the
+audit is the one that scores every episode (``tie_mass=None``).
+
 Because the search selects on its own episodes, its best score is biased low (the
 winner's curse), and where the true returns of distant models differ by less than the
 search's noise it may single out a lucky one. The audit therefore chooses in two more
@@ -66,7 +73,7 @@ import numpy as np
 
 from robust_options import envs, stats
 from robust_options.envs.uncertainty import Box
-from robust_options.evaluate import check_devices, evaluate_grid, replicated
+from robust_options.evaluate import check_devices, evaluate_episodes, replicated
 from robust_options.trainer import Built
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
@@ -91,6 +98,12 @@ VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's epis
 # 5 returns, more than the differences between the models the choice is made among.
 FINALISTS = 3
 FINAL_EPISODES = 768
+# Halving where returns vary (:func:`stage_scorer`): a model is scored on the first half
+# of a stage's episodes, and on all of them where this share of that half's returns is
+# one value above the task's floor. Near the cap (CartPole's 200) a policy failing one
+# episode in a few hundred scores 200 on most models of 16 episodes, and the search
+# ranks ties; where returns vary, half the episodes ranks as well (BENCHMARKS.md, "Audit").
+TIE_MASS = 0.9
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 # Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
@@ -136,7 +149,9 @@ class SeedAudit:
 
 @dataclasses.dataclass(frozen=True)
 class TaskAudit:
-    """Every seed of one run audited on one task's box."""
+    """Every seed of one run audited on one task's box: its seeds' audits, the protocol
+    (``tie_mass``: see :func:`stage_scorer`) and what each stage scored (``stages``:
+    ``"search"``, ``"validation"``, ``"final"``)."""
 
     task: str
     box: Box
@@ -149,10 +164,18 @@ class TaskAudit:
     validation_episodes: int
     finalists: int
     final_episodes: int
+    tie_mass: float | None
+    stages: dict[str, StageCount]
     lanes: int | None
     devices: int
     key_seed: int
     wall_s: float
+
+
+def check_tie_mass(tie_mass: float | None) -> None:
+    """``tie_mass`` is a share of a stage's episodes, in ``(0, 1]``, or ``None``."""
+    if tie_mass is not None and (isinstance(tie_mass, bool) or not 0 < tie_mass <= 1):
+        raise ValueError(f"tie_mass must be in (0, 1] or None, got {tie_mass!r}")
 
 
 def check_budget(budget: int) -> None:
@@ -181,31 +204,114 @@ def returns_fn(
     built: Built,
     task: str,
     box: Box,
-    episodes: int,
     lanes: int | None = LANES,
     devices: int = 1,
 ) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
-    """``f(state, values, key) -> returns``: every seed's returns in its own models.
+    """``f(state, values, episode_keys) -> returns``: every seed's returns in its own models.
 
     ``state`` holds every seed (leading axis), ``values`` is ``(seeds, models, d)`` in
-    the box's fields and units; the returns are ``(seeds, models, episodes)``. ``key``
-    drives the episodes, the same for every seed and model (common random numbers).
-    One jitted ``vmap`` over seeds of :func:`evaluate_grid`, ``lanes`` episodes per seed
+    the box's fields and units, ``episode_keys`` is ``(episodes,)``, one key per episode,
+    the same for every seed and model (common random numbers); the returns are
+    ``(seeds, models, episodes)``. One jitted ``vmap`` over seeds of
+    :func:`~robust_options.evaluate.evaluate_episodes`, ``lanes`` episodes per seed
     stepped side by side (``None``: all of them), split over ``devices`` devices.
     """
     index = built.trainer.tasks.index(task)
     env = envs.make(task)
 
-    def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> jax.Array:
+    def one_seed(seed_state: Any, values: jax.Array, episode_keys: jax.Array) -> jax.Array:
         policy = built.trainer.policy(seed_state, index)
         params = box.params_at(values)
-        return evaluate_grid(env, policy, params, key, episodes, lanes=lanes, devices=devices)[0]
+        returns, _ = evaluate_episodes(
+            env, policy, params, episode_keys, lanes=lanes, devices=devices
+        )
+        return returns
 
     f = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
     if devices == 1:
         return f
     sharding = replicated(devices)
-    return lambda state, values, key: f(*jax.device_put((state, values, key), sharding))
+    return lambda state, values, keys: f(*jax.device_put((state, values, keys), sharding))
+
+
+class StageCount(NamedTuple):
+    """What one stage of an audit scored, summed over seeds."""
+
+    models: int  # models scored
+    whole: int  # of them, those scored on every episode of the stage (tied ones)
+    episodes: int  # episodes run
+
+
+def return_floor(task: str, box: Box) -> float:
+    """The lowest return an episode of the box can have (a box varies real fields, not
+    the episode cap): Acrobot's -500 at its nominal cap, CartPole's 0."""
+    return envs.TASKS[task].return_range(int(box.nominal.max_steps_in_episode))[0]
+
+
+def tied(returns: np.ndarray, floor: float, mass: float) -> np.ndarray:
+    """``(...,)`` booleans for ``(..., episodes)`` returns: at least ``mass`` of a model's
+    returns share one value, and that value is above ``floor``. Such a model's mean is
+    decided by its rare other episodes (a near-perfect policy's failures), which half of
+    a stage's episodes may not hold; a mode at the floor cannot be undercut by them."""
+    flat = returns.reshape(-1, returns.shape[-1])
+    out = np.empty(len(flat), bool)
+    for i, row in enumerate(flat):
+        values, counts = np.unique(row, return_counts=True)
+        out[i] = counts.max() >= mass * len(row) and values[counts.argmax()] > floor
+    return out.reshape(returns.shape[:-1])
+
+
+def _padded_indices(chosen: np.ndarray) -> np.ndarray:
+    """``(seeds, k)`` indices of each seed's ``True`` models (``chosen`` is ``(seeds, m)``),
+    repeated to fill ``k``: the most any seed has, rounded up to a power of two (at most
+    ``m``), so that a stage compiles for a few shapes only."""
+    most = int(chosen.sum(axis=1).max())
+    k = min(1 << (most - 1).bit_length(), chosen.shape[1])
+    return np.stack([np.resize(np.flatnonzero(row), k) if row.any() else np.zeros(k, int)
+                     for row in chosen])  # fmt: skip
+
+
+def stage_scorer(
+    returns: Callable[[Any, jax.Array, jax.Array], jax.Array],
+    state: Any,
+    floor: float,
+    tie_mass: float | None,
+    counts: dict[str, StageCount],
+) -> Callable[[str, np.ndarray, jax.Array, int], tuple[np.ndarray, np.ndarray]]:
+    """``score(stage, values, key, episodes) -> (means, episodes each)``, both
+    ``(seeds, models)``: each model's mean return on the stage's episodes
+    (``jax.random.split(key, episodes)``), each stage's work added to ``counts[stage]``.
+
+    With ``tie_mass`` (halving where returns vary), a model is scored on the stream's
+    first half, and on the rest too where those returns are :func:`tied` (at least
+    ``tie_mass`` of them at one value above ``floor``); ``None`` scores every model on
+    every episode. A near-perfect policy's models then get every episode, where one rare
+    failure moves a mean, and others half of them, where the mean's noise is that of
+    returns that vary anyway."""
+
+    def score(
+        stage: str, values: np.ndarray, key: jax.Array, episodes: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        keys = jax.random.split(key, episodes)
+        half = episodes if tie_mass is None else (episodes + 1) // 2
+        first = np.asarray(returns(state, jnp.asarray(values), keys[:half]))
+        means, scored = first.mean(axis=2), np.full(first.shape[:2], half)
+        whole = tied(first, floor, tie_mass) if half < episodes else np.zeros(means.shape, bool)
+        if whole.any():
+            idx = _padded_indices(whole)
+            rest = returns(state, jnp.asarray(np.take_along_axis(values, idx[..., None], 1)),
+                           keys[half:])  # fmt: skip
+            rest = np.asarray(rest)
+            for s, row in enumerate(whole):
+                models = np.flatnonzero(row)
+                both = np.concatenate([first[s, models], rest[s, : len(models)]], axis=1)
+                means[s, models], scored[s, models] = both.mean(axis=1), episodes
+        before = counts.get(stage, StageCount(0, 0, 0))
+        counts[stage] = StageCount(before.models + means.size, before.whole + int(whole.sum()),
+                                   before.episodes + int(scored.sum()))  # fmt: skip
+        return means, scored
+
+    return score
 
 
 @functools.cache
@@ -443,7 +549,7 @@ def _fresh(returns: np.ndarray, seed: int) -> tuple[float, tuple[float, float]]:
 
 
 def _race(
-    mean_returns: Callable[[int, np.ndarray, jax.Array], np.ndarray],
+    score: Callable[[str, np.ndarray, jax.Array, int], tuple[np.ndarray, np.ndarray]],
     candidates: np.ndarray,
     keys: AuditKeys,
     finalists: int,
@@ -454,14 +560,15 @@ def _race(
     (``(seeds, m, d)``) on ``validation_episodes`` episodes, the ``finalists`` worst
     there on ``final_episodes`` more. Per seed, the index of the candidate whose mean over
     all its episodes is lowest and that mean; and the number of finalists raced.
-    ``mean_returns(episodes, values, key)`` gives ``(seeds, m)`` means."""
-    validation = mean_returns(validation_episodes, candidates, keys.validation)
+    ``score`` is :func:`stage_scorer`'s."""
+    validation, counted = score("validation", candidates, keys.validation, validation_episodes)
     final = np.argsort(validation, axis=1, kind="stable")[:, : min(finalists, candidates.shape[1])]
-    more = mean_returns(
-        final_episodes, np.take_along_axis(candidates, final[..., None], 1), keys.final
+    more, more_counted = score(
+        "final", np.take_along_axis(candidates, final[..., None], 1), keys.final, final_episodes
     )
-    pooled = np.take_along_axis(validation, final, 1) * validation_episodes
-    pooled = (pooled + more * final_episodes) / (validation_episodes + final_episodes)
+    counted = np.take_along_axis(counted, final, 1)
+    pooled = np.take_along_axis(validation, final, 1) * counted + more * more_counted
+    pooled = pooled / (counted + more_counted)
     rows_ = np.arange(candidates.shape[0])
     pick = np.argmin(pooled, axis=1)
     return final[rows_, pick], pooled[rows_, pick], final.shape[1]
@@ -480,6 +587,7 @@ def audit_run(
     validation_episodes: int = VALIDATION_EPISODES,
     finalists: int = FINALISTS,
     final_episodes: int = FINAL_EPISODES,
+    tie_mass: float | None = TIE_MASS,
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
@@ -493,9 +601,11 @@ def audit_run(
     ``shortlist`` best distinct models and the grid's worst re-scored on
     ``validation_episodes`` other episodes, the ``finalists`` worst there on
     ``final_episodes`` more, the worst of those (over both) re-evaluated on
-    ``fresh_episodes`` fresh ones. The streams come from :func:`audit_keys`: the same
-    ``seed`` gives the same audit. ``lanes``: episodes stepped side by side per seed
-    (:data:`LANES`; ``None``: a stage's all at once), split over ``devices`` devices
+    ``fresh_episodes`` fresh ones. The search and the validation halve where returns
+    vary (``tie_mass``, :func:`stage_scorer`; ``None``: every model on every episode).
+    The streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
+    ``lanes``: episodes stepped side by side per seed (:data:`LANES`; ``None``: a
+    stage's all at once), split over ``devices`` devices
     (default: :func:`default_devices`); another lane or device count runs the same
     episodes, laid out otherwise (see :func:`~robust_options.evaluate.evaluate_grid`).
     """
@@ -512,17 +622,13 @@ def audit_run(
             raise ValueError(f"{name} must be >= 1, got {n}")
     if task not in built.trainer.tasks:
         raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
+    check_tie_mass(tie_mass)
     tic = time.perf_counter()
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     keys = audit_keys(seed)
-    on_search = returns_fn(built, task, box, search_episodes, lanes, devices)
-
-    def score(values: np.ndarray) -> np.ndarray:
-        return np.asarray(on_search(state, jnp.asarray(values), keys.search)).mean(axis=2)
-
-    def mean_returns(episodes: int, values: np.ndarray, key: jax.Array) -> np.ndarray:
-        f = returns_fn(built, task, box, episodes, lanes, devices)
-        return np.asarray(f(state, jnp.asarray(values), key)).mean(axis=2)
+    returns = returns_fn(built, task, box, lanes, devices)
+    stages: dict[str, StageCount] = {}
+    score = stage_scorer(returns, state, return_floor(task, box), tie_mass, stages)
 
     n = grid_points(box, budget)
     grid = box.grid(n)
@@ -531,7 +637,8 @@ def audit_run(
     # missed, and the grid's scores are the search's first ones.
     grid_unit = (grid_values - box.lows) / (box.highs - box.lows)
     found = search(
-        score, box, num_seeds, budget, keys.search_noise, population=population, starts=starts,
+        lambda values: score("search", values, keys.search, search_episodes)[0], box,
+        num_seeds, budget, keys.search_noise, population=population, starts=starts,
         first=grid_unit, log=log,
     )  # fmt: skip
     grid_scores = found.scores[:, : len(grid_unit)]  # all of it unless 2^d > budget
@@ -548,7 +655,7 @@ def audit_run(
     candidates = _in_box(box, np.take_along_axis(found.unit, listed[..., None], axis=1))
     grid_worst = candidates[:, -1]  # as scored (float32), like every candidate
     chosen, chosen_return, raced = _race(
-        mean_returns, candidates, keys, finalists, validation_episodes, final_episodes
+        score, candidates, keys, finalists, validation_episodes, final_episodes
     )
     rows_ = np.arange(num_seeds)
     worst = candidates[rows_, chosen]
@@ -557,11 +664,13 @@ def audit_run(
         log(f"shortlist of {shortlist} and the grid's worst on {validation_episodes} validation "
             f"episodes, their worst {raced} on {final_episodes} more: worst per seed "
             f"{shown}")  # fmt: skip
+        if tie_mass is not None:
+            log("scored on every episode of their stage (tied), of all scored: " + ", ".join(
+                f"{stage} {c.whole}/{c.models}" for stage, c in stages.items()))  # fmt: skip
     fresh = np.asarray(
-        returns_fn(built, task, box, fresh_episodes, lanes, devices)(
-            state, jnp.asarray(np.stack([worst, grid_worst], axis=1)), keys.fresh
-        )
-    )
+        returns(state, jnp.asarray(np.stack([worst, grid_worst], axis=1)),
+                jax.random.split(keys.fresh, fresh_episodes))
+    )  # fmt: skip
     listed_search = found.scores[rows_, listed[rows_, chosen]]
     seeds = []
     for s in range(num_seeds):
@@ -595,6 +704,8 @@ def audit_run(
         validation_episodes=validation_episodes,
         finalists=raced,
         final_episodes=final_episodes,
+        tie_mass=tie_mass,
+        stages=stages,
         lanes=lanes,
         devices=devices,
         key_seed=seed,
@@ -630,6 +741,7 @@ def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
                 "validation_episodes": audit.validation_episodes,
                 "finalists": audit.finalists,
                 "final_episodes": audit.final_episodes,
+                "tie_mass": audit.tie_mass,
                 "fresh_episodes": audit.fresh_episodes,
                 "lanes": audit.lanes,
                 "devices": audit.devices,
@@ -654,6 +766,8 @@ def to_json(agent: str, algo: str, audit: TaskAudit) -> dict[str, Any]:
         "validation_episodes": audit.validation_episodes,
         "finalists": audit.finalists,
         "final_episodes": audit.final_episodes,
+        "tie_mass": audit.tie_mass,
+        "stages": {stage: c._asdict() for stage, c in audit.stages.items()},
         "lanes": audit.lanes,
         "devices": audit.devices,
         "seed": audit.key_seed,
@@ -692,7 +806,10 @@ def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, 
                label="solved")  # fmt: skip
     audit = next(iter(audits.values()))
     ax.set_xlabel("models evaluated (per seed)")
-    ax.set_ylabel(f"worst mean return so far ({audit.search_episodes} episodes)")
+    scored = f"{audit.search_episodes}"
+    if audit.tie_mass is not None and audit.search_episodes > 1:
+        scored = f"{(audit.search_episodes + 1) // 2}, where tied {scored}"
+    ax.set_ylabel(f"worst mean return so far ({scored} episodes)")
     ranges = ", ".join(f"{f} {lo:g}-{hi:g}" for f, (lo, hi) in audit.box.bounds.items())
     ax.set_title(
         textwrap.fill(f"{task}: worst-model search over {ranges}", 80)

@@ -72,7 +72,8 @@ def evaluate_grid(
     lanes: int | None = None,
     devices: int = 1,
 ) -> tuple[jax.Array, jax.Array]:
-    """Returns and lengths, each of shape ``(grid_size, num_episodes)``.
+    """Returns and lengths, each of shape ``(grid_size, num_episodes)``: the episodes of
+    :func:`evaluate_episodes` with ``jax.random.split(key, num_episodes)``.
 
     Args:
       env: the environment.
@@ -92,6 +93,23 @@ def evaluate_grid(
         (:func:`replicated`).
     """
     episode_keys = jax.random.split(key, num_episodes)
+    return evaluate_episodes(env, policy, params_grid, episode_keys, lanes=lanes, devices=devices)
+
+
+def evaluate_episodes(
+    env: Any,
+    policy: Policy,
+    params_grid: Any,
+    episode_keys: jax.Array,
+    *,
+    lanes: int | None = None,
+    devices: int = 1,
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`evaluate_grid` with its episodes given: one per key of ``episode_keys``
+    (``(num_episodes,)``), at every setting, so that a caller can score a part of a
+    stream and later the rest of it. Returns and lengths are ``(grid_size, num_episodes)``.
+    """
+    num_episodes = episode_keys.shape[0]
     settings = jax.tree.leaves(params_grid)[0].shape[0]
     total = settings * num_episodes
     if lanes is not None and lanes < 1:
