@@ -22,7 +22,7 @@ for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
 worst few of those on ``--final-episodes`` more; each model on half of a stage's
-episodes where its returns vary, unless ``--every-episode``; ``--lanes`` episodes stepped
+episodes where its returns vary, unless ``--every-episode``; up to ``--lanes`` episodes stepped
 side by side per seed, split over ``--devices`` devices: on a CPU one per core), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
@@ -144,8 +144,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--lanes",
         type=int,
         default=None,
-        help=f"episodes the audit steps side by side per seed (default {audit.LANES}; the "
-        "best count is the hardware's)",
+        help=f"most episodes the audit steps side by side per seed (default {audit.LANES}; a "
+        "larger stage runs as a queue about 8 episodes deep; the best count is the hardware's)",
     )
     parser.add_argument(
         "--devices",

@@ -106,6 +106,23 @@ def test_tied_returns_are_nearly_all_one_value_above_the_floor():
     assert audit.return_floor("Acrobot", short) == -200.0
 
 
+def test_a_stage_larger_than_its_lanes_runs_as_a_queue_about_eight_deep():
+    assert audit.queue_width(200, 256) == 256  # fits: one vmapped loop
+    assert audit.queue_width(512, 256) == 64  # a halved search batch: 8 episodes per lane
+    assert audit.queue_width(2304, 256) == 256 and audit.queue_width(10**4, 64) == 64
+    assert audit.queue_width(300, 256) == 32 and audit.queue_width(9, 4) == 1
+    assert audit.queue_width(10**4, None) is None
+    # A narrowed queue runs the same episodes: a linear policy's returns do not depend on
+    # the batch's layout, so they equal the vmapped loop's.
+    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    box = uncertainty.paper_box("CartPole")
+    values = jnp.tile(jnp.linspace(0.5, 5.0, 6)[:, None], (2, 1, 1))
+    keys = jax.random.split(jax.random.key(4), 50)  # 300 episodes per seed: 32 lanes of 256
+    queued = audit.returns_fn(built, "CartPole", box, lanes=256)(state, values, keys)
+    looped = audit.returns_fn(built, "CartPole", box, lanes=None)(state, values, keys)
+    np.testing.assert_array_equal(queued, looped)
+
+
 def fake_returns(key, episodes):
     """Returns that know each episode's place in ``split(key, episodes)``: models at
     values >= 0.5 score 200 but 0 in the stream's last episode (a rare failure, in its

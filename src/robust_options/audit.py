@@ -111,6 +111,11 @@ SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 # The best count is the hardware's: ``audit_run(..., lanes=)``. The lanes are split over
 # the devices (``devices=``; :func:`default_devices`).
 LANES = 256
+# A stage of more episodes than ``lanes`` runs as a queue about this many episodes deep
+# (:func:`queue_width`): each lane's last episode, which the others wait for, is then a
+# small share of its work; a queue 2 deep (a halved search batch's 512 episodes in 256
+# lanes) mostly waits for it.
+QUEUE_DEPTH = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +205,16 @@ def default_devices(lanes: int | None) -> int:
     return min(jax.device_count(), lanes or jax.device_count())
 
 
+def queue_width(episodes: int, lanes: int | None) -> int | None:
+    """The lanes a stage of ``episodes`` episodes per seed steps side by side: all of
+    them (a vmapped loop) where they fit in ``lanes``; else a queue of ``lanes``, narrowed
+    to a power of two near ``episodes / QUEUE_DEPTH``. The same episodes either way: a
+    queue's width changes which lane runs an episode, not its steps."""
+    if lanes is None or episodes <= lanes:
+        return lanes
+    return min(lanes, 1 << max(0, (episodes // QUEUE_DEPTH).bit_length() - 1))
+
+
 def returns_fn(
     built: Built,
     task: str,
@@ -214,7 +229,8 @@ def returns_fn(
     the same for every seed and model (common random numbers); the returns are
     ``(seeds, models, episodes)``. One jitted ``vmap`` over seeds of
     :func:`~robust_options.evaluate.evaluate_episodes`, ``lanes`` episodes per seed
-    stepped side by side (``None``: all of them), split over ``devices`` devices.
+    stepped side by side at most (``None``: all of them; :func:`queue_width`), split over
+    ``devices`` devices.
     """
     index = built.trainer.tasks.index(task)
     env = envs.make(task)
@@ -222,8 +238,9 @@ def returns_fn(
     def one_seed(seed_state: Any, values: jax.Array, episode_keys: jax.Array) -> jax.Array:
         policy = built.trainer.policy(seed_state, index)
         params = box.params_at(values)
+        width = queue_width(values.shape[0] * episode_keys.shape[0], lanes)
         returns, _ = evaluate_episodes(
-            env, policy, params, episode_keys, lanes=lanes, devices=devices
+            env, policy, params, episode_keys, lanes=width, devices=devices
         )
         return returns
 
