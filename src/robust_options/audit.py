@@ -316,9 +316,8 @@ def stage_scorer(
         whole = tied(first, floor, tie_mass) if half < episodes else np.zeros(means.shape, bool)
         if whole.any():
             idx = _padded_indices(whole)
-            rest = returns(state, jnp.asarray(np.take_along_axis(values, idx[..., None], 1)),
-                           keys[half:])  # fmt: skip
-            rest = np.asarray(rest)
+            extended = jnp.asarray(np.take_along_axis(values, idx[..., None], 1))
+            rest = np.asarray(returns(state, extended, keys[half:]))
             for s, row in enumerate(whole):
                 models = np.flatnonzero(row)
                 both = np.concatenate([first[s, models], rest[s, : len(models)]], axis=1)
