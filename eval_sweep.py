@@ -21,8 +21,8 @@ a failed sweep leaves nothing behind.
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
-worst few of those on ``--final-episodes`` more; each model on half of a stage's
-episodes where its returns vary, unless ``--every-episode``; up to ``--lanes`` episodes stepped
+worst few of those on ``--final-episodes`` more; ``--halve``: each model on half of a
+stage's episodes where its returns vary; up to ``--lanes`` episodes stepped
 side by side per seed, split over ``--devices`` devices: on a CPU one per core), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
@@ -134,10 +134,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         f"(default {audit.FINAL_EPISODES})",
     )
     parser.add_argument(
-        "--every-episode",
+        "--halve",
         action="store_true",
-        help="score every model on every episode of the search and the validation (default: "
-        "on half of them where its returns vary, on all where they are tied; see "
+        help="score a model on half of a stage's episodes where its returns vary, on all where "
+        "they are tied (about 3/4 of the time; default: every model on every episode; see "
         "robust_options.audit)",
     )
     parser.add_argument(
@@ -145,7 +145,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         type=int,
         default=None,
         help=f"most episodes the audit steps side by side per seed (default {audit.LANES}; a "
-        "larger stage runs as a queue about 8 episodes deep; the best count is the hardware's)",
+        "larger stage runs as a queue about 32 episodes deep; the best count is the hardware's)",
     )
     parser.add_argument(
         "--devices",
@@ -165,10 +165,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    "validation_episodes": audit.VALIDATION_EPISODES,
                    "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
     given = [getattr(args, n) is not None for n in [*audit_flags, "devices"]]
-    if not args.attack and (any(given) or args.every_episode):
+    if not args.attack and (any(given) or args.halve):
         parser.error(
             "--budget, --search-episodes, --validation-episodes, --final-episodes, "
-            "--every-episode, --lanes and --devices belong to --attack"
+            "--halve, --lanes and --devices belong to --attack"
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
@@ -419,7 +419,7 @@ def attack(args: argparse.Namespace) -> int:
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
             validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
             fresh_episodes=args.episodes, lanes=args.lanes, devices=args.devices,
-            tie_mass=None if args.every_episode else audit.TIE_MASS, seed=args.seed,
+            tie_mass=audit.TIE_MASS if args.halve else None, seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip
     parent = os.path.dirname(os.path.abspath(args.out))

@@ -32,7 +32,7 @@ audit's counting its search and its shortlist's validation, in models and in epi
     python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
     python benchmarks/audit.py RUN --search-episodes 16 --validation-episodes 128 \
         --final-episodes 384                        # the audit's stages at other sizes
-    python benchmarks/audit.py RUN --every-episode  # every model on every stage's episodes
+    python benchmarks/audit.py RUN --halve          # half a stage's episodes where returns vary
     python benchmarks/audit.py --smoke              # fresh networks, tiny budgets: it runs
 """
 
@@ -86,7 +86,7 @@ SMOKE_CONFIG = {"tasks": ("CartPole",), "hidden_size": 16, "buffer_size": 200,
 
 def protocol(args: Any) -> dict[str, Any]:
     """The audit's budget, stage sizes and episode rule, as ``audit_run`` takes them."""
-    tie_mass = None if args.every_episode else audit.TIE_MASS
+    tie_mass = audit.TIE_MASS if args.halve else None
     return {**{name: getattr(args, name) for name in PROTOCOL}, "tie_mass": tie_mass}
 
 
@@ -164,7 +164,7 @@ def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
                "--tasks", task, "--devices", str(devices), "--repeats", str(args.repeats),
                "--lanes", str(args.lanes)]  # fmt: skip
     command += [f"--{name.replace('_', '-')}={getattr(args, name)}" for name in PROTOCOL]
-    command += ["--every-episode"] if args.every_episode else []
+    command += ["--halve"] if args.halve else []
     command += [f"--box={spec}" for spec in args.box] + (["--smoke"] if args.smoke else [args.run])
     done = subprocess.run(command, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -269,8 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--validation-episodes", type=int, default=audit.VALIDATION_EPISODES)
     parser.add_argument("--final-episodes", type=int, default=audit.FINAL_EPISODES)
     parser.add_argument(
-        "--every-episode", action="store_true",
-        help="the audit scores every model on every episode (default: half where returns vary)",
+        "--halve", action="store_true",
+        help="the audit scores a model on half a stage's episodes where its returns vary "
+        "(default: every model on every episode)",
     )  # fmt: skip
     parser.add_argument("--random", type=int, default=10_000, help="random models per seed")
     parser.add_argument(
@@ -338,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = jax.tree.leaves(state)[0].shape[0]
     print(
         f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed, "
-        f"{'every episode' if args.every_episode else 'halving where returns vary'}, "
+        f"{'halving where returns vary' if args.halve else 'every episode'}, "
         f"{args.lanes} lanes over {args.devices} device(s); "
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )

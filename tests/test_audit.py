@@ -106,18 +106,19 @@ def test_tied_returns_are_nearly_all_one_value_above_the_floor():
     assert audit.return_floor("Acrobot", short) == -200.0
 
 
-def test_a_stage_larger_than_its_lanes_runs_as_a_queue_about_eight_deep():
+def test_a_stage_larger_than_its_lanes_runs_as_a_deep_queue():
+    assert audit.QUEUE_DEPTH == 32
     assert audit.queue_width(200, 256) == 256  # fits: one vmapped loop
-    assert audit.queue_width(512, 256) == 64  # a halved search batch: 8 episodes per lane
-    assert audit.queue_width(2304, 256) == 256 and audit.queue_width(10**4, 64) == 64
-    assert audit.queue_width(300, 256) == 32 and audit.queue_width(9, 4) == 1
+    assert audit.queue_width(1024, 256) == 32  # a search batch: 32 episodes per lane
+    assert audit.queue_width(2304, 256) == 64 and audit.queue_width(10**5, 64) == 64
+    assert audit.queue_width(300, 256) == 8 and audit.queue_width(9, 4) == 1
     assert audit.queue_width(10**4, None) is None
     # A narrowed queue runs the same episodes: a linear policy's returns do not depend on
     # the batch's layout, so they equal the vmapped loop's.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = uncertainty.paper_box("CartPole")
     values = jnp.tile(jnp.linspace(0.5, 5.0, 6)[:, None], (2, 1, 1))
-    keys = jax.random.split(jax.random.key(4), 50)  # 300 episodes per seed: 32 lanes of 256
+    keys = jax.random.split(jax.random.key(4), 50)  # 300 episodes per seed: 8 lanes of 256
     queued = audit.returns_fn(built, "CartPole", box, lanes=256)(state, values, keys)
     looped = audit.returns_fn(built, "CartPole", box, lanes=None)(state, values, keys)
     np.testing.assert_array_equal(queued, looped)
@@ -385,18 +386,19 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     box = uncertainty.from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
     assert saved["seeds"][1]["progress"][-1][0] == 40
-    assert saved["tie_mass"] == audit.TIE_MASS and rows[0]["tie_mass"] == str(audit.TIE_MASS)
+    assert saved["tie_mass"] is None and rows[0]["tie_mass"] == ""
     search = saved["stages"]["search"]
-    assert search["models"] >= 2 * 40 and search["whole"] <= search["models"]
+    assert search["whole"] == 0
+    assert search["episodes"] == search["models"] * saved["search_episodes"]
     assert (out / "audit_CartPole.png").stat().st_size > 0
     before = (out / "audit.csv").read_bytes()
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 2
     assert (out / "audit.csv").read_bytes() == before
-    every = tmp_path / "every"
-    assert eval_sweep.main([str(tiny_run), *ATTACK, "--every-episode", "--out", str(every)]) == 0
-    saved = json.loads((every / "audit.json").read_text())["audits"][0]
-    assert saved["tie_mass"] is None and saved["stages"]["search"]["whole"] == 0
-    assert saved["stages"]["search"]["episodes"] == search["models"] * saved["search_episodes"]
+    halved = tmp_path / "halved"
+    assert eval_sweep.main([str(tiny_run), *ATTACK, "--halve", "--out", str(halved)]) == 0
+    saved = json.loads((halved / "audit.json").read_text())["audits"][0]
+    assert saved["tie_mass"] == audit.TIE_MASS and saved["stages"]["search"]["models"] >= 2 * 40
+    assert saved["stages"]["search"]["whole"] <= saved["stages"]["search"]["models"]
 
 
 @pytest.mark.parametrize(
@@ -446,7 +448,7 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
             eval_sweep.main([str(tiny_run), flag, "10", "--out", str(out)])
         assert "belong to --attack" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        eval_sweep.main([str(tiny_run), "--every-episode", "--out", str(out)])
+        eval_sweep.main([str(tiny_run), "--halve", "--out", str(out)])
     assert "belong to --attack" in capsys.readouterr().err
 
 

@@ -27,12 +27,13 @@ jitted call: every seed's candidates, each scored by the mean return of the *sam
 ``search_episodes`` episode keys (common random numbers: two candidates differ only by
 their params, so the search compares models, not episode noise).
 
-The search and the validation below halve where returns vary (:func:`stage_scorer`): a
-model is scored on the first half of the stage's episodes, and on the rest only where
-those returns are nearly all one value above the task's floor (:func:`tied`). There a
-policy's rare failures decide the mean, and half the episodes may hold none of them;
-elsewhere half ranks models as well, at half the cost. Where every model is tied, the
-audit is the one that scores every episode (``tie_mass=None``).
+Every model is scored on every episode of its stage. ``tie_mass=`` halves where returns
+vary instead (:func:`stage_scorer`): a model is scored on the first half of the stage's
+episodes, and on the rest only where those returns are nearly all one value above the
+task's floor (:func:`tied`), where a policy's rare failures decide the mean and half the
+episodes may hold none of them. It takes about three quarters of the time, and on flat
+stretches of a 1-D range it picks a model a little better than a dense grid's worst
+more often (BENCHMARKS.md, "Audit").
 
 Because the search selects on its own episodes, its best score is biased low (the
 winner's curse), and where the true returns of distant models differ by less than the
@@ -98,11 +99,11 @@ VALIDATION_EPISODES = 256  # per shortlisted model: a fifth of the search's epis
 # 5 returns, more than the differences between the models the choice is made among.
 FINALISTS = 3
 FINAL_EPISODES = 768
-# Halving where returns vary (:func:`stage_scorer`): a model is scored on the first half
-# of a stage's episodes, and on all of them where this share of that half's returns is
-# one value above the task's floor. Near the cap (CartPole's 200) a policy failing one
-# episode in a few hundred scores 200 on most models of 16 episodes, and the search
-# ranks ties; where returns vary, half the episodes ranks as well (BENCHMARKS.md, "Audit").
+# Halving where returns vary (``audit_run(..., tie_mass=TIE_MASS)``, :func:`stage_scorer`):
+# a model is scored on the first half of a stage's episodes, and on all of them where this
+# share of that half's returns is one value above the task's floor. Near the cap
+# (CartPole's 200) a policy failing one episode in a few hundred scores 200 on most models
+# of 16 episodes, and the search would rank ties.
 TIE_MASS = 0.9
 STARTS_SPACING = 0.1  # unit-cube max-norm between CMA-ES starting points
 SHORTLIST_SPACING = 0.05  # the same between shortlisted models
@@ -113,9 +114,9 @@ SHORTLIST_SPACING = 0.05  # the same between shortlisted models
 LANES = 256
 # A stage of more episodes than ``lanes`` runs as a queue about this many episodes deep
 # (:func:`queue_width`): each lane's last episode, which the others wait for, is then a
-# small share of its work; a queue 2 deep (a halved search batch's 512 episodes in 256
-# lanes) mostly waits for it.
-QUEUE_DEPTH = 8
+# small share of its work. A deeper queue steps fewer lanes for more steps: this depth is
+# a 2-core CPU's best (BENCHMARKS.md, "Audit").
+QUEUE_DEPTH = 32
 
 
 @dataclasses.dataclass(frozen=True)
@@ -603,7 +604,7 @@ def audit_run(
     validation_episodes: int = VALIDATION_EPISODES,
     finalists: int = FINALISTS,
     final_episodes: int = FINAL_EPISODES,
-    tie_mass: float | None = TIE_MASS,
+    tie_mass: float | None = None,
     seed: int = 0,
     population: int = POPULATION,
     starts: int = STARTS,
@@ -617,8 +618,9 @@ def audit_run(
     ``shortlist`` best distinct models and the grid's worst re-scored on
     ``validation_episodes`` other episodes, the ``finalists`` worst there on
     ``final_episodes`` more, the worst of those (over both) re-evaluated on
-    ``fresh_episodes`` fresh ones. The search and the validation halve where returns
-    vary (``tie_mass``, :func:`stage_scorer`; ``None``: every model on every episode).
+    ``fresh_episodes`` fresh ones. Every model is scored on every episode of its stage,
+    or, with ``tie_mass`` (e.g. :data:`TIE_MASS`), on half of them where its returns vary
+    (:func:`stage_scorer`).
     The streams come from :func:`audit_keys`: the same ``seed`` gives the same audit.
     ``lanes``: episodes stepped side by side per seed (:data:`LANES`; ``None``: a
     stage's all at once), split over ``devices`` devices
