@@ -137,7 +137,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--halve",
         action="store_true",
         help="score a model on half of a stage's episodes where its returns vary, on all where "
-        "they are tied (about 3/4 of the time; default: every model on every episode; see "
+        "they are tied (faster where returns vary; default: every model on every episode; see "
         "robust_options.audit)",
     )
     parser.add_argument(

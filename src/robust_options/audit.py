@@ -31,9 +31,9 @@ Every model is scored on every episode of its stage. ``tie_mass=`` halves where 
 vary instead (:func:`stage_scorer`): a model is scored on the first half of the stage's
 episodes, and on the rest only where those returns are nearly all one value above the
 task's floor (:func:`tied`), where a policy's rare failures decide the mean and half the
-episodes may hold none of them. It takes about three quarters of the time, and on flat
-stretches of a 1-D range it picks a model a little better than a dense grid's worst
-more often (BENCHMARKS.md, "Audit").
+episodes may hold none of them. It is faster where returns vary, but on flat stretches of
+a 1-D range it picks a model a little better than a dense grid's worst more often
+(BENCHMARKS.md, "Audit").
 
 Because the search selects on its own episodes, its best score is biased low (the
 winner's curse), and where the true returns of distant models differ by less than the
