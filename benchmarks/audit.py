@@ -12,10 +12,10 @@ range, three measurements:
   than ten times the audit's budget), each scored on ``--random-episodes`` episodes of the
   audit's search key (16 by default: 10^4 models x 32 episodes would take the
   shared 2-core machine 30 min per task); the worst per seed;
-- **dense**: on the paper's 1-D range, a 100-point grid scored on 32 of the search's
-  episodes (``DENSE_EPISODES``, whatever the audit's count), its worst per seed; and the
-  grid's minimum over the audit's fresh episodes themselves (selected on them: biased
-  low).
+- **dense**: on the paper's 1-D range (or ``--line``'s), a 100-point grid scored on 32 of
+  the search's episodes (``DENSE_EPISODES``, whatever the audit's count), its worst per
+  seed; and the grid's minimum over the audit's fresh episodes themselves (selected on
+  them: biased low).
 
 Each reference's model and the audit's are then measured on the same
 ``--compare-episodes`` episodes (1,000 by default; a stream neither search saw): each
@@ -29,6 +29,7 @@ audit's counting its search and its shortlist's validation, in models and in epi
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
     python benchmarks/audit.py RUN --box CartPole:gravity=5:15,length=0.5:2.5 --random-key 777
+    python benchmarks/audit.py RUN --line CartPole:masscart=0.5:2.5   # another 1-D range
     python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
     python benchmarks/audit.py RUN --search-episodes 16 --validation-episodes 128 \
         --final-episodes 384                        # the audit's stages at other sizes
@@ -230,10 +231,8 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     print(f"  audit in random's interval or below: {sum(beaten)}/{len(beaten)} seeds")
 
 
-def dense_comparison(built: Any, state: Any, task: str, args: Any) -> None:
-    box = box_of(f"{task}:" + ",".join(
-        f"{f}={lo}:{hi}" for f, (lo, hi) in uncertainty.paper_box(task).bounds.items()
-    ), built)[1]  # fmt: skip
+def dense_comparison(built: Any, state: Any, task: str, line: str, args: Any) -> None:
+    box = box_of(line, built)[1]
     devices = args.devices[0]
     result = audit.audit_run(built, state, task, box, **protocol(args), lanes=args.lanes,
                              devices=devices)  # fmt: skip
@@ -287,6 +286,10 @@ def main(argv: list[str] | None = None) -> int:
         "--box", action="append", default=[], metavar="TASK:field=lo:hi,...",
         help="a task's 4-D box instead of the default (repeatable, one per task)",
     )  # fmt: skip
+    parser.add_argument(
+        "--line", action="append", default=[], metavar="TASK:field=lo:hi",
+        help="a task's 1-D range instead of the paper's (repeatable, one per task)",
+    )  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
     parser.add_argument(
         "--lanes", type=int, default=audit.LANES, help="the audit's episodes side by side per seed"
@@ -303,11 +306,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     boxes = dict(BOXES)
-    for spec in args.box:
-        try:
-            boxes[uncertainty.box_from_spec(spec)[0]] = spec
-        except ValueError as error:
-            parser.error(f"--box {spec!r}: {error}")
+    lines = {task: f"{task}:" + ",".join(f"{f}={lo}:{hi}" for f, (lo, hi) in
+                                         uncertainty.paper_box(task).bounds.items())
+             for task in BOXES}  # fmt: skip
+    for flag, specs, into in (("--box", args.box, boxes), ("--line", args.line, lines)):
+        for spec in specs:
+            try:
+                task, box = uncertainty.box_from_spec(spec)
+            except ValueError as error:
+                parser.error(f"{flag} {spec!r}: {error}")
+            if flag == "--line" and box.dims != 1:
+                parser.error(f"--line {spec!r}: a line has one field, not {box.dims}")
+            into[task] = spec
     for name in (*PROTOCOL, "random", "random_episodes", "compare_episodes", "repeats",
                  "lanes"):  # fmt: skip
         if getattr(args, name) < 1:
@@ -352,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         result = timed_audits(built, state, task, box, args)
         random_comparison(built, state, task, box, result, args)
-        dense_comparison(built, state, task, args)
+        dense_comparison(built, state, task, lines[task], args)
         print(f"  ({load()})", flush=True)
     return 0
 
