@@ -231,8 +231,9 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
     print(f"  audit in random's interval or below: {sum(beaten)}/{len(beaten)} seeds")
 
 
-def dense_comparison(built: Any, state: Any, task: str, line: str, args: Any) -> None:
-    box = box_of(line, built)[1]
+def dense_comparison(built: Any, state: Any, task: str, line: str | None, args: Any) -> None:
+    nominal = built.trainer.uncertainty[task].nominal
+    box = box_of(line, built)[1] if line else uncertainty.paper_box(task, nominal)
     devices = args.devices[0]
     result = audit.audit_run(built, state, task, box, **protocol(args), lanes=args.lanes,
                              devices=devices)  # fmt: skip
@@ -305,10 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         "--time-only", action="store_true", help="only time the audit at the one --devices"
     )
     args = parser.parse_args(argv)
-    boxes = dict(BOXES)
-    lines = {task: f"{task}:" + ",".join(f"{f}={lo}:{hi}" for f, (lo, hi) in
-                                         uncertainty.paper_box(task).bounds.items())
-             for task in BOXES}  # fmt: skip
+    boxes, lines = dict(BOXES), {}  # lines: a task's 1-D range, where not the paper's
     for flag, specs, into in (("--box", args.box, boxes), ("--line", args.line, lines)):
         for spec in specs:
             try:
@@ -362,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         result = timed_audits(built, state, task, box, args)
         random_comparison(built, state, task, box, result, args)
-        dense_comparison(built, state, task, lines[task], args)
+        dense_comparison(built, state, task, lines.get(task), args)
         print(f"  ({load()})", flush=True)
     return 0
 

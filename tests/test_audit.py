@@ -398,7 +398,10 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--halve", "--out", str(halved)]) == 0
     saved = json.loads((halved / "audit.json").read_text())["audits"][0]
     assert saved["tie_mass"] == audit.TIE_MASS and saved["stages"]["search"]["models"] >= 2 * 40
-    assert saved["stages"]["search"]["whole"] <= saved["stages"]["search"]["models"]
+    search = saved["stages"]["search"]
+    assert search["whole"] <= search["models"]
+    # Halved: one of the 2 search episodes per model, both for the tied ones.
+    assert search["episodes"] == search["models"] + search["whole"]
 
 
 @pytest.mark.parametrize(
