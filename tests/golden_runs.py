@@ -28,24 +28,18 @@ RUNS: dict[str, dict] = {
     "static-robust": DEEP,
     "odqn-adversary": DEEP,
     "static-robust-dr": DEEP,
+    "dr-worst": DEEP,
+    "oracle": dict(DEEP, acting_model=2),
+    "static-robust-worst": DEEP,
+    # A box set: the robust min searched by projected gradient, the per-model target drawn.
+    "rodqn-box": dict(DEEP, algo="rodqn", uncertainty=("CartPole:length=0.5~5,masspole=0.05~0.5",)),
+    "static-robust-box": dict(DEEP, algo="static-robust", uncertainty=("Acrobot:link_mass_1=1~5",)),
     "misspecified": dict(chunk_steps=1_000, num_chunks=2),
     "asap": dict(chunk_steps=1_000, num_chunks=2),
     "robust-asap": dict(chunk_steps=1_000, num_chunks=2),
     "ropi": dict(num_envs=4, rollout_steps=50, chunk_iterations=2, num_chunks=2),
 }
-# The agents of main before the deep/ move: the suite replays these; the later ones are
-# recorded too (``python tests/golden_runs.py``) and tested by their own brute-force tests.
-ORIGINAL = (
-    "dqn",
-    "odqn",
-    "rodqn",
-    "soft-robust",
-    "dr",
-    "misspecified",
-    "asap",
-    "robust-asap",
-    "ropi",
-)
+AUDIT = "audit"  # not an algorithm: :func:`audit_fingerprint`
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
 MACHINE_KEY = "_machine"
 
@@ -92,11 +86,12 @@ def leaf_sum(x: jax.Array) -> float:
     return np.asarray(x, np.float64).sum()
 
 
-def fingerprint(algo: str) -> dict[str, list]:
-    """Every chunk's metrics and the sum of every final state leaf, for 2 seeds."""
+def trained(name: str) -> tuple:
+    """``(built, final state of 2 seeds, every chunk's metrics)`` of golden run ``name``."""
     from robust_options import algorithms
 
-    built = algorithms.build(algo, dict(RUNS[algo]))
+    settings = dict(RUNS[name])
+    built = algorithms.build(settings.pop("algo", name), settings)
     trainer = built.trainer
     keys = jax.random.split(jax.random.key(0), 2)
     state = jax.jit(jax.vmap(trainer.init))(keys)
@@ -106,14 +101,49 @@ def fingerprint(algo: str) -> dict[str, list]:
         state, metrics = run_chunk(state)
         for name, value in sorted(metrics.items()):
             out.setdefault(name, []).append(np.asarray(value, np.float64).tolist())
+    return built, state, out
+
+
+def fingerprint(name: str) -> dict[str, list]:
+    """Every chunk's metrics and the sum of every final state leaf, for 2 seeds; for
+    :data:`AUDIT`, the audit's every number."""
+    if name == AUDIT:
+        return audit_fingerprint()
+    _, state, out = trained(name)
     # Sorted, so that renaming or regrouping the state's fields keeps the fingerprint.
     out["state_leaf_sums"] = sorted(float(leaf_sum(x)) for x in jax.tree.leaves(state))
     return out
 
 
+def audit_fingerprint() -> dict[str, list]:
+    """A small audit (search, halved stages, race, fresh episodes) of dr-worst's golden run
+    over a 2-D CartPole box: every model and return it reports."""
+    from robust_options import audit
+    from robust_options.envs import uncertainty
+
+    built, state, _ = trained("dr-worst")
+    box = uncertainty.box(
+        built.trainer.uncertainty["CartPole"].nominal, length=(0.5, 5.0), force_mag=(5.0, 15.0)
+    )
+    result = audit.audit_run(
+        built, state, "CartPole", box, budget=24, search_episodes=4, fresh_episodes=8,
+        shortlist=3, validation_episodes=8, finalists=2, final_episodes=8,
+        tie_mass=audit.TIE_MASS, lanes=16, devices=1,
+    )  # fmt: skip
+    numbers = ("search_return", "validation_return", "fresh_return", "fresh_ci", "evaluations",
+               "grid_search_return", "grid_fresh_return", "grid_fresh_ci")  # fmt: skip
+    as_list = lambda x: np.asarray(x, np.float64).tolist()
+    out = {n: [as_list(getattr(s, n)) for s in result.seeds] for n in numbers}
+    out["worst"] = [[s.worst[f] for f in box.fields] for s in result.seeds]
+    out["grid_worst"] = [[s.grid_worst[f] for f in box.fields] for s in result.seeds]
+    out["progress"] = [np.asarray(s.progress, np.float64).tolist() for s in result.seeds]
+    out["stages"] = [[c.whole, c.models] for c in result.stages.values()]
+    return out
+
+
 def main() -> None:
-    algos = sys.argv[1:] or list(RUNS)
-    unknown = sorted(set(algos) - set(RUNS))
+    algos = sys.argv[1:] or [*RUNS, AUDIT]
+    unknown = sorted(set(algos) - set(RUNS) - {AUDIT})
     if unknown:
         raise SystemExit(f"no golden run for {unknown}; known: {sorted(RUNS)}")
     here, records = machine(), load_records()

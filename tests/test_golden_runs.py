@@ -5,7 +5,7 @@ sum in another order (a refactor that changes behaviour moves these numbers by f
 
 import numpy as np
 import pytest
-from golden_runs import MACHINE_KEY, ORIGINAL, fingerprint, load_records, machine, records_like
+from golden_runs import AUDIT, MACHINE_KEY, RUNS, fingerprint, load_records, machine, records_like
 
 RECORDS = load_records()
 # Two CPUs alike in every field of machine() have still summed differently (ROPI's
@@ -25,7 +25,7 @@ def differences(got: dict, want: dict, **tolerance) -> list[str]:
     ]
 
 
-@pytest.mark.parametrize("algo", ORIGINAL)
+@pytest.mark.parametrize("algo", [*RUNS, AUDIT])
 def test_short_run_matches_the_recorded_one(algo):
     exact = [r for r in ALIKE if algo in r]
     recorded = exact or [r for r in RECORDS if algo in r]
