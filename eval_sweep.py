@@ -4,7 +4,7 @@
     python eval_sweep.py runs/asap --grid CartPole:length=0.5:5:19,masspole=0.05:0.5:4
     python eval_sweep.py runs/rodqn --grid Acrobot:link_mass_1=1:5.5:10,link_mass_2=1/2/3
     python eval_sweep.py --smoke     # trains a tiny run in a temporary directory, sweeps it
-    python eval_sweep.py runs/rodqn --attack CartPole:length=0.5:5,masspole=0.05:0.5 --budget 640
+    python eval_sweep.py runs/rodqn --attack CartPole:length=0.5~5,masspole=0.05~0.5 --budget 640
 
 Default grids are the paper's (each task's ``envs.TASKS[task].grid``): pole half-lengths
 0.5-5.0 m for CartPole, link-1 masses 1.0-5.5 kg for Acrobot, 10 points each. Writes into
@@ -17,7 +17,7 @@ return and the agent's fraction of it to ``sweep.csv`` and draws it on the figur
 Everything is checked before anything runs, and the outputs appear together at the end:
 a failed sweep leaves nothing behind.
 
-``--attack TASK:field=lo:hi[,field=lo:hi...]`` (repeatable) audits instead of sweeping:
+``--attack TASK:field=lo~hi[,field=lo~hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
 per seed, each scored on the same ``--search-episodes`` episodes; its best distinct
 models and the grid's worst re-scored on ``--validation-episodes`` other episodes, the
@@ -37,21 +37,35 @@ import csv
 import dataclasses
 import json
 import os
-import shutil
 import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from robust_options.evaluate import check_devices, request_cpu_devices
+from robust_options.staged import refuse_existing, staged_output
+
+# Importing robust_options.envs starts jax's backend (its params constants are arrays),
+# after which its CPU device count is fixed. So that main() can first set that count from
+# its own argv, the modules that import envs are imported inside the functions that use
+# them, and importing this script changes nothing.
+if TYPE_CHECKING:
+    from robust_options import audit, sweep
+
+# train.py flags of the tiny run --smoke sweeps (experiments/deep_runs.py trains the same).
+SMOKE_TRAIN = ["--algo=rodqn", "--seeds=2", "--total-episodes=3000", "--max-steps=200",
+               "--chunk-steps=100", "--learning-starts=50", "--buffer-size=200",
+               "--batch-size=8", "--hidden-size=16", "--num-models=2",
+               "--eval-episodes=2"]  # fmt: skip
 
 
 def cpu_devices_wanted(argv: Sequence[str]) -> int | None:
     """The CPU devices to ask jax for: an audit's ``--devices`` (None: one per core); 1 for
-    a sweep, which runs on one device, and a lone device runs faster than one of several
-    (BENCHMARKS.md, "Audit"). Read before jax starts; parse_args checks the flags."""
+    a sweep, which runs on one device, and a lone device runs faster than one of several.
+    Read before jax starts; :func:`parse_args` checks the flags."""
     early = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     early.add_argument("--attack", action="append")
     early.add_argument("--devices")
@@ -61,19 +75,8 @@ def cpu_devices_wanted(argv: Sequence[str]) -> int | None:
     return int(known.devices) if (known.devices or "").isdigit() else None
 
 
-request_cpu_devices(cpu_devices_wanted(sys.argv[1:]))  # before the imports below start jax
-
-from robust_options import algorithms, audit, envs, plots, sweep  # noqa: E402
-from robust_options.envs import uncertainty  # noqa: E402
-
-# train.py flags of the tiny run --smoke sweeps (experiments/deep_runs.py trains the same).
-SMOKE_TRAIN = ["--algo=rodqn", "--seeds=2", "--total-episodes=3000", "--max-steps=200",
-               "--chunk-steps=100", "--learning-starts=50", "--buffer-size=200",
-               "--batch-size=8", "--hidden-size=16", "--num-models=2",
-               "--eval-episodes=2"]  # fmt: skip
-
-
-def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+def sweep_parser() -> argparse.ArgumentParser:
+    """The parser of the runs and of the sweep's flags (the audit's are added to it)."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -99,26 +102,43 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--smoke", action="store_true", help="sweep a tiny run of its own, 2 episodes (no runs)"
     )
-    parser.add_argument(
+    return parser
+
+
+def audit_defaults() -> dict[str, int]:
+    """The audit's counted flags (``args`` attribute names) and their defaults."""
+    from robust_options import audit
+
+    return {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
+            "validation_episodes": audit.VALIDATION_EPISODES,
+            "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
+
+
+def add_audit_flags(parser: argparse.ArgumentParser) -> None:
+    """``--attack`` and the flags that only an audit takes (each None unless given)."""
+    from robust_options import audit
+
+    group = parser.add_argument_group("audit (--attack)")
+    group.add_argument(
         "--attack",
         action="append",
         default=None,
-        help="TASK:field=lo:hi[,field=lo:hi...]: audit instead of sweeping, searching the box "
-        "for each seed's worst model (repeatable)",
+        help="TASK:field=lo~hi[,field=lo~hi...]: audit instead of sweeping, searching the box "
+        "for each seed's worst model (repeatable; the old lo:hi still reads, deprecated)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--budget",
         type=int,
         default=None,
         help=f"models the audit evaluates per seed (default {audit.DEFAULT_BUDGET})",
     )
-    parser.add_argument(
+    group.add_argument(
         "--search-episodes",
         type=int,
         default=None,
         help=f"episodes that score each candidate model (default {audit.SEARCH_EPISODES})",
     )
-    parser.add_argument(
+    group.add_argument(
         "--validation-episodes",
         type=int,
         default=None,
@@ -126,45 +146,53 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "worst (default "
         f"{audit.VALIDATION_EPISODES})",
     )
-    parser.add_argument(
+    group.add_argument(
         "--final-episodes",
         type=int,
         default=None,
         help=f"further episodes that re-score the {audit.FINALISTS} worst of the validation "
         f"(default {audit.FINAL_EPISODES})",
     )
-    parser.add_argument(
+    group.add_argument(
         "--halve",
         action="store_true",
         help="score a model on half of a stage's episodes where its returns vary, on all where "
         "they are tied (faster where returns vary; default: every model on every episode; see "
         "robust_options.audit)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--lanes",
         type=int,
         default=None,
         help=f"most episodes the audit steps side by side per seed (default {audit.LANES}; a "
         "larger stage runs as a queue about 32 episodes deep; the best count is the hardware's)",
     )
-    parser.add_argument(
+    group.add_argument(
         "--devices",
         type=int,
         default=None,
         help="devices the audit splits those lanes over (default: all jax has, on a CPU one "
         "per core)",
     )
-    args = parser.parse_args(argv)
+
+
+def check_sweep_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuses (``parser.error``) a sweep without runs or with a count below 1."""
     if not args.runs and not args.smoke:
         parser.error("give run directories (or --smoke)")
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     if args.max_batch < 1:
         parser.error(f"--max-batch must be >= 1, got {args.max_batch}")
-    audit_flags = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
-                   "validation_episodes": audit.VALIDATION_EPISODES,
-                   "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
-    given = [getattr(args, n) is not None for n in [*audit_flags, "devices"]]
+
+
+def check_audit_flags(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Refuses audit flags without ``--attack`` and sweep flags with it, fills in the audit's
+    defaults and checks each count; ``--devices`` must be devices jax has."""
+    from robust_options import audit
+
+    defaults = audit_defaults()
+    given = [getattr(args, n) is not None for n in [*defaults, "devices"]]
     if not args.attack and (any(given) or args.halve):
         parser.error(
             "--budget, --search-episodes, --validation-episodes, --final-episodes, "
@@ -172,7 +200,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
-    for name, default in audit_flags.items():
+    for name, default in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
         if getattr(args, name) < 1:
@@ -183,6 +211,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             check_devices(args.devices)
         except ValueError as err:
             parser.error(f"--devices: {err}")
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """The flags of ``argv`` (default ``sys.argv[1:]``), checked, the audit's defaults set."""
+    parser = sweep_parser()
+    add_audit_flags(parser)
+    args = parser.parse_args(argv)
+    check_sweep_flags(parser, args)
+    check_audit_flags(parser, args)
     return args
 
 
@@ -263,6 +300,8 @@ def episode_steps(restored: dict) -> dict[str, dict[str, int]]:
 def return_range(s: sweep.TaskSweep, steps: int) -> tuple[float, float]:
     """The span of a sweep's returns: its task's over the longest episode of the grid (the
     run's ``steps`` unless the grid varies ``max_steps_in_episode``)."""
+    from robust_options import envs
+
     longest = max([steps, *s.settings.get("max_steps_in_episode", [])])
     return envs.TASKS[s.task].return_range(int(longest))
 
@@ -276,6 +315,8 @@ def figures(
     """Return against the field for 1-D grids (every agent in one figure), a heatmap per
     agent for 2-D grids; value axes span the task's return range over ``steps`` (``agent
     -> task -> episode length``; default: each task's default params)."""
+    from robust_options import envs, plots
+
     by_task: dict[tuple[str, tuple[str, ...]], dict[str, sweep.TaskSweep]] = {}
     for agent, task_sweeps in sweeps.items():
         for s in task_sweeps:
@@ -314,6 +355,13 @@ def figures(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Sweeps (or, with ``--attack``, audits) the runs of ``argv``; the exit status.
+
+    The CPU devices jax starts with are set from ``argv`` first (:func:`cpu_devices_wanted`);
+    once jax has started (in this process, before the call) they stay as they are.
+    """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    request_cpu_devices(cpu_devices_wanted(argv))
     args = parse_args(argv)
     if not args.smoke:
         return run(args)
@@ -327,60 +375,65 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run(args)
 
 
+def restore_runs(args: argparse.Namespace) -> dict[str, tuple]:
+    """``agent name -> algorithms.restore(run)`` for every run of ``args``. Restoring a run
+    imports its plugins, which register the custom tasks that a grid or box may name."""
+    from robust_options import algorithms
+
+    names = agent_names(args.runs)
+    return {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
+
+
+def sweep_runs(
+    args: argparse.Namespace, restored: dict[str, tuple], grids: list | None
+) -> tuple[list[dict], list[dict], dict[str, list[sweep.TaskSweep]]]:
+    """Every restored run on each grid (default: the paper's) of a task it learned:
+    ``(tidy rows, summary rows, agent -> sweeps)``."""
+    from robust_options import sweep
+
+    tidy, table, sweeps = [], [], {}
+    for agent, (built, state, record) in restored.items():
+        task_grids = grids or [(t, sweep.paper_grid(t)) for t in built.trainer.tasks]
+        sweeps[agent] = []
+        for task, axes in task_grids:
+            if task not in built.trainer.tasks:
+                continue
+            s = sweep.evaluate_run(
+                built, state, task, axes, episodes=args.episodes, seed=args.seed,
+                max_batch=args.max_batch,
+            )  # fmt: skip
+            sweeps[agent].append(s)
+            tidy += sweep.tidy_rows(agent, record["algo"], s)
+            table.append({"agent": agent, "task": task, **sweep.summary(s, args.seed)})
+            print(f"{agent} on {task}: {table[-1]['grid_mean']:.1f} mean over the grid", flush=True)
+    return tidy, table, sweeps
+
+
 def run(args: argparse.Namespace) -> int:
     """Sweeps the runs of ``args``; the exit status."""
     if args.attack:
         return attack(args)
+    from robust_options import sweep
+
     try:
-        if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
-            raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
+        refuse_existing(args.out, overwrite=args.overwrite)
         reference = read_reference(args.reference) if args.reference else None
-        names = agent_names(args.runs)
-        restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
-        # after the runs: restoring imports their plugins, which register custom tasks
+        restored = restore_runs(args)
         grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
+        tic = time.perf_counter()
+        tidy, table, sweeps = sweep_runs(args, restored, grids)
     except (ValueError, FileNotFoundError, FileExistsError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    tic = time.perf_counter()
-    tidy, table, sweeps = [], [], {}
-    try:
-        for agent, (built, state, record) in restored.items():
-            task_grids = grids or [(t, sweep.paper_grid(t)) for t in built.trainer.tasks]
-            sweeps[agent] = []
-            for task, axes in task_grids:
-                if task not in built.trainer.tasks:
-                    continue
-                s = sweep.evaluate_run(
-                    built, state, task, axes, episodes=args.episodes, seed=args.seed,
-                    max_batch=args.max_batch,
-                )  # fmt: skip
-                sweeps[agent].append(s)
-                tidy += sweep.tidy_rows(agent, record["algo"], s)
-                table.append({"agent": agent, "task": task, **sweep.summary(s, args.seed)})
-                print(
-                    f"{agent} on {task}: {table[-1]['grid_mean']:.1f} mean over the grid",
-                    flush=True,
-                )
-    except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if not tidy:
         print("error: no run learned a task of the grids given", file=sys.stderr)
         return 2
-    parent = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".sweep-", dir=parent)
-    if reference:
-        tidy = with_reference(tidy, reference)
-    write_csv(os.path.join(staging, "sweep.csv"), tidy)
-    write_csv(os.path.join(staging, "summary.csv"), table)
-    with open(os.path.join(staging, "summary.md"), "w") as f:
-        f.write(markdown_table(table))
-    figures(staging, sweeps, reference, episode_steps(restored))
-    if os.path.exists(args.out):
-        shutil.rmtree(args.out)
-    os.replace(staging, args.out)
+    with staged_output(args.out, overwrite=args.overwrite, prefix=".sweep-") as staging:
+        write_csv(os.path.join(staging, "sweep.csv"), with_reference(tidy, reference or {}))
+        write_csv(os.path.join(staging, "summary.csv"), table)
+        with open(os.path.join(staging, "summary.md"), "w") as f:
+            f.write(markdown_table(table))
+        figures(staging, sweeps, reference, episode_steps(restored))
     print(markdown_table(table))
     print(f"swept {len(restored)} run(s) in {time.perf_counter() - tic:.1f} s; results in "
           f"{os.path.abspath(args.out)}")  # fmt: skip
@@ -393,12 +446,13 @@ def attack(args: argparse.Namespace) -> int:
     Every box is checked around each run's own nominal model, and every run restored
     (saved policies present), before any search runs.
     """
+    from robust_options import audit
+    from robust_options.envs.specs import attack_box
+
     try:
-        if os.path.exists(args.out) and os.listdir(args.out) and not args.overwrite:
-            raise FileExistsError(f"{args.out} exists; pass --overwrite or choose another --out")
-        names = agent_names(args.runs)
-        restored = {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
-        specs = [uncertainty.box_from_spec(spec) for spec in args.attack]  # after the plugins
+        refuse_existing(args.out, overwrite=args.overwrite)
+        restored = restore_runs(args)
+        specs = [attack_box(spec) for spec in args.attack]  # after the plugins
         jobs = [
             (agent, task, dataclasses.replace(b, nominal=built.trainer.uncertainty[task].nominal))
             for agent, (built, _, _) in restored.items()
@@ -422,14 +476,9 @@ def attack(args: argparse.Namespace) -> int:
             tie_mass=audit.TIE_MASS if args.halve else None, seed=args.seed,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip
-    parent = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".audit-", dir=parent)
     algos = {agent: record["algo"] for agent, (_, _, record) in restored.items()}
-    audit.write(staging, results, algos)
-    if os.path.exists(args.out):
-        shutil.rmtree(args.out)
-    os.replace(staging, args.out)
+    with staged_output(args.out, overwrite=args.overwrite, prefix=".audit-") as staging:
+        audit.write(staging, results, algos)
     print(f"audited {len(jobs)} (run, box) pair(s) in {time.perf_counter() - tic:.1f} s; "
           f"results in {os.path.abspath(args.out)}")  # fmt: skip
     return 0

@@ -87,7 +87,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> search.Search:
     """The search the flags describe; a bad space, config or grid raises ValueError."""
-    base = deep.DQNConfig(**{**cfg.overrides_from(args, deep.DQNConfig), "algo": args.algo})
+    given = cfg.prepare_overrides(cfg.overrides_from(args, deep.DQNConfig))  # plugins, set files
+    base = deep.DQNConfig(**{**given, "algo": args.algo})
     space = search.load_space(args.space_file) if args.space_file else {}
     for name, dim in search.parse_space(args.space).items():
         if name in space:

@@ -146,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if saved is not None:  # the saved config, under the flags given (the resume compares)
         overrides = {**algorithms.from_json(args.algo, saved["config"]), **overrides}
     try:
-        built = family.build(args.algo, overrides)
+        built = algorithms.build(args.algo, overrides)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -105,7 +105,7 @@ def ours(env_name: str, batch: int, per_env: bool) -> JaxSubject:
     if per_env:
         task = envs.TASKS[env_name]  # the paper's uncertain field, over its range
         values = np.linspace(*task.range, batch)
-        params = envs.uncertainty.from_values(params, **{task.field: values}).params
+        params = envs.sets.from_values(params, **{task.field: values}).params
 
     def step(key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple:
         obs, state, reward, done, _ = env.step(key, state, action, params)

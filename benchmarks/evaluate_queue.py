@@ -60,7 +60,7 @@ def measure(built: Any, state: Any, task: str, args: Any) -> None:
     task, box = audit_benchmark.box_of(audit_benchmark.BOXES[task], built)
     seeds = jax.tree.leaves(state)[0].shape[0]
     unit = jax.random.uniform(jax.random.key(7), (seeds, args.models, box.dims))
-    values = jnp.asarray(box.lows + np.asarray(unit) * (box.highs - box.lows))
+    values = jnp.asarray(box.values_at_unit(np.asarray(unit)))
     key = audit.audit_keys(0).search
     reference, reference_s = None, None
     print(f"{task}: {seeds} seeds x {args.models} models x {args.episodes} episodes")

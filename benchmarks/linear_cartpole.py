@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import envs
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic, ropi
 from robust_options.linear.figures import partition_plot
@@ -80,7 +80,7 @@ def report(name: str, lengths: np.ndarray, means: np.ndarray, seconds: float) ->
 
 
 def step_size_grid(
-    env: Any, grid: Any, model_set: uncertainty.UncertaintySet, args: argparse.Namespace
+    env: Any, grid: Any, model_set: sets.UncertaintySet, args: argparse.Namespace
 ) -> dict[str, Any]:
     """Every (actor_lr, critic_lr) pair for ASAP and robust ASAP, vmapped over pairs and seeds.
 
@@ -157,8 +157,8 @@ def main() -> None:
 
     env = envs.make("CartPole")
     lengths = np.linspace(0.5, 5.0, args.lengths)
-    grid = uncertainty.grid(env.default_params, length=lengths.tolist()).params
-    model_set = uncertainty.paper_set("CartPole", 0)
+    grid = sets.grid(env.default_params, length=lengths.tolist()).params
+    model_set = sets.paper_set("CartPole", 0)
     print(f"uncertainty set of the robust agents: {model_set}")
     if args.grid:
         results: dict[str, Any] = {"grid": step_size_grid(env, grid, model_set, args)}

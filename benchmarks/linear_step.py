@@ -26,7 +26,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.linear import actor_critic
 
 AGENTS = ("asap", "robust-asap")
@@ -35,7 +35,7 @@ AGENTS = ("asap", "robust-asap")
 def compiled_chunk(agent: str, steps: int, seeds: int) -> tuple[Callable[[Any], Any], Any]:
     """A jitted ``run_chunk`` over ``seeds`` vmapped seeds, and a state to start it from."""
     config = actor_critic.agent_config(agent, chunk_steps=steps)
-    trainer = actor_critic.make_train(config, uncertainty.paper_set("CartPole", 0))
+    trainer = actor_critic.make_train(config, sets.paper_set("CartPole", 0))
     state = jax.vmap(lambda i: trainer.init(jax.random.key(i)))(jnp.arange(seeds))
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
     jax.block_until_ready(chunk(state))  # compile

@@ -1,13 +1,14 @@
 """Single-task DQN on CartPole-v1: robust-options next to rejax's DQN, same config, same run.
 
-rejax 0.1.3 runs only beside gymnax 0.0.9 (gymnax 1.x's ``step`` returns six values), so
-it lives in a venv of its own (``--rejax-python``, default ``/work/rejax-venv/bin/python``)
-and this script runs itself there as a worker (``--worker``) in a subprocess per seed. The
-config is rejax's CartPole-v1 DQN config (``configs/gymnax/cartpole.yaml`` of the rejax
-repository; not shipped in the wheel): dueling, double DQN, 10 envs, buffer 50k, fill 5k,
-batch 100, 5 updates per iteration, lr 1e-3, gradient clip 10, polyak 0.98 (rejax's
-``polyak`` is the weight of the *old* target, so our ``target_tau`` is 0.02), epsilon 1 to
-0.05 over half the steps, gamma 0.99, 100k env steps.
+rejax 0.1.3 runs only beside gymnax 0.0.9 (gymnax 1.x's ``step`` returns six values), so it
+lives in a venv of its own, whose interpreter ``--rejax-python`` (or the environment
+variable ``REJAX_PYTHON``) names, and this script runs itself there as a worker
+(``--worker``) in a subprocess per seed. The config is rejax's CartPole-v1 DQN config
+(``configs/gymnax/cartpole.yaml`` of the rejax repository; not shipped in the wheel):
+dueling, double DQN, 10 envs, buffer 50k, fill 5k, batch 100, 5 updates per iteration, lr
+1e-3, gradient clip 10, polyak 0.98 (rejax's ``polyak`` is the weight of the *old* target,
+so our ``target_tau`` is 0.02), epsilon 1 to 0.05 over half the steps, gamma 0.99, 100k env
+steps.
 
 What stays different, by design of each library:
 
@@ -31,6 +32,7 @@ rejax seed 1, ...), so both sides see the same load; medians over seeds are repo
 The final greedy return is the mean over ``--eval-episodes`` episodes of the final
 network, greedy, on each library's own CartPole-v1 (500 steps).
 
+    export REJAX_PYTHON=/path/to/rejax-venv/bin/python   # or --rejax-python on each command
     python benchmarks/rejax_dqn.py          # seeds 0-4, hidden 64, rejax + anneal: ~10 minutes
     python benchmarks/rejax_dqn.py --seeds 3 --hidden 64 128 --variants rejax
     python benchmarks/rejax_dqn.py --seeds 2 --first-seed 3 --variants rejax anneal anneal+huber
@@ -75,7 +77,8 @@ REJAX_CONFIG: dict[str, Any] = {
     "ddqn": True,
     "normalize_observations": False,
 }
-DEFAULT_REJAX_PYTHON = "/work/rejax-venv/bin/python"
+# The environment variable that names the rejax venv's interpreter when --rejax-python does not.
+REJAX_PYTHON_VARIABLE = "REJAX_PYTHON"
 # --smoke: both configs shrunk to a run of seconds.
 REJAX_SMOKE = {"total_timesteps": 200, "fill_buffer": 100, "buffer_size": 200, "eval_freq": 200}
 OURS_SMOKE = {"max_steps": 200, "chunk_steps": 200, "learning_starts": 50, "buffer_size": 200,
@@ -189,7 +192,7 @@ def run_ours(
     import jax.numpy as jnp
 
     from robust_options import deep, envs
-    from robust_options.envs.uncertainty import paper_set
+    from robust_options.envs.sets import paper_set
     from robust_options.evaluate import evaluate_grid
 
     config = our_config(hidden, variant, smoke)
@@ -261,11 +264,28 @@ def table(rows: list[dict[str, Any]], reference: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def smoke(rejax_python: str) -> None:
-    """One tiny run of ours, and of rejax's where its venv exists."""
-    print(f"ours: {json.dumps(run_ours(0, 16, 'rejax', 2, smoke=True))}")
+def rejax_python_problem(rejax_python: str | None) -> str | None:
+    """Why ``rejax_python`` cannot run the rejax worker (``None``: it can, as far as known)."""
+    if not rejax_python:
+        return (
+            f"no rejax interpreter given: pass --rejax-python PATH or set "
+            f"{REJAX_PYTHON_VARIABLE}=PATH, the python of a venv with rejax 0.1.3 and gymnax "
+            "0.0.9 (benchmarks/README.md)"
+        )
     if not os.path.exists(rejax_python):
-        print(f"rejax skipped: no rejax venv at {rejax_python} (see benchmarks/README.md)")
+        return (
+            f"the rejax interpreter {rejax_python} (--rejax-python or {REJAX_PYTHON_VARIABLE}) "
+            "does not exist (benchmarks/README.md sets up its venv)"
+        )
+    return None
+
+
+def smoke(rejax_python: str | None) -> None:
+    """One tiny run of ours, and of rejax's where its venv is given and exists."""
+    print(f"ours: {json.dumps(run_ours(0, 16, 'rejax', 2, smoke=True))}")
+    problem = rejax_python_problem(rejax_python)
+    if problem:
+        print(f"rejax skipped: {problem}")
         return
     print(f"rejax: {json.dumps(run_rejax(rejax_python, 0, False, 2, smoke=True))}")
 
@@ -283,7 +303,13 @@ def main() -> None:
         help="our configs",
     )
     parser.add_argument("--eval-episodes", type=int, default=100)
-    parser.add_argument("--rejax-python", default=DEFAULT_REJAX_PYTHON)
+    parser.add_argument(
+        "--rejax-python",
+        default=os.environ.get(REJAX_PYTHON_VARIABLE) or None,
+        metavar="PATH",
+        help=f"python of the rejax venv (default: ${REJAX_PYTHON_VARIABLE}; required but "
+        "for --smoke)",
+    )
     parser.add_argument("--rejax-own-eval", action="store_true", help="keep rejax's evaluation")
     parser.add_argument("--out", default=None, help="write a new .json with every run")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -299,8 +325,9 @@ def main() -> None:
         return
     if args.out and os.path.exists(args.out):
         raise SystemExit(f"error: {args.out} exists; refusing to overwrite it")
-    if not os.path.exists(args.rejax_python):
-        raise SystemExit(f"error: no rejax venv at {args.rejax_python} (see benchmarks/README.md)")
+    problem = rejax_python_problem(args.rejax_python)
+    if problem:
+        parser.error(problem)
 
     runs: dict[str, list[dict[str, Any]]] = {"rejax": []}
     ours = [(h, v) for h in args.hidden for v in args.variants]

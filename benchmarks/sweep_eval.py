@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 from robust_options import algorithms, envs, sweep
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
 
 AGENTS = ("dqn", "odqn", "rodqn")
@@ -89,7 +89,7 @@ def ours(
 def grid_params(built: Any, task: str) -> Any:
     """The nominal model followed by the paper's grid, batched (as ``evaluate_run`` orders it)."""
     nominal = built.trainer.uncertainty[task].nominal
-    grid = uncertainty.grid(nominal, **{k: list(v) for k, v in sweep.paper_grid(task).items()})
+    grid = sets.grid(nominal, **{k: list(v) for k, v in sweep.paper_grid(task).items()})
     return jax.tree.map(
         lambda n, g: np.concatenate([np.asarray(n)[None], np.asarray(g)]), nominal, grid.params
     )

@@ -12,6 +12,10 @@ gymnasium nor brax: ``envs.gymnasium_adapter`` and ``envs.brax_adapter`` (attrib
 imports) load them. The gymnasium ids (``robust_options/CartPole-v0``, ...) are
 registered as soon as both this package and gymnasium are imported, in either order;
 see :mod:`robust_options.envs.gymnasium_adapter`.
+
+The task names resolve in :mod:`.registry` (``make``, ``register``, ``REGISTRY``,
+``TASKS``, re-exported here); the uncertainty sets are :mod:`.sets` (finite),
+:mod:`.boxes` (continuous) and :mod:`.specs` (the one text grammar that names either).
 """
 
 from __future__ import annotations
@@ -28,56 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from robust_options.envs import _params, acrobot, cartpole, uncertainty
+from robust_options.envs import _params, acrobot, boxes, cartpole, registry, sets, specs
 from robust_options.envs._params import field_docs, from_dict, to_dict
 from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
 from robust_options.envs.checked_mode import CheckedEnvironment, checked
 from robust_options.envs.environment import Environment, EnvState
-from robust_options.envs.tasks import TaskSpec
-
-REGISTRY: dict[str, type[Environment]] = {"CartPole": CartPole, "Acrobot": Acrobot}
-TASKS: dict[str, TaskSpec] = {t.name: t for t in (cartpole.TASK, acrobot.TASK)}
-
-
-def register(env_type: type[Environment], task: TaskSpec) -> None:
-    """Makes a task defined outside the package known to everything that takes a task name.
-
-    ``env_type`` (an :class:`Environment` subclass, registered under ``env_type.name``)
-    and its :class:`TaskSpec` (uncertain field, range, distribution, evaluation grid,
-    solved threshold) are added to :data:`REGISTRY` and :data:`TASKS`, so ``make``, the
-    uncertainty sets, the deep agents, the sweeps and the search accept the name. A name
-    already registered to a different class is refused (registering the same pair again,
-    as a re-imported module does, is a no-op). The deep agents' ``plugins`` field names
-    the modules that call this, so saved runs find their tasks again.
-    """
-    if not (isinstance(env_type, type) and issubclass(env_type, Environment)):
-        raise ValueError(f"register needs an Environment subclass, got {env_type!r}")
-    name = getattr(env_type, "name", None)
-    if not isinstance(name, str) or not name:
-        raise ValueError(f"{env_type.__name__} needs a class attribute `name` (a string)")
-    if not isinstance(task, TaskSpec) or task.name != name:
-        raise ValueError(f"register({name!r}) needs a TaskSpec named {name!r}, got {task!r}")
-    if task.params_type is not env_type.params_type:
-        raise ValueError(
-            f"{name}'s TaskSpec describes {task.params_type.__name__}, but the environment's "
-            f"params are {env_type.params_type.__name__}"
-        )
-    known = REGISTRY.get(name)
-    if known is not None and known is not env_type:
-        raise ValueError(f"a task named {name!r} is already registered ({known.__module__})")
-    REGISTRY[name], TASKS[name] = env_type, task
-
-
-def make(name: str) -> Environment:
-    """The environment registered as ``name`` (``"CartPole"``, ``"Acrobot"`` or one added by
-    :func:`register`)."""
-    try:
-        return REGISTRY[name]()
-    except KeyError:
-        raise ValueError(
-            f"unknown environment {name!r}; choose one of {sorted(REGISTRY)}"
-        ) from None
+from robust_options.envs.registry import REGISTRY, TASKS, make, register
+from robust_options.envs.tasks import GRID_DECIMALS, TaskSpec
 
 
 def check_single_model(params: Any) -> None:
@@ -163,6 +125,7 @@ _register_with_gymnasium()
 
 
 __all__ = [
+    "GRID_DECIMALS",
     "REGISTRY",
     "TASKS",
     "Acrobot",
@@ -174,6 +137,7 @@ __all__ = [
     "Environment",
     "TaskSpec",
     "acrobot",
+    "boxes",
     "cartpole",
     "check_single_model",
     "checked",
@@ -181,6 +145,8 @@ __all__ = [
     "from_dict",
     "make",
     "register",
+    "registry",
+    "sets",
+    "specs",
     "to_dict",
-    "uncertainty",
 ]

@@ -1,7 +1,7 @@
 """Validated, frozen parameter dataclasses that are JAX pytrees.
 
-A transition model is a pytree of physical parameters (the project's DESIGN.md). This module
-gives the decorator the environments use to declare one:
+A transition model is a pytree of physical parameters (the idea README.md opens with).
+This module gives the decorator the environments use to declare one:
 
 * every non-static field is a pytree leaf, so params can be passed to ``jit`` and
   ``vmap``-ped like any array (a robust backup is ``vmap`` over a batch of params);
@@ -11,7 +11,7 @@ gives the decorator the environments use to declare one:
   field and raises a ``ValueError`` that names the field and the bad value; it builds *one*
   model, so a field given a batch of values (``length=[1.0, 2.0]``) is refused with its
   shape. A batch of models (leading axis = models) is built by :func:`batched`, which
-  :class:`robust_options.envs.uncertainty.UncertaintySet` uses, and is consumed by ``vmap``;
+  :class:`robust_options.envs.sets.UncertaintySet` uses, and is consumed by ``vmap``;
 * values traced inside ``jit`` / ``vmap`` cannot be checked on the host: :func:`satisfied`
   states the same declared checks as JAX booleans, for the checked mode
   (:mod:`robust_options.envs.checked_mode`).
@@ -31,6 +31,8 @@ from typing import Any, TypeVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from robust_options.envs.tasks import GRID_DECIMALS
 
 T = TypeVar("T")
 
@@ -134,8 +136,8 @@ def _convert_and_check(cls_name: str, f: dataclasses.Field, value: Any, batch_nd
         what = "a 1-d list" if meta["vector"] else "a scalar"
         raise ValueError(
             f"{cls_name}.{f.name} must hold one model's value ({what}), got shape "
-            f"{host.shape}; batches of models go through robust_options.envs.uncertainty "
-            "sets (vmap over params)"
+            f"{host.shape}; batches of models go through robust_options.envs.sets "
+            "(uncertainty sets: vmap over params)"
         )
     if meta["vector"] and (host.ndim < expected or host.shape[-1] == 0):
         raise ValueError(f"{cls_name}.{f.name} must be a non-empty list, got {value!r}")
@@ -209,7 +211,7 @@ def batched(nominal: T, num_models: int, **values: Any) -> T:
 def _show(value: Any) -> str:
     if isinstance(value, str) or not _is_concrete(value):
         return repr(value)
-    return repr(np.round(np.asarray(value), 6).tolist())
+    return repr(np.round(np.asarray(value), GRID_DECIMALS).tolist())
 
 
 def params_dataclass(cls: type[T]) -> type[T]:

@@ -2,8 +2,9 @@
 
 gymnax-style: the environment object holds no state and no parameters. Every method is
 a pure function of explicit arguments, so each one jits and vmaps over keys, states,
-actions *and params* (the project's DESIGN.md). An environment is defined by five pure pieces
-of physics, given by each subclass:
+actions *and params*: a worst case over an uncertainty set is a ``vmap`` over params, the
+idea README.md opens with. An environment is defined by five pure pieces of physics, given
+by each subclass:
 
 * ``transition(s, a, params) -> s'``: deterministic dynamics of the physical state;
 * ``observation(s, params) -> obs``;
@@ -46,8 +47,8 @@ def threefry_2x32_block(
     Bit-identical to ``jax.extend.random.threefry_2x32`` on the same key and counter
     (tested), but written as plain uint32 arithmetic: on CPU, JAX lowers its own
     threefry to a rolled loop that XLA cannot fuse into the surrounding step, while this
-    fuses. In BENCHMARKS.md's before / after runs CartPole's auto-reset step got 1.02x
-    faster at batch 4096 and 1.08x at 65536: little, but never slower.
+    fuses, so the auto-resetting step gets a little faster and never slower
+    (BENCHMARKS.md measures it).
     """
     k0, k1 = key_data[0], key_data[1]
     ks = (k0, k1, k0 ^ k1 ^ jnp.uint32(0x1BD11BDA))
@@ -83,7 +84,7 @@ def uniform_reset(key: jax.Array, params: Any) -> jax.Array:
     1.5e-6 for CartPole). ``step`` draws a reset state at every step (its auto-reset is a
     select, as everything under ``vmap``), so this draw is a large part of its cost: 64
     random bits from one threefry block instead of four float32 draws (four blocks)
-    made CartPole's step 1.11x faster at batch 4096 and 1.44x at 65536 (BENCHMARKS.md),
+    make the step faster, the more so the larger the batch (BENCHMARKS.md measures it),
     and no RL experiment can tell the grid from a continuum.
     """
     bits = random_64_bits(key)

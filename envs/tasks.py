@@ -5,7 +5,7 @@ its params; ``robust_options.envs.TASKS`` maps names to them. The uncertainty se
 sweeps, the search's objective, the experiments and the benchmarks read the uncertain
 field, its range, the sampling distribution, the evaluation grid and the solved threshold
 from there. The distributions the sets are sampled from live here too, so that a spec can
-name one without importing :mod:`robust_options.envs.uncertainty`.
+name one without importing :mod:`robust_options.envs.sets`.
 """
 
 from __future__ import annotations
@@ -16,6 +16,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+# Evenly spaced grid values (``lo:hi:n``, the paper's grids, the even sets) are rounded to
+# this many decimals, so that a grid point reads, saves and keys a table as it is written
+# (0.5, not 0.49999999999999994) and equal points compare equal wherever they were made.
+GRID_DECIMALS = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,8 +65,9 @@ class Uniform:
 
 
 def linspace(low: float, high: float, num: int) -> tuple[float, ...]:
-    """``num`` evenly spaced values, rounded to 6 decimals (as ``sweep.parse_grid``)."""
-    return tuple(np.round(np.linspace(low, high, num), 6).tolist())
+    """``num`` evenly spaced values, rounded to :data:`GRID_DECIMALS` decimals (as the
+    spec grammar's ``lo:hi:n``)."""
+    return tuple(np.round(np.linspace(low, high, num), GRID_DECIMALS).tolist())
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import deep, envs
-from robust_options.envs import uncertainty
+from robust_options.envs.sets import UncertaintySet, from_values
 from robust_options.evaluate import evaluate_grid
 
 # DQNConfig fields of --smoke: a run of seconds.
@@ -35,15 +35,13 @@ SMOKE = dict(max_steps=200, chunk_steps=100, learning_starts=50, buffer_size=200
              batch_size=8, hidden_size=16)  # fmt: skip
 
 
-def grid_sets(tasks: tuple[str, ...]) -> tuple[uncertainty.UncertaintySet, ...]:
+def grid_sets(tasks: tuple[str, ...]) -> tuple[UncertaintySet, ...]:
     """Each task's paper grid as a set: model ``i`` is the grid's ``i``-th setting."""
     sizes = {len(envs.TASKS[t].grid) for t in tasks}
     if len(sizes) != 1:
         raise SystemExit(f"error: the tasks' grids differ in length ({sizes}); pair them first")
     return tuple(
-        uncertainty.from_values(
-            envs.make(t).default_params, **{envs.TASKS[t].field: envs.TASKS[t].grid}
-        )
+        from_values(envs.make(t).default_params, **{envs.TASKS[t].field: envs.TASKS[t].grid})
         for t in tasks
     )
 

@@ -24,8 +24,8 @@ import jax
 import numpy as np
 
 from robust_options import deep, envs
-from robust_options.envs import uncertainty
-from robust_options.envs.uncertainty import TruncatedNormal, UncertaintySet
+from robust_options.envs.sets import UncertaintySet, from_values, paper_set, sample
+from robust_options.envs.tasks import TruncatedNormal
 from robust_options.evaluate import evaluate_grid
 
 # A normal centred on the nominal model (0.5 m, 1 kg) over the paper's range, a quarter
@@ -47,10 +47,10 @@ def centred(task: str, num_models: int, seed: int, nominal_first: bool) -> Uncer
     nominal = envs.make(task).default_params
     field = FIELDS[task]
     if not nominal_first:
-        return uncertainty.sample(nominal, {field: CENTRED[task]}, num_models, seed)
-    sampled = uncertainty.sample(nominal, {field: CENTRED[task]}, num_models - 1, seed)
+        return sample(nominal, {field: CENTRED[task]}, num_models, seed)
+    sampled = sample(nominal, {field: CENTRED[task]}, num_models - 1, seed)
     values = [float(getattr(nominal, field)), *sampled.values[field]]
-    return uncertainty.from_values(nominal, **{field: values})
+    return from_values(nominal, **{field: values})
 
 
 def up_to(task: str, fraction: float, num_models: int = 6) -> UncertaintySet:
@@ -61,13 +61,13 @@ def up_to(task: str, fraction: float, num_models: int = 6) -> UncertaintySet:
     """
     low, high = envs.TASKS[task].range
     values = np.linspace(low, low + fraction * (high - low), num_models).tolist()
-    return uncertainty.from_values(envs.make(task).default_params, **{FIELDS[task]: values})
+    return from_values(envs.make(task).default_params, **{FIELDS[task]: values})
 
 
 # name -> (task, num_models, seed) -> set; num_models and seed are the config's
 SETS: dict[str, Callable[[str, int, int], UncertaintySet]] = {
-    "paper": lambda t, n, seed: uncertainty.paper_set(t, seed, n, include_nominal=False),
-    "paper+nominal": lambda t, n, seed: uncertainty.paper_set(t, seed, n),
+    "paper": lambda t, n, seed: paper_set(t, seed, n, include_nominal=False),
+    "paper+nominal": lambda t, n, seed: paper_set(t, seed, n),
     "centred": lambda t, n, seed: centred(t, n, seed, nominal_first=False),
     "centred+nominal": lambda t, n, seed: centred(t, n, seed, nominal_first=True),
 }
@@ -129,7 +129,7 @@ def main() -> None:
     print(f"trained {args.seeds} seeds in {time.perf_counter() - start:.0f} s")
     for k, env in enumerate(trainer.envs):
         field, values = FIELDS[env.name], EVALUATION[env.name]
-        grid = uncertainty.from_values(trainer.nominal(k), **{field: values}).params
+        grid = from_values(trainer.nominal(k), **{field: values}).params
 
         def returns(r: deep.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
             policy = trainer.greedy_policy(r.params, k)

@@ -43,7 +43,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from robust_options import deep, envs  # noqa: E402
-from robust_options.envs.uncertainty import UncertaintySet  # noqa: E402
+from robust_options.envs.sets import UncertaintySet  # noqa: E402
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -15,7 +15,7 @@ from brax.envs.wrappers import training
 from gymnasium.utils.env_checker import check_env
 
 from robust_options import envs
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.envs.brax_adapter import BraxEnv
 from robust_options.envs.environment import EnvState
 
@@ -259,7 +259,7 @@ def test_brax_step_is_step_env_without_truncation(name):
 
 def test_brax_per_env_params_by_randomization_fn():
     env = envs.make("CartPole")
-    models = uncertainty.grid(env.default_params, length=[0.5, 1.0, 2.0, 4.0])
+    models = sets.grid(env.default_params, length=[0.5, 1.0, 2.0, 4.0])
     batched = models.params
 
     def randomization_fn(sys):

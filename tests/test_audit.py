@@ -16,10 +16,12 @@ import pytest
 import eval_sweep
 import train
 from robust_options import audit, envs
-from robust_options.envs import uncertainty
+from robust_options.audit import protocol
+from robust_options.audit.box_search import _draws
+from robust_options.envs import boxes, sets
 from robust_options.trainer import Built, Trainer
 
-BOX_3D = uncertainty.box(
+BOX_3D = boxes.box(
     envs.CartPoleParams(), length=(0.5, 5.0), masspole=(0.05, 0.5), force_mag=(5.0, 15.0)
 )
 
@@ -40,10 +42,16 @@ def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     # Half the budget explores, so CMA-ES refines for 5 generations: to within the
     # shortlist's spacing, finer than the search's noise on returns resolves.
     np.testing.assert_allclose(BOX_3D.to_unit(found.worst), targets, atol=audit.SHORTLIST_SPACING)
-    assert found.worst_score[0] < 3e-3 and found.worst_score[1] == 0.0  # a vertex: exact
-    best = np.stack([p[:, 1] for p in found.progress])
-    assert (np.diff(best, axis=0) <= 0).all()  # best so far never gets worse
-    np.testing.assert_array_equal(found.progress[-1][:, 0], 320)
+    assert found.worst_score[0] < 3e-3
+    # A vertex is found exactly (the vertices are explored first); its score is 0 up to
+    # the float32 rounding of the values scored.
+    np.testing.assert_array_equal(found.unit[1, np.argmin(found.scores[1])], targets[1])
+    assert found.worst_score[1] < 1e-12
+    # After each batch: the evaluations so far and the lowest score among them, per seed.
+    for p in found.progress:
+        np.testing.assert_array_equal(p[:, 1], found.scores[:, : int(p[0, 0])].min(axis=1))
+    batch = audit.STARTS * audit.POPULATION
+    assert [int(p[0, 0]) for p in found.progress] == list(range(batch, 321, batch))
     # The history holds every model scored, and its minimum is the one reported.
     assert found.unit.shape == (2, 320, 3) and found.scores.shape == (2, 320)
     np.testing.assert_array_equal(found.scores.min(axis=1), found.worst_score)
@@ -52,7 +60,7 @@ def test_search_finds_each_seeds_minimum_inside_and_on_a_corner():
     )
     # Each seed's score is its own: the same targets swapped give the results swapped.
     swapped = audit.search(bowl(targets[::-1]), BOX_3D, 2, 320, jax.random.key(0)).worst_score
-    assert swapped[1] < 3e-3 and swapped[0] == 0.0
+    assert swapped[1] < 3e-3 and swapped[0] < 1e-12
 
 
 @pytest.mark.parametrize("budget", [1, 2, 31, 33, 100])
@@ -84,7 +92,7 @@ def test_the_same_key_gives_the_same_search_and_bad_settings_are_refused():
 
 
 def test_grid_points_are_ten_per_axis_unless_the_budget_is_smaller():
-    assert audit.grid_points(uncertainty.paper_box("CartPole"), 640) == 10
+    assert audit.grid_points(boxes.paper_box("CartPole"), 640) == 10
     assert audit.grid_points(BOX_3D, 640) == 6  # 6^3 = 216 <= 640 / 2 < 7^3
     assert audit.grid_points(BOX_3D, 3) == 2
 
@@ -99,9 +107,9 @@ def test_tied_returns_are_nearly_all_one_value_above_the_floor():
     np.testing.assert_array_equal(audit.tied(returns, -500.0, 0.9), [True, False, False, True])
     np.testing.assert_array_equal(audit.tied(returns, -500.0, 0.8), [True, True, False, True])
     assert audit.tied(returns.reshape(2, 2, 10), -500.0, 0.9).shape == (2, 2)
-    assert audit.return_floor("Acrobot", uncertainty.paper_box("Acrobot")) == -500.0
-    assert audit.return_floor("CartPole", uncertainty.paper_box("CartPole")) == 0.0
-    short = uncertainty.Box(envs.AcrobotParams(max_steps_in_episode=200), ("link_mass_1",),
+    assert audit.return_floor("Acrobot", boxes.paper_box("Acrobot")) == -500.0
+    assert audit.return_floor("CartPole", boxes.paper_box("CartPole")) == 0.0
+    short = boxes.Box(envs.AcrobotParams(max_steps_in_episode=200), ("link_mass_1",),
                             np.array([1.0]), np.array([2.0]))  # fmt: skip
     assert audit.return_floor("Acrobot", short) == -200.0
 
@@ -116,7 +124,7 @@ def test_a_stage_larger_than_its_lanes_runs_as_a_deep_queue():
     # A narrowed queue runs the same episodes: a linear policy's returns do not depend on
     # the batch's layout, so they equal the vmapped loop's.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
-    box = uncertainty.paper_box("CartPole")
+    box = boxes.paper_box("CartPole")
     values = jnp.tile(jnp.linspace(0.5, 5.0, 6)[:, None], (2, 1, 1))
     keys = jax.random.split(jax.random.key(4), 50)  # 300 episodes per seed: 8 lanes of 256
     queued = audit.returns_fn(built, "CartPole", box, lanes=256)(state, values, keys)
@@ -176,7 +184,7 @@ def test_the_race_pools_each_finalist_over_the_episodes_it_was_scored_on():
         returns, _ = fake_returns(key, n)
         return audit.stage_scorer(returns, None, 0.0, 0.9, {})(stage, v, key, n)
 
-    chosen, pooled, raced = audit._race(score, values, keys, 2, 8, 4)
+    chosen, pooled, raced = protocol._race(score, values, keys, 2, 8, 4)
     assert raced == 2 and chosen.tolist() == [1]  # the varying model: mean 1.5 < 175
     varying = (np.mean(np.arange(4)) * 4 + np.mean(np.arange(2)) * 2) / 6
     np.testing.assert_allclose(pooled, [varying])
@@ -189,17 +197,17 @@ def feedback_built(gains):
         del task
         return lambda key, obs: (obs[2] + state @ obs[jnp.array([3, 1, 0])] > 0).astype(jnp.int32)
 
-    sets = {"CartPole": uncertainty.paper_set("CartPole")}
-    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=sets)
+    model_sets = {"CartPole": sets.paper_set("CartPole")}
+    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=model_sets)
     return Built(None, trainer), jnp.asarray(gains)
 
 
-def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
+def test_1d_audit_is_as_bad_as_a_dense_grid():
     # Two policies whose returns over the pole's half-length have interior minima (near
-    # 1.9 m and near 1 m). The dense grid's worst is chosen as the audit's is, on the
+    # 1.5 m and near 0.9 m). The dense grid's worst is chosen as the audit's is, on the
     # search's episodes, and both are measured on the same fresh episodes.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
-    box = uncertainty.paper_box("CartPole")
+    box = boxes.paper_box("CartPole")
     result = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
     )
@@ -207,13 +215,19 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
     dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
     returns = audit.returns_fn(built, "CartPole", box)
     on_search = np.asarray(returns(state, dense, jax.random.split(keys.search, 8)))
-    worst = dense[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
-    fresh = returns(state, worst[:, None], jax.random.split(keys.fresh, 32))
-    dense_worst = np.asarray(fresh).mean(axis=(1, 2))
+    on_fresh = np.asarray(returns(state, dense, jax.random.split(keys.fresh, 32))).mean(axis=2)
+    dense_worst = on_fresh[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
     for s, seed_audit in enumerate(result.seeds):
         assert seed_audit.evaluations == 64
         assert seed_audit.fresh_ci[0] <= seed_audit.fresh_return <= seed_audit.fresh_ci[1]
-        assert seed_audit.fresh_ci[0] <= dense_worst[s], (seed_audit, dense_worst[s])
+        # Within one return of the dense grid's worst on the same episodes, a margin that
+        # most of the range's models miss (this policy's median model by 5 or more).
+        assert seed_audit.fresh_return <= dense_worst[s] + 1.0, (seed_audit, dense_worst[s])
+        assert np.median(on_fresh[s]) > dense_worst[s] + 5.0
+        # The model reported is the model evaluated: its own fresh returns, recomputed.
+        worst = np.full((2, 1, 1), seed_audit.worst["length"])
+        fresh = np.asarray(returns(state, worst, jax.random.split(keys.fresh, 32)))[s, 0]
+        assert seed_audit.fresh_return == pytest.approx(float(fresh.mean()), abs=1e-4)
     assert 0.5 < result.seeds[0].worst["length"] < 5.0  # an interior minimum, found
     again = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
@@ -223,48 +237,99 @@ def test_1d_audit_is_as_bad_as_a_dense_grid_within_its_interval():
     assert fig.axes[0].get_ylim() == (0.0, 200.0)
 
 
-def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
-    # The audit's choice, recomputed: the search's best distinct models and the grid's
-    # worst re-scored on the validation episodes, the worst 2 there on 20 more, the worst
-    # of those over their 32 re-evaluated on the fresh ones.
+def decoy_returns(seed, search_episodes):
+    """A fake ``returns_fn`` whose worst model is known in closed form, and a function of
+    each episode's key added to every model's return in it (common random numbers).
+
+    Per seed, returns over the pole's length are a bowl with its minimum 100 at
+    ``TRUE[seed]``; on the search's episodes only (``split(audit_keys(seed).search,
+    search_episodes)``) a narrow dip at ``DECOY[seed]`` undercuts it by up to 60: the
+    search's noise singling out a lucky model, which no later stage's episodes repeat."""
+    search_keys = np.asarray(
+        jax.random.key_data(jax.random.split(audit.audit_keys(seed).search, search_episodes))
+    )
+    searched = {tuple(k) for k in search_keys}
+
+    def returns(state, values, keys):
+        del state
+        data = np.asarray(jax.random.key_data(keys))
+        noise = (data[:, -1] % 7).astype(np.float64) - 3.0  # (episodes,), the same per model
+        in_search = np.array([tuple(k) in searched for k in data])
+        return base(values)[..., None] + noise + np.where(in_search, dip(values)[..., None], 0.0)
+
+    return returns
+
+
+TRUE, DECOY = np.array([1.9, 3.7]), np.array([4.2, 1.1])
+
+
+def base(values):
+    """``(seeds, models)`` returns without episode noise: each seed's bowl over length."""
+    v = np.asarray(values, np.float64)[..., 0]
+    return 100.0 + 40.0 * ((v - TRUE[:, None]) / 4.5) ** 2
+
+
+def dip(values):
+    """``(seeds, models)``: the search episodes' dip, 60 deep at the decoy, 0.3 m wide."""
+    v = np.asarray(values, np.float64)[..., 0]
+    return -60.0 * np.maximum(0.0, 1.0 - np.abs(v - DECOY[:, None]) / 0.3)
+
+
+def noise_mean(key, episodes):
+    """The fake's mean episode offset over ``split(key, episodes)``."""
+    data = np.asarray(jax.random.key_data(jax.random.split(key, episodes)))
+    return float(np.mean((data[:, -1] % 7).astype(np.float64) - 3.0))
+
+
+def test_the_model_reported_is_the_worst_on_episodes_the_search_did_not_see(monkeypatch):
+    # The search's own minimum is a decoy, deep on its episodes only; the audit must report
+    # the true worst (the bowl's minimum), with each return its stage's in closed form.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
-    box = uncertainty.paper_box("CartPole")
+    box = boxes.paper_box("CartPole")
+    monkeypatch.setattr(protocol, "returns_fn", lambda *args: decoy_returns(3, 4))
     result = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
         shortlist=5, validation_episodes=12, finalists=2, final_episodes=20, tie_mass=None,
         seed=3,
     )  # fmt: skip
     keys = audit.audit_keys(3)
-    grid = np.linspace(0.0, 1.0, audit.grid_points(box, 64))[:, None]
-    returns = audit.returns_fn(built, "CartPole", box)
-
-    def on(values, key, episodes):
-        return np.asarray(returns(state, jnp.asarray(values), jax.random.split(key, episodes)))
-
-    found = audit.search(
-        lambda v: on(v, keys.search, 4).mean(axis=2), box, 2, 64, keys.search_noise, first=grid
-    )
-    # The search starts from the comparison grid, whose worst is its first scores' worst.
-    np.testing.assert_allclose(found.unit[:, : len(grid)], np.tile(grid, (2, 1, 1)))
-    grid_search = found.scores[:, : len(grid)].min(axis=1)
-    np.testing.assert_array_equal([s.grid_search_return for s in result.seeds], grid_search)
-    listed = audit.best_distinct(found.unit, found.scores, 5, audit.SHORTLIST_SPACING)
-    grid_worst = np.argmin(found.scores[:, : len(grid)], axis=1)
-    listed = np.concatenate([listed, grid_worst[:, None]], axis=1)
-    values = np.asarray(box.from_unit(np.take_along_axis(found.unit, listed[..., None], 1)))
-    on_validation, further = on(values, keys.validation, 12), on(values, keys.final, 20)
+    on_search = noise_mean(keys.search, 4)
+    pooled = (12 * noise_mean(keys.validation, 12) + 20 * noise_mean(keys.final, 20)) / 32
+    on_fresh = noise_mean(keys.fresh, 16)
+    grid = np.tile(np.linspace(0.5, 5.0, 10, dtype=np.float32)[:, None], (2, 1, 1))
+    grid_scores = base(grid) + dip(grid) + on_search
     for s, seed_audit in enumerate(result.seeds):
-        final = np.argsort(on_validation[s].mean(axis=1), kind="stable")[:2]
-        pooled = np.concatenate([on_validation[s], further[s]], axis=1).mean(axis=1)
-        chosen = final[np.argmin(pooled[final])]
-        assert seed_audit.worst["length"] == pytest.approx(values[s, chosen, 0], abs=1e-6)
-        assert seed_audit.validation_return == pytest.approx(pooled[chosen], abs=1e-4)
-        assert seed_audit.search_return == found.scores[s, listed[s, chosen]]
-        assert seed_audit.search_return >= found.worst_score[s]  # shortlisted, not the min
-        fresh = on(values[:, [chosen]], keys.fresh, 16)
-        assert seed_audit.fresh_return == pytest.approx(float(np.mean(fresh[s, 0])), abs=1e-4)
+        worst = np.full((2, 1, 1), seed_audit.worst["length"])
+        assert abs(seed_audit.worst["length"] - TRUE[s]) < 0.15, seed_audit.worst
+        true_worst = base(worst)[s, 0]
+        assert true_worst < 100.1  # the bowl's bottom, not merely its basin
+        # Each stage's return is the chosen model's mean on that stage's episodes.
+        assert seed_audit.search_return == pytest.approx(true_worst + on_search, abs=1e-4)
+        assert seed_audit.validation_return == pytest.approx(true_worst + pooled, abs=1e-4)
+        assert seed_audit.fresh_return == pytest.approx(true_worst + on_fresh, abs=1e-4)
+        # The search itself found the decoy: its best lies below the bowl's minimum.
+        assert seed_audit.progress[-1, 1] < 100.0 + on_search - 10.0
+        # The comparison grid (10 points, ends included) and its worst, in closed form:
+        # the grid point nearest the decoy.
+        g = int(np.argmin(grid_scores[s]))
+        assert abs(grid[s, g, 0] - DECOY[s]) < 0.3
+        assert seed_audit.grid_worst["length"] == pytest.approx(float(grid[s, g, 0]), abs=1e-6)
+        assert seed_audit.grid_search_return == pytest.approx(grid_scores[s, g], abs=1e-4)
+        grid_fresh = base(grid)[s, g] + on_fresh
+        assert seed_audit.grid_fresh_return == pytest.approx(grid_fresh, abs=1e-4)
     assert result.shortlist == 5 and result.finalists == 2
-    assert result.stages["search"] == (2 * 64, 0, 2 * 64 * 4)  # every model, every episode
+    # Every model on every episode (tie_mass=None): the search's budget, the shortlist and
+    # the grid's worst on validation, the 2 finalists on the final episodes.
+    assert result.stages == {
+        "search": (2 * 64, 0, 2 * 64 * 4),
+        "validation": (2 * 6, 0, 2 * 6 * 12),
+        "final": (2 * 2, 0, 2 * 2 * 20),
+    }
+
+
+def test_bad_audit_settings_are_refused():
+    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    box = boxes.paper_box("CartPole")
     for lanes in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match=f"lanes must be an integer >= 1 or None, got {lanes}"):
             audit.audit_run(built, state, "CartPole", box, budget=8, lanes=lanes)
@@ -274,6 +339,11 @@ def test_the_model_reported_is_the_shortlists_worst_on_validation_episodes():
     for tie_mass in (0, 1.5, True):
         with pytest.raises(ValueError, match=f"tie_mass must be in .*got {tie_mass}"):
             audit.audit_run(built, state, "CartPole", box, budget=8, tie_mass=tie_mass)
+    for name in ("search_episodes", "fresh_episodes", "shortlist", "finalists"):
+        with pytest.raises(ValueError, match=f"{name} must be >= 1, got 0"):
+            audit.audit_run(built, state, "CartPole", box, budget=8, **{name: 0})
+    with pytest.raises(ValueError, match="not 'Acrobot'"):
+        audit.audit_run(built, state, "Acrobot", boxes.paper_box("Acrobot"), budget=8)
 
 
 @pytest.mark.two_devices
@@ -281,7 +351,7 @@ def test_the_audit_split_over_devices_is_the_same_audit():
     # A linear policy's actions do not depend on how a batch is laid out, so the same
     # episodes give the same returns: one device and two find, choose and report alike.
     built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
-    box = uncertainty.paper_box("CartPole")
+    box = boxes.paper_box("CartPole")
     settings = dict(budget=24, search_episodes=4, fresh_episodes=8, validation_episodes=6,
                     final_episodes=6, lanes=5)  # fmt: skip
     one = audit.audit_run(built, state, "CartPole", box, devices=1, **settings)
@@ -305,15 +375,16 @@ def test_a_narrow_dip_at_a_grid_point_is_found_from_the_grid():
 
     grid = np.array(list(itertools.product((0.0, 0.5, 1.0), repeat=3)))
     with_grid = audit.search(score, BOX_3D, 2, 96, jax.random.key(4), first=grid)
-    np.testing.assert_array_equal(with_grid.worst_score, [-1.0, -1.0])
-    np.testing.assert_allclose(BOX_3D.to_unit(with_grid.worst), [dip, dip], atol=1e-6)
+    np.testing.assert_allclose(with_grid.worst_score, [-1.0, -1.0], rtol=0, atol=1e-6)
+    best = np.argmin(with_grid.scores, axis=1)
+    np.testing.assert_array_equal(with_grid.unit[[0, 1], best], [dip, dip])  # the grid point
     without = audit.search(score, BOX_3D, 2, 96, jax.random.key(4))
     assert (without.worst_score > -0.5).all()  # the dip missed: what the grid is for
 
 
 def test_the_draws_put_half_the_mass_on_the_faces_and_none_on_the_vertices():
     keys = jax.random.split(jax.random.key(6), 2)
-    unit = np.asarray(audit._draws(4096, 4)(keys, 0))
+    unit = np.asarray(_draws(4096, 4)(keys, 0))
     on_end = (unit == 0.0) | (unit == 1.0)
     # Each coordinate snaps with probability 1/2, unless all four would (1/16): a vertex.
     np.testing.assert_allclose(on_end.mean(), 0.5 - 1 / 16, atol=0.01)
@@ -323,8 +394,8 @@ def test_the_draws_put_half_the_mass_on_the_faces_and_none_on_the_vertices():
     np.testing.assert_allclose(np.histogram(inside, bins=4, range=(0, 1))[0] / inside.size,
                                0.25, atol=0.01)  # fmt: skip
     assert not np.array_equal(unit[0], unit[1])  # each seed its own draws
-    np.testing.assert_array_equal(unit, np.asarray(audit._draws(4096, 4)(keys, 0)))
-    line = np.asarray(audit._draws(4096, 1)(keys, 0))  # in 1-D the ends are the vertices
+    np.testing.assert_array_equal(unit, np.asarray(_draws(4096, 4)(keys, 0)))
+    line = np.asarray(_draws(4096, 1)(keys, 0))  # in 1-D the ends are the vertices
     assert ((line > 0) & (line < 1)).all()
 
 
@@ -362,7 +433,7 @@ def tiny_run(tmp_path_factory):
     return out
 
 
-ATTACK = ["--attack", "CartPole:length=0.5:5,masspole=0.05:0.5", "--budget", "40",
+ATTACK = ["--attack", "CartPole:length=0.5~5,masspole=0.05~0.5", "--budget", "40",
           "--search-episodes", "2", "--validation-episodes", "3", "--final-episodes", "5",
           "--episodes", "4", "--lanes", "3"]  # fmt: skip
 
@@ -383,7 +454,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
         assert r["lanes"] == "3" and r["devices"] == str(min(3, jax.device_count()))
     saved = json.loads((out / "audit.json").read_text())["audits"][0]
     assert saved["lanes"] == 3 and saved["devices"] == min(3, jax.device_count())
-    box = uncertainty.from_dict(saved["box"])
+    box = boxes.box_from_dict(saved["box"])
     assert box.bounds == {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
     assert saved["seeds"][1]["progress"][-1][0] == 40
     assert saved["tie_mass"] is None and rows[0]["tie_mass"] == ""
@@ -397,22 +468,21 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     halved = tmp_path / "halved"
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--halve", "--out", str(halved)]) == 0
     saved = json.loads((halved / "audit.json").read_text())["audits"][0]
-    assert saved["tie_mass"] == audit.TIE_MASS and saved["stages"]["search"]["models"] >= 2 * 40
-    search = saved["stages"]["search"]
-    assert search["whole"] <= search["models"]
-    # Halved: one of the 2 search episodes per model, both for the tied ones.
-    assert search["episodes"] == search["models"] + search["whole"]
+    assert saved["tie_mass"] == audit.TIE_MASS
+    # Halved, the first half of 2 episodes is 1, and one return is all one value: every
+    # model with a return above the floor (CartPole's 0: every one) is tied, and gets both.
+    assert saved["stages"]["search"] == {"models": 2 * 40, "whole": 2 * 40, "episodes": 4 * 40}
 
 
 @pytest.mark.parametrize(
     ("attack", "message"),
     [
-        ("CartPole:lenght=0.5:5", "no traced field 'lenght'"),
-        ("CartPole:masspole=-0.1:0.5", "masspole must be > 0"),
-        ("CartPole:length=5:0.5", "range of 'length' must be finite with low < high"),
-        ("CartPole:length=1:1", "range of 'length' must be finite with low < high"),
-        ("CartPole:length=1:2:3", "must look like 'field=lo:hi'"),
-        ("Acrobot:link_mass_1=1:5", "no run learned a task of the boxes"),
+        ("CartPole:lenght=0.5~5", "no traced field 'lenght'"),
+        ("CartPole:masspole=-0.1~0.5", "masspole must be > 0"),
+        ("CartPole:length=5~0.5", "range of 'length' must be finite with low < high"),
+        ("CartPole:length=1~1", "range of 'length' must be finite with low < high"),
+        ("CartPole:length=1:2:3", "must look like 'field=lo~hi'"),  # a grid, not a box
+        ("Acrobot:link_mass_1=1~5", "no run learned a task of the boxes"),
     ],
 )
 def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, attack, message):
@@ -439,7 +509,7 @@ def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, mes
     out = tmp_path / "never"
     with pytest.raises(SystemExit) as exit_:
         eval_sweep.main(
-            [str(tiny_run), "--attack", "CartPole:length=1:2", *extra, "--out", str(out)]
+            [str(tiny_run), "--attack", "CartPole:length=1~2", *extra, "--out", str(out)]
         )
     assert exit_.value.code == 2 and message in capsys.readouterr().err
     assert not out.exists()
@@ -460,6 +530,6 @@ def test_a_run_without_saved_policies_fails_clearly(tiny_run, tmp_path, capsys):
     bare.mkdir()
     shutil.copy(tiny_run / "config.json", bare / "config.json")
     out = tmp_path / "never"
-    assert eval_sweep.main([str(bare), "--attack", "CartPole:length=1:2", "--out", str(out)]) == 2
+    assert eval_sweep.main([str(bare), "--attack", "CartPole:length=1~2", "--out", str(out)]) == 2
     assert "has no checkpoint yet" in capsys.readouterr().err
     assert not out.exists()

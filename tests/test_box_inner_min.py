@@ -9,7 +9,7 @@ import pytest
 from conftest import GAMMA, random_states
 
 from robust_options import envs, robust
-from robust_options.envs import uncertainty
+from robust_options.envs import boxes, sets
 
 BOXES = {  # the paper's 1-D ranges, and a second field beside each
     ("CartPole", 1): {"length": (0.5, 5.0)},
@@ -31,17 +31,10 @@ def random_mlp(env, seed=0, hidden=16):
     return lambda s_next, p: jnp.tanh(env.observation(s_next, p) @ w1 + b1) @ w2
 
 
-def bounds(box):
-    fields = list(box)
-    lo = jnp.array([box[f][0] for f in fields], jnp.float32)
-    hi = jnp.array([box[f][1] for f in fields], jnp.float32)
-    return fields, lo, hi
-
-
 def dense_grid(nominal, box):
     """1,000 evenly spaced models in 1-D, 32 x 32 = 1,024 in 2-D (ends included)."""
     n = 1000 if len(box) == 1 else 32
-    return uncertainty.grid(nominal, **{f: np.linspace(*r, n) for f, r in box.items()})
+    return sets.grid(nominal, **{f: np.linspace(*r, n) for f, r in box.items()})
 
 
 def switching(env, nominal, box):
@@ -80,22 +73,17 @@ def searched(name, dims, observed, integrator="euler", switch=False):
     if name == "CartPole":
         nominal = nominal.replace(kinematics_integrator=integrator)
     box = BOXES[(name, dims)]
-    fields, lo, hi = bounds(box)
+    made = boxes.box(nominal, **box)
     starts = robust.box_starts(dims)
     value = random_mlp(env)
     grid = dense_grid(nominal, box).params
-    at_starts = uncertainty.from_values(
-        nominal,
-        **{f: np.asarray(lo[i] + starts[:, i] * (hi[i] - lo[i])) for i, f in enumerate(fields)},
-    ).params
+    at_starts = made.at_unit(starts)
 
     @jax.jit
     def run(s, a, observed):
         def one(s, a, obs):
-            found, u = robust.box_inner_min(
-                env, s, a, nominal, fields, lo, hi, value, GAMMA, starts, observed=obs
-            )
-            model = jax.tree.map(lambda x: x[None], robust.box_params(nominal, fields, lo, hi, u))
+            found, u = robust.box_inner_min(env, s, a, made, value, GAMMA, starts, observed=obs)
+            model = made.at_unit(u[None])
             again = robust.per_model_backups(env, s, a, model, value, GAMMA, obs)[0]
             on_grid = robust.per_model_backups(env, s, a, grid, value, GAMMA, obs)
             on_starts = robust.per_model_backups(env, s, a, at_starts, value, GAMMA, obs)
@@ -147,21 +135,58 @@ def test_terminations_switching_inside_the_box_are_handled(name, integrator):
     assert np.all(found <= grid_min + REL * np.abs(grid_min) + 1e-6)
 
 
+def test_the_descent_finds_an_interior_minimum_that_no_start_is_near():
+    # V(s', p) is a bowl in the params with its bottom at u* = (0.3, 0.7): every start
+    # (the 4 vertices and the centre) is at least 0.28 from it, so returning the starts'
+    # minimum fails by the bowl's depth there.
+    env = envs.make("CartPole")
+    made = boxes.box(env.default_params, length=(0.5, 5.0), masspole=(0.05, 0.5))
+    bottom = np.array([0.3, 0.7])
+    centre = made.from_unit(bottom)
+
+    def value(s_next, p):
+        return 100.0 * (
+            ((p.length - centre[0]) / 4.5) ** 2 + ((p.masspole - centre[1]) / 0.45) ** 2
+        )
+
+    starts = robust.box_starts(2, random_starts=0)
+    assert np.min(np.linalg.norm(starts - bottom, axis=1)) > 0.28
+    s = jax.vmap(lambda k: env.reset(k, env.default_params)[1].physics)(
+        jax.random.split(jax.random.key(0), 8)
+    )
+    a = jnp.arange(8) % 2
+    inner = jax.vmap(lambda s, a: robust.box_inner_min(env, s, a, made, value, GAMMA, starts))
+    found, u = jax.jit(inner)(s, a)
+    at_starts = jax.vmap(
+        lambda s, a: robust.per_model_backups(env, s, a, made.at_unit(starts), value, GAMMA)
+    )(s, a)
+    reward = 1.0  # no reset state terminates in one step: the backup is 1 + gamma V
+    assert np.all(at_starts.min(axis=1) >= reward + GAMMA * 100 * 0.08 - 1e-3)
+    np.testing.assert_allclose(found, reward, atol=0.01)  # the bowl's bottom, V ~ 0
+    np.testing.assert_allclose(u, np.broadcast_to(bottom, u.shape), atol=0.01)
+
+
 @pytest.mark.parametrize("name", ["CartPole", "Acrobot"])
 def test_a_point_box_is_the_one_model_sets_min(name):
     env = envs.make(name)
     nominal = env.default_params
     field, x = {"CartPole": ("length", 2.0), "Acrobot": ("link_mass_1", 3.0)}[name]
-    lo = hi = jnp.array([x], jnp.float32)
+    model = nominal.replace(**{field: x})
+
+    class Point:
+        """A box of one model (low = high, which a Box refuses): box_inner_min needs only
+        ``at_unit``."""
+
+        def at_unit(self, u):
+            return jax.tree.map(
+                lambda leaf: jnp.broadcast_to(leaf, (*u.shape[:-1], *leaf.shape)), model
+            )
+
     value = random_mlp(env)
-    one_model = uncertainty.from_values(nominal, **{field: [x]}).params
+    one_model = sets.from_values(nominal, **{field: [x]}).params
     s, a, _ = transitions(env, nominal, False)
     starts = robust.box_starts(1)
-    box = jax.vmap(
-        lambda s, a: robust.box_inner_min(
-            env, s, a, nominal, [field], lo, hi, value, GAMMA, starts
-        )[0]
-    )
+    box = jax.vmap(lambda s, a: robust.box_inner_min(env, s, a, Point(), value, GAMMA, starts)[0])
     finite = jax.vmap(lambda s, a: robust.robust_target(env, s, a, one_model, value, GAMMA, "min"))
     # equal but for float32 rounding: XLA fuses the two graphs' arithmetic differently
     np.testing.assert_allclose(jax.jit(box)(s, a), jax.jit(finite)(s, a), rtol=1e-6, atol=1e-7)
@@ -172,8 +197,10 @@ def test_starts_hold_the_vertices_the_centre_and_seeded_points():
     assert starts.shape == (4 + 1 + 3, 2)
     np.testing.assert_array_equal(starts[:4], [[0, 0], [0, 1], [1, 0], [1, 1]])
     np.testing.assert_array_equal(starts[4], [0.5, 0.5])
-    assert np.all((starts >= 0) & (starts <= 1))
-    np.testing.assert_array_equal(starts, robust.box_starts(2, random_starts=3, seed=5))
+    # the seeded points are numpy's default_rng(seed) draws, so a saved run's held points
+    # (envs.boxes.held_points) are rebuilt on any machine
+    drawn = np.random.default_rng(5).uniform(size=(3, 2))
+    np.testing.assert_array_equal(starts[5:], drawn.astype(np.float32))
     assert not np.array_equal(starts, robust.box_starts(2, random_starts=3, seed=6))
     many = robust.box_starts(6, random_starts=0, max_vertices=10)  # 64 vertices, capped
     assert many.shape == (11, 6)

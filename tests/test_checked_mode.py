@@ -42,9 +42,18 @@ def test_out_of_range_actions_are_reported_naming_the_action(name, action):
     assert checked_step_error(env, n - 1, env.default_params) is None  # the last valid index
 
 
-def test_the_unchecked_cartpole_pushes_left_for_any_action_but_one():
-    """The hazard checked mode exists for: 5, -1 and 0.7 all act as action 0 (and Acrobot
-    clamps or wraps an index)."""
+# The plain environments' behaviour on bad inputs, as checked_mode's docstring documents it
+# (the hazard checked mode exists for). These tests state that documentation, not a
+# requirement: a fix that makes the plain environments safe (refusing or clamping a bad
+# action, or validating traced params) may change what they pin; change the docstring and
+# these tests with it.
+DOC = " ".join(checked_mode.__doc__.split())
+
+
+def test_the_plain_envs_take_a_bad_action_as_the_docstring_says():
+    """CartPole pushes left for anything but 1 (so 5, -1 and 0.7 act as 0); Acrobot's
+    ``torques[a]`` clamps an index past the end and counts a negative one from the end."""
+    assert "``0.7`` all push left" in DOC and "clamps an index past the end" in DOC
     env = envs.make("CartPole")
     s = jnp.array([0.0, 0.0, 0.05, 0.0])
     left = env.transition(s, 0, env.default_params)
@@ -56,6 +65,18 @@ def test_the_unchecked_cartpole_pushes_left_for_any_action_but_one():
         np.testing.assert_array_equal(
             acrobot.transition(jnp.zeros(4), action, acrobot.default_params), last
         )
+
+
+def test_a_plain_env_takes_a_traced_zero_length_as_the_docstring_says():
+    """Under jit, length=0 gives non-finite observations and done=False."""
+    assert "``length=0.0`` passed under ``jit`` divides by zero" in DOC
+    env = envs.make("CartPole")
+    _obs, state = env.reset(jax.random.key(0))
+    step = jax.jit(
+        lambda v: env.step(jax.random.key(1), state, 1, env.default_params.replace(length=v))
+    )
+    obs, _state, _reward, done, _info = step(0.0)
+    assert not np.isfinite(np.asarray(obs)).all() and not bool(done)
 
 
 def test_a_fractional_cartpole_action_is_reported():
@@ -97,15 +118,8 @@ def test_non_physical_traced_params_are_reported_naming_the_field(name, field, v
     assert f"{cls}.{field} must be" in err.get()
 
 
-def test_a_traced_zero_length_is_silent_without_the_checked_mode():
-    """The hazard: under jit, length=0 gives non-finite observations and done=False."""
+def test_a_traced_zero_length_is_reported_by_the_checked_mode():
     env = envs.make("CartPole")
-    _obs, state = env.reset(jax.random.key(0))
-    step = jax.jit(
-        lambda v: env.step(jax.random.key(1), state, 1, env.default_params.replace(length=v))
-    )
-    obs, _state, _reward, done, _info = step(0.0)
-    assert not np.isfinite(np.asarray(obs)).all() and not bool(done)
     message = checked_step_error(
         env, 1, jax.jit(lambda v: env.default_params.replace(length=v))(0.0)
     )

@@ -13,7 +13,7 @@ import eval_sweep
 import hparam_search
 import train
 from robust_options import envs
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 
 PLUGIN = "examples.mountain_car"
 TINY = [
@@ -25,14 +25,18 @@ TINY = [
 
 @pytest.fixture
 def plugin(monkeypatch):
-    """The example module freshly imported into copies of the registries, so that the
-    task is gone again after the test (other tests check the registry's contents)."""
-    monkeypatch.setattr(envs, "REGISTRY", dict(envs.REGISTRY))
-    monkeypatch.setattr(envs, "TASKS", dict(envs.TASKS))
+    """The example module freshly imported, its task removed from the registries again
+    after the test (other tests check the registry's contents). The registries are
+    restored in place: every module holds the same two dicts (envs.registry's)."""
+    registries = (envs.REGISTRY, envs.TASKS)
+    before = [dict(r) for r in registries]
     monkeypatch.delitem(sys.modules, PLUGIN, raising=False)
     module = __import__(PLUGIN, fromlist=["TASK"])
     yield module
     sys.modules.pop(PLUGIN, None)
+    for registry, contents in zip(registries, before, strict=True):
+        registry.clear()
+        registry.update(contents)
 
 
 def test_one_step_matches_gymnasium_at_random_states_actions_and_params(plugin):
@@ -88,7 +92,7 @@ def test_the_task_trains_sweeps_and_is_searched_from_the_command_line(plugin, tm
     assert train.main(argv) == 0
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["plugins"] == [PLUGIN]
-    saved = uncertainty.load(run / "uncertainty" / "MountainCar.json")
+    saved = sets.load(run / "uncertainty" / "MountainCar.json")
     np.testing.assert_allclose(saved.values["force"], [0.001, 0.0007, 0.00085, 0.00115, 0.0013])
 
     # A fresh process would know nothing of the task: the run's config brings it back.
@@ -100,8 +104,14 @@ def test_the_task_trains_sweeps_and_is_searched_from_the_command_line(plugin, tm
     header = rows[0].split(",")
     forces = {float(r.split(",")[header.index("force")]) for r in rows[1:]}
     assert forces == set(plugin.TASK.grid)
-    returns = [float(r.split(",")[header.index("mean_return")]) for r in rows[1:]]
-    assert all(-200 <= r <= 0 for r in returns)
+    # Each row holds the 2 episodes asked for: a return is minus an episode's length, at
+    # most the plugin's 200 steps, and the mean lies halfway between the two episodes'.
+    cap = int(plugin.MountainCarParams().max_steps_in_episode)
+    for row in rows[1:]:
+        cell = dict(zip(header, row.split(","), strict=True))
+        low, high, mean = (float(cell[k]) for k in ("min_return", "max_return", "mean_return"))
+        assert int(cell["episodes"]) == 2 and low.is_integer() and high.is_integer()
+        assert -cap <= low <= high <= -1 and mean == (low + high) / 2
 
     search = tmp_path / "search"
     flags = [*TINY, "--algo", "dr", "--space", "learning_rate=1e-3", "--method", "grid",
@@ -116,7 +126,7 @@ def test_a_set_from_a_saved_json_file_is_what_the_config_holds_and_trains_on(plu
     from robust_options.deep import family
 
     nominal = envs.make("MountainCar").default_params
-    saved = uncertainty.from_values(nominal, force=[0.001, 0.0006], gravity=[0.0025, 0.003])
+    saved = sets.from_values(nominal, force=[0.001, 0.0006], gravity=[0.0025, 0.003])
     path = tmp_path / "set.json"
     saved.save(path)
     overrides = {"plugins": (PLUGIN,), "tasks": ("MountainCar",)}

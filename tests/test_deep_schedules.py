@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import small_deep
+from scipy import stats
 
 from robust_options import deep, envs
 from robust_options.deep import acting
@@ -53,10 +54,17 @@ def test_the_worst_model_is_an_unvisited_one_else_the_lowest_with_ties_broken_at
 # The natures' draws -------------------------------------------------------------------
 
 
-def draws(algo, **changes):
-    """The models drawn for 64 environments, for stats where model 2 has the lowest return."""
+def draws(algo, n=64, **changes):
+    """The models drawn for ``n`` environments, for stats where model 2 has the lowest
+    return (one draw per environment, each independent of the others)."""
     config = small_deep(
-        algo=algo, num_envs=64, return_window=64, max_steps=128, chunk_steps=64, **changes
+        algo=algo,
+        num_envs=n,
+        return_window=n,
+        buffer_size=max(n, 128),
+        max_steps=2 * n,
+        chunk_steps=n,
+        **changes,
     )
     agent = deep.make_train(config, CARTPOLE_SET)
     mean = jnp.array([[200.0, 150.0, 20.0, 90.0]])
@@ -69,9 +77,22 @@ def draws(algo, **changes):
 def test_dr_worst_at_rate_zero_draws_what_dr_draws_and_at_rate_one_the_worst_model():
     np.testing.assert_array_equal(draws("dr-worst", worst_model_rate=0.0), draws("dr"))
     assert (draws("dr-worst", worst_model_rate=1.0) == 2).all()
-    half = draws("dr-worst", worst_model_rate=0.5)
-    assert 0.5 < (half == 2).mean() < 0.85  # about 1/2 + 1/2 * 1/4
-    assert set(half.tolist()) == {0, 1, 2, 3}
+    # At rate 1/2 each environment draws the worst model (2) with probability
+    # p = 1/2 + 1/2 * 1/4 = 5/8 (picked, or not picked and drawn uniformly from the 4), so
+    # the count of 2s among n independent draws is Binomial(n, 5/8). With n = 4096 its
+    # central 99.9% interval is [2458, 2662] draws, a rate within 0.600-0.650 (p +- 0.025):
+    # a correct nature lands in it for 999 keys in 1000, while one with p = 1/2 (say, the
+    # worst at the rate and else one of the other three) or p = 3/4 lands in it with
+    # probability below 1e-40. (At n = 64 the same interval would be 0.42-0.81.)
+    n, p = 4096, 0.5 + 0.5 / 4
+    low, high = stats.binom.interval(0.999, n, p)
+    half = draws("dr-worst", n, worst_model_rate=0.5)
+    assert low <= (half == 2).sum() <= high, ((half == 2).sum(), low, high)
+    # The other three models share the rest: each Binomial(n, 1/8), each in its own 99.9%
+    # interval, [444, 583] (1/6 each, the nature above with p = 1/2, gives about 683).
+    others = [int((half == m).sum()) for m in (0, 1, 3)]
+    low, high = stats.binom.interval(0.999, n, 1 / 8)
+    assert all(low <= c <= high for c in others), (others, low, high)
 
 
 def test_the_nominal_natures_draw_the_nominal_model_and_the_oracle_its_fixed_one():
@@ -134,11 +155,15 @@ def test_alternating_tasks_take_turns_by_episode_and_only_the_acting_head_learns
     trainer = alternating()
     step = jax.jit(trainer.step)
     runner = trainer.init(jax.random.key(0))
-    turns, trained = [], 0
+    turns, trained, handed_over = [], 0, 0
     for _ in range(200):
         before = runner
         runner, (_, updated) = step(before)
-        turn = int(runner.acting_task)  # the task trained in this step's update
+        # The task trained in this step's update: the one whose turn it is once this step's
+        # episodes are counted (``step`` passes the turn before ``learn``, which trains
+        # ``acting(runner)``). So on the step an episode ends, the update trains the next
+        # task's head, from its own buffer, and leaves the head of the task that acted alone.
+        turn = int(runner.acting_task)
         other = 1 - turn
         acted = int(before.acting_task)
         idle = 1 - acted
@@ -152,6 +177,7 @@ def test_alternating_tasks_take_turns_by_episode_and_only_the_acting_head_learns
         assert turn == (1 - acted if ended else acted)  # the turn passes at an episode's end
         if bool(updated):
             trained += 1
+            handed_over += turn != acted
             old, new = before.params["params"], runner.params["params"]
             chex.assert_trees_all_equal(head_params(old, other), head_params(new, other))
             assert any(
@@ -164,6 +190,7 @@ def test_alternating_tasks_take_turns_by_episode_and_only_the_acting_head_learns
             )
     switches = np.flatnonzero(np.diff(turns))
     assert len(switches) >= 4 and trained > 150
+    assert handed_over >= 4  # the hand-over's update (above) happened, and was checked
     np.testing.assert_array_equal(np.asarray(runner.env_steps).sum(), 200)
 
 

@@ -18,8 +18,8 @@ def random_states(env, key, n):
 
 def param_batch(name, n):
     if name == "CartPole":
-        return envs.uncertainty.grid(envs.CartPoleParams(), length=np.linspace(0.5, 5.0, n)).params
-    return envs.uncertainty.grid(envs.AcrobotParams(), link_mass_1=np.linspace(1.0, 5.5, n)).params
+        return envs.sets.grid(envs.CartPoleParams(), length=np.linspace(0.5, 5.0, n)).params
+    return envs.sets.grid(envs.AcrobotParams(), link_mass_1=np.linspace(1.0, 5.5, n)).params
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)

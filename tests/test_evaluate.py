@@ -9,15 +9,13 @@ import numpy as np
 import pytest
 
 from robust_options import envs
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
 
 ENV = envs.make("CartPole")
 # Five pole lengths: episodes from a few steps (random actions, long poles fall slowly
 # but short ones fast) to the cap of 40, so lanes finish at very different times.
-GRID = uncertainty.grid(
-    envs.CartPoleParams(max_steps_in_episode=40), length=(0.5, 1, 2, 3, 5)
-).params
+GRID = sets.grid(envs.CartPoleParams(max_steps_in_episode=40), length=(0.5, 1, 2, 3, 5)).params
 
 
 def random_policy(key, obs):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from robust_options import envs
-from robust_options.envs import cartpole, uncertainty
+from robust_options.envs import cartpole, sets
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic as ac
 from robust_options.linear import policies
@@ -20,7 +20,7 @@ from robust_options.trainer import REQUIRED_METRICS
 GAMMA = 0.9
 ENV = envs.make("CartPole")
 FEATURES = CoarseFeatures()
-PAPER_SET = uncertainty.paper_set("CartPole", 0)
+PAPER_SET = sets.paper_set("CartPole", 0)
 
 
 def random_states(n, seed):
@@ -61,7 +61,7 @@ def transitions_from(states, actions):
 
 
 def test_robust_td_error_equals_brute_force_stepping_of_each_model():
-    model_set = uncertainty.paper_set("CartPole", seed=0)
+    model_set = sets.paper_set("CartPole", seed=0)
     states = random_states(32, seed=0)
     actions = np.arange(32) % 2
     w = jax.random.normal(jax.random.key(0), (FEATURES.size,)) * 5.0
@@ -77,7 +77,7 @@ def test_robust_td_error_equals_brute_force_stepping_of_each_model():
 
 
 def test_robust_td_error_of_a_terminating_step_does_not_bootstrap():
-    model_set = uncertainty.paper_set("CartPole", seed=0)
+    model_set = sets.paper_set("CartPole", seed=0)
     s = np.array([[0.0, 0.0, 0.205, 1.0]], np.float32)  # theta' = 0.225 > 12 degrees
     w = jnp.full(FEATURES.size, 50.0)
     delta = ac.td_error(
@@ -196,7 +196,7 @@ def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
 def test_greedy_policy_drives_evaluate_grid():
     config = ac.agent_config("misspecified", **SMALL)
     state = ac.make_train(config, PAPER_SET).init(jax.random.key(0))
-    grid = uncertainty.grid(ENV.default_params, length=[0.5, 2.0]).params
+    grid = sets.grid(ENV.default_params, length=[0.5, 2.0]).params
     greedy = asap_policy(state.policy, config.partition_scale, greedy=True)
     returns, lengths = evaluate_grid(ENV, greedy, grid, jax.random.key(1), 4)
     assert returns.shape == (2, 4)
@@ -242,7 +242,7 @@ def pushing_left_from(state, s):
 
 
 # Long poles only: none of them is the 0.5 m nominal the paper's set holds.
-LONG_POLES = uncertainty.from_values(ENV.default_params, length=[4.0, 5.0])
+LONG_POLES = sets.from_values(ENV.default_params, length=[4.0, 5.0])
 
 
 @pytest.mark.parametrize("source", ["make_train", "family"])
@@ -270,7 +270,7 @@ def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
 
 def test_a_non_robust_agent_carries_the_set_but_its_td_error_ignores_it():
     config = ac.agent_config("asap", chunk_steps=50, num_chunks=1)
-    other = uncertainty.from_values(ENV.default_params, length=[0.5, 5.0])
+    other = sets.from_values(ENV.default_params, length=[0.5, 5.0])
     runs = [ac.make_train(config, model_set) for model_set in (PAPER_SET, other)]
     assert runs[1].uncertainty["CartPole"] is other
     (a, _), (b, _) = (jax.jit(t.train)(jax.random.key(0)) for t in runs)
@@ -279,4 +279,4 @@ def test_a_non_robust_agent_carries_the_set_but_its_td_error_ignores_it():
 
 def test_a_set_of_another_environment_is_refused():
     with pytest.raises(ValueError, match="uncertainty_set must be a set of CartPoleParams"):
-        ac.make_train(ac.agent_config("asap"), uncertainty.paper_set("Acrobot", 0))
+        ac.make_train(ac.agent_config("asap"), sets.paper_set("Acrobot", 0))

@@ -17,7 +17,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from robust_options import envs
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.linear import policies, ropi
 from robust_options.linear.family import ROPI
 from robust_options.linear.features import CoarseFeatures
@@ -147,7 +147,7 @@ def test_rpvi_on_coarse_cartpole_features_contracts():
     """One-hot features aggregate states, so ``Pi T`` contracts with sampled CartPole data."""
     with jax.enable_x64(False):
         env, features = envs.make("CartPole"), CoarseFeatures()
-        models = uncertainty.paper_set("CartPole", seed=0).params
+        models = sets.paper_set("CartPole", seed=0).params
         rng = np.random.default_rng(0)
         states = jnp.asarray(rng.uniform(-0.2, 0.2, size=(400, 4)), jnp.float32)
         actions = jnp.asarray(rng.integers(0, 2, size=400))
@@ -280,7 +280,7 @@ def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
         built = ROPI.build("ropi", {**SMALL, "actor_lr": 5.0})
         trainer = built.trainer
         chex.assert_trees_all_close(
-            trainer.uncertainty["CartPole"].params, uncertainty.paper_set("CartPole", 0).params
+            trainer.uncertainty["CartPole"].params, sets.paper_set("CartPole", 0).params
         )
         keys = jax.vmap(jax.random.key)(jnp.array([0, 1, 0]))  # seeds 0 and 2 are the same
         state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
@@ -300,15 +300,17 @@ def test_ropi_backs_up_over_the_set_it_carries():
     """Robust over the nominal alone is non-robust ROPI, bit for bit; another set is not."""
     with jax.enable_x64(False):
         nominal = envs.make("CartPole").default_params
-        sets = {
-            "nominal": uncertainty.from_values(nominal, length=[0.5]),
-            "long": uncertainty.from_values(nominal, length=[4.0, 5.0]),
+        model_sets = {
+            "nominal": sets.from_values(nominal, length=[0.5]),
+            "long": sets.from_values(nominal, length=[4.0, 5.0]),
         }
         one = {"num_envs": 2, "rollout_steps": 20, "chunk_iterations": 1, "num_chunks": 1}
-        runs = {name: ropi.make_train(ropi.RopiConfig(**one), s) for name, s in sets.items()}
-        runs["non-robust"] = ropi.make_train(ropi.RopiConfig(robust=False, **one), sets["long"])
-        assert all(runs[n].uncertainty["CartPole"] is sets[n] for n in sets)
-        assert runs["non-robust"].uncertainty["CartPole"] is sets["long"]
+        runs = {name: ropi.make_train(ropi.RopiConfig(**one), s) for name, s in model_sets.items()}
+        runs["non-robust"] = ropi.make_train(
+            ropi.RopiConfig(robust=False, **one), model_sets["long"]
+        )
+        assert all(runs[n].uncertainty["CartPole"] is model_sets[n] for n in model_sets)
+        assert runs["non-robust"].uncertainty["CartPole"] is model_sets["long"]
         critic = {n: jax.jit(t.train)(jax.random.key(0))[0].critic for n, t in runs.items()}
         np.testing.assert_array_equal(critic["nominal"], critic["non-robust"])
         assert np.abs(critic["long"] - critic["nominal"]).max() > 1e-2

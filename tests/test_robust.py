@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robust_options import envs, robust
-from robust_options.envs import uncertainty
+from robust_options.envs import sets
 from robust_options.robust import per_model_backups, robust_target
 
 GAMMA = 0.9
@@ -33,7 +33,7 @@ def brute_force(env, s, a, model_set, reduce):
 @pytest.mark.parametrize("reduce", ["min", "mean"])
 def test_robust_target_equals_brute_force_over_models(name, reduce):
     env = envs.make(name)
-    model_set = uncertainty.paper_set(name, seed=0)
+    model_set = sets.paper_set(name, seed=0)
     target = jax.jit(
         lambda s, a: robust_target(env, s, a, model_set.params, value, GAMMA, reduce=reduce)
     )
@@ -51,7 +51,7 @@ def test_terminated_models_do_not_bootstrap():
     # here drops the short pole past 12 degrees while the long one stays up.
     nominal = env.default_params.replace(kinematics_integrator="semi-implicit")
     s = jnp.array([0.0, 0.0, 0.2, 0.2])
-    models = uncertainty.from_values(nominal, length=[0.5, 5.0]).params
+    models = sets.from_values(nominal, length=[0.5, 5.0]).params
     backups = per_model_backups(env, s, 0, models, lambda s, p: jnp.float32(100.0), GAMMA)
     np.testing.assert_allclose(backups, [1.0, 1.0 + GAMMA * 100.0])
 
@@ -59,7 +59,7 @@ def test_terminated_models_do_not_bootstrap():
 def test_observed_reward_and_termination_override_each_models_own():
     env = envs.make("CartPole")
     s = jnp.array([0.0, 0.0, 0.2, 2.0])
-    models = uncertainty.from_values(env.default_params, length=[0.5, 5.0]).params
+    models = sets.from_values(env.default_params, length=[0.5, 5.0]).params
     observed = (jnp.float32(1.0), jnp.bool_(False))
     backups = per_model_backups(env, s, 1, models, lambda s, p: jnp.float32(100.0), GAMMA, observed)
     np.testing.assert_allclose(backups, [1.0 + GAMMA * 100.0] * 2)
@@ -67,7 +67,7 @@ def test_observed_reward_and_termination_override_each_models_own():
 
 def test_one_model_set_reduces_to_the_nominal_backup():
     env = envs.make("Acrobot")
-    nominal = uncertainty.from_values(env.default_params, link_mass_1=[1.0])
+    nominal = sets.from_values(env.default_params, link_mass_1=[1.0])
     s = jnp.array([0.3, -0.2, 1.0, -2.0])
     s_next = env.transition(s, 0, env.default_params)
     expected = -1.0 + GAMMA * value(s_next, None)

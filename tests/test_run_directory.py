@@ -17,7 +17,7 @@ from conftest import random_batch
 import train
 from robust_options import algorithms, deep
 from robust_options.checkpoint import Checkpoints
-from robust_options.envs import uncertainty
+from robust_options.envs.sets import load as load_set
 
 # Tiny runs of two chunks each (2 seeds, no final evaluation).
 FLAGS = {
@@ -135,7 +135,7 @@ def test_a_killed_run_resumes_through_orbax_to_the_uninterrupted_state(
 
 def saved_sets(out):
     folder = out / "uncertainty"
-    return {name[: -len(".json")]: uncertainty.load(folder / name) for name in os.listdir(folder)}
+    return {name[: -len(".json")]: load_set(folder / name) for name in os.listdir(folder)}
 
 
 def assert_same_set(got, want):
@@ -227,7 +227,7 @@ def snapshot(folder):
 
 @pytest.mark.parametrize(
     "found, version",
-    [(None, "robust-options 0.1, before"), (4, "a newer")],
+    [(None, "robust-options 0.1: no 'format' key"), (4, "a newer")],
 )
 def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     found, version, run_of, tmp_path, capsys

@@ -2,6 +2,8 @@
 
 import csv
 import json
+import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +11,8 @@ import numpy as np
 import pytest
 
 from robust_options import runner
-from robust_options.envs import uncertainty
+from robust_options.envs.sets import paper_set
+from robust_options.staged import refuse_existing, staged_output
 
 
 def toy_trainer(num_chunks=6, nan_at=None):
@@ -34,7 +37,7 @@ def toy_trainer(num_chunks=6, nan_at=None):
 
 def toy(init, run_chunk, num_chunks, tasks=()):
     """A :class:`~robust_options.trainer.Trainer` of ``tasks`` (their paper sets), no policy."""
-    sets = {task: uncertainty.paper_set(task) for task in tasks}
+    sets = {task: paper_set(task) for task in tasks}
     return runner.Trainer(init, run_chunk, num_chunks, policy=None, uncertainty=sets)
 
 
@@ -182,3 +185,36 @@ def test_the_progress_line_spreads_large_finite_values_without_overflow():
         assert not np.isfinite(np.var(loss))
     line = runner._progress(1, 2, {"loss": loss}, None)
     assert line == "[chunk 1/2] | loss 1e+33±8.2e+31"
+
+
+def test_staged_output_appears_whole_or_not_at_all(tmp_path):
+    out = tmp_path / "out"
+    with pytest.raises(RuntimeError, match="midway"), staged_output(out, overwrite=False) as tmp:
+        (Path(tmp) / "half.csv").write_text("a\n")
+        raise RuntimeError("midway")
+    assert os.listdir(tmp_path) == []  # neither out nor the staging directory
+    with staged_output(out, overwrite=False) as staging:
+        (Path(staging) / "a.csv").write_text("first\n")
+        assert not out.exists()  # nothing in out until the block ends
+    assert os.listdir(out) == ["a.csv"]
+
+
+def test_staged_output_replaces_saved_output_only_when_told_and_only_when_complete(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mine.txt").write_text("saved")
+    refused = pytest.raises(FileExistsError, match="out exists; pass --overwrite")
+    with refused, staged_output(out, overwrite=False):
+        pytest.fail("the block runs only where out may be written")
+    with pytest.raises(FileExistsError, match="^kept$"):
+        refuse_existing(out, overwrite=False, refusal="kept")
+    with pytest.raises(OSError, match="disk full"), staged_output(out, overwrite=True):
+        raise OSError("disk full")
+    assert (out / "mine.txt").read_text() == "saved"
+    with staged_output(out, overwrite=True) as staging:
+        (Path(staging) / "new.txt").write_text("new")
+    assert os.listdir(out) == ["new.txt"] and sorted(os.listdir(tmp_path)) == ["out"]
+    (tmp_path / "empty").mkdir()
+    with staged_output(tmp_path / "empty", overwrite=False) as staging:  # an empty directory
+        (Path(staging) / "x").write_text("")
+    assert os.listdir(tmp_path / "empty") == ["x"]

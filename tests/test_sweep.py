@@ -3,6 +3,8 @@
 import csv
 import json
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +28,7 @@ def hand_written_built(gain_per_seed):
     def policy(state, task):
         return lambda key, obs: (obs[2] + state * obs[3] > 0).astype(jnp.int32)
 
-    sets = {"CartPole": envs.uncertainty.paper_set("CartPole")}
+    sets = {"CartPole": envs.sets.paper_set("CartPole")}
     trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=sets)
     return Built(None, trainer), jnp.asarray(gain_per_seed)
 
@@ -203,3 +205,28 @@ def test_missing_run_directory_fails_clearly(tmp_path, capsys):
     assert eval_sweep.main([str(tmp_path / "nope"), "--out", str(out)]) == 2
     assert "is not a run directory" in capsys.readouterr().err
     assert not out.exists()
+
+
+# Run in a fresh interpreter: its argv asks for 3 devices, which an import must not read;
+# main's own argv asks for 2, which main must set before jax starts.
+PURE_IMPORT = """
+import sys
+sys.argv = ["eval_sweep.py", "--attack", "CartPole:length=1~2", "--devices", "3"]
+import jax
+import eval_sweep
+flags = ["--attack", "CartPole:length=1~2", "--devices", "2", "--out", "never"]
+assert eval_sweep.main(["no-such-run", *flags]) == 2
+print(jax.device_count())
+"""
+
+
+def test_importing_eval_sweep_changes_nothing_and_main_sets_devices_from_its_argv(tmp_path):
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, "-c", PURE_IMPORT], cwd=tmp_path, env=env, capture_output=True,
+        text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split()[-1] == "2"
+    assert "is not a run directory" in done.stderr and not (tmp_path / "never").exists()

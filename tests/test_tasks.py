@@ -5,7 +5,7 @@ import pytest
 
 from robust_options import envs, sweep
 from robust_options.deep.search import ranking
-from robust_options.envs import tasks, uncertainty
+from robust_options.envs import sets, tasks
 
 # The paper's (Mankowitz et al. 2018) numbers, written out independently of the specs.
 PAPER = {
@@ -18,7 +18,7 @@ PAPER = {
         solved=195.0,
         reward_per_step=1.0,
         nominal=0.5,
-        distribution=uncertainty.TruncatedNormal(2.75, 1.125, 0.5, 5.0),
+        distribution=tasks.TruncatedNormal(2.75, 1.125, 0.5, 5.0),
     ),
     "Acrobot": dict(
         params_type=envs.AcrobotParams,
@@ -29,7 +29,7 @@ PAPER = {
         solved=-100.0,
         reward_per_step=-1.0,
         nominal=1.0,
-        distribution=uncertainty.TruncatedNormal(3.0, 1.0, 1.0, 5.0),
+        distribution=tasks.TruncatedNormal(3.0, 1.0, 1.0, 5.0),
     ),
 }
 
@@ -59,13 +59,13 @@ def test_each_spec_holds_the_papers_numbers(name):
 def test_the_specs_set_is_paper_set(name, seed, num_models):
     paper = PAPER[name]
     nominal = paper["params_type"]()
-    sampled = uncertainty.sample(nominal, {paper["field"]: paper["distribution"]}, num_models, seed)
+    sampled = sets.sample(nominal, {paper["field"]: paper["distribution"]}, num_models, seed)
     expected = [paper["nominal"], *sampled.values[paper["field"]]]
-    got = uncertainty.paper_set(name, seed, num_models)
+    got = sets.paper_set(name, seed, num_models)
     assert list(got.values) == [paper["field"]]
     np.testing.assert_array_equal(got.values[paper["field"]], expected)
     assert got.nominal == nominal
-    without = uncertainty.paper_set(name, seed, num_models, include_nominal=False)
+    without = sets.paper_set(name, seed, num_models, include_nominal=False)
     assert without.to_dict() == sampled.to_dict()
 
 

@@ -17,6 +17,7 @@ import jax
 
 from robust_options import runner
 from robust_options.checkpoint import Checkpoints
+from robust_options.config import prepare_overrides
 from robust_options.deep.family import FAMILY as DEEP
 from robust_options.linear.family import ACTOR_CRITIC, ROPI
 from robust_options.trainer import Built, Family
@@ -32,10 +33,15 @@ def config_fields(algo: str) -> set[str]:
 
 
 def build(algo: str, overrides: dict[str, Any]) -> Built:
-    """The algorithm named ``algo`` with config ``overrides``; unknown names raise."""
+    """The algorithm named ``algo`` with config ``overrides``; unknown names raise.
+
+    The overrides are prepared first (:func:`robust_options.config.prepare_overrides`:
+    plugins imported, ``Task=FILE.json`` sets read into the specs), as a config's own
+    construction does neither.
+    """
     if algo not in ALGO_FAMILY:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {sorted(ALGO_FAMILY)}")
-    return ALGO_FAMILY[algo].build(algo, overrides)
+    return ALGO_FAMILY[algo].build(algo, prepare_overrides(overrides))
 
 
 def read_record(run_dir: str | os.PathLike) -> dict[str, Any]:

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import math
 import types
 import typing
+from collections.abc import Mapping
 from typing import Any
 
 
@@ -119,4 +121,30 @@ def overrides_from(namespace: argparse.Namespace, cls: type) -> dict[str, Any]:
             value = given[f.name]
             kind, _ = _optional(hints[f.name])
             out[f.name] = tuple(value) if typing.get_origin(kind) is tuple else value
+    return out
+
+
+def prepare_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Config ``overrides`` as a config takes them, with what a config must not do itself.
+
+    Constructing a config has no side effects; this does the two that building one from
+    user input needs, once, where the CLI builds it: the modules in ``plugins`` are
+    imported (they register the tasks that validation then finds), and each
+    ``uncertainty`` spec ``Task=FILE.json`` is replaced by the file's contents
+    (:func:`robust_options.envs.specs.inline_spec`), so the config saved with a run holds
+    the set itself, not a path that may change.
+    """
+    from robust_options.envs import specs  # the envs package imports jax and gymnasium ids
+
+    out = dict(overrides)
+    plugins = out.get("plugins", ())
+    if isinstance(plugins, (tuple, list)):
+        for module in plugins:
+            try:
+                importlib.import_module(module)
+            except ImportError as err:
+                raise ValueError(f"plugins: cannot import {module!r}: {err}") from None
+    given = out.get("uncertainty")
+    if isinstance(given, (tuple, list)) and all(isinstance(s, str) for s in given):
+        out["uncertainty"] = tuple(specs.inline_spec(spec) for spec in given)
     return out

@@ -23,7 +23,7 @@ per core: ``jax.config.update("jax_num_cpu_devices", D)`` before jax starts): de
 until the returns are gathered. XLA's CPU backend spreads one device's small matrix
 products over its cores poorly, so the split is what puts every core to work. A
 program on one of several CPU devices runs slower than on a lone device (BENCHMARKS.md,
-"Audit": 1.45x, a training test): ask for several only where the work is split.
+"Audit", measures it), so ask for several only where the work is split.
 """
 
 from __future__ import annotations

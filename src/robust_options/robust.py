@@ -9,7 +9,10 @@ used here, the robust backup of a transition ``(s, a)`` is
 
 the robust TD target of the paper (eq. 1, after Tamar, Mannor and Xu 2014). The linear
 critic uses ``V(s') = phi(s')^T w``; RO-DQN uses ``V(s') = max_a' Q_target(obs(s'), a')``.
-Both call :func:`robust_target`; only ``next_value`` differs.
+The linear family calls :func:`robust_target`; the deep one batches the same pieces
+(:func:`model_outcomes`, :func:`backup`) over a replay batch, one network pass for every
+model. Both reduce the per-model backups through one registry, :data:`REDUCTIONS`
+(:func:`reduce_models`).
 
 ``reduce="mean"`` gives the soft-robust target (the average over the set, Derman et al.
 2018), a baseline reviewers of robust RL ask for.
@@ -34,25 +37,24 @@ vertices and a few more starts (:func:`box_starts`).
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Sequence
-from typing import Any, Literal
+from collections.abc import Callable
+from typing import Any, Literal, get_args
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-Reduce = Literal["min", "mean"]
-REDUCTIONS: dict[str, Callable[..., jax.Array]] = {"min": jnp.min, "mean": jnp.mean}
+Reduction = Literal["min", "mean", "cvar", "contamination"]
+# ``cvar``'s ``alpha K`` is rounded up with this tolerance, so that ``alpha = 1/K`` in float32
+# keeps exactly one backup (the min) and ``alpha = 1`` all of them (the mean).
+CVAR_ROUNDING = 1e-4
 
 
 def cvar(backups: jax.Array, alpha: float | jax.Array) -> jax.Array:
-    """The mean of the worst ``ceil(alpha K)`` of ``K`` backups (last axis), ``0 < alpha <= 1``.
-
-    ``alpha K`` is rounded up with a 1e-4 tolerance, so ``alpha = 1/K`` in float32 keeps one
-    backup (the min) and ``alpha = 1`` all of them (the mean).
-    """
+    """The mean of the worst ``ceil(alpha K)`` of ``K`` backups (last axis), ``0 < alpha <= 1``
+    (``ceil`` up to :data:`CVAR_ROUNDING`)."""
     k = backups.shape[-1]
-    n = jnp.clip(jnp.ceil(alpha * k - 1e-4), 1, k)
+    n = jnp.clip(jnp.ceil(alpha * k - CVAR_ROUNDING), 1, k)
     worst_first = jnp.sort(backups, axis=-1)
     kept = jnp.arange(k) < n
     return jnp.sum(jnp.where(kept, worst_first, 0.0), axis=-1) / n
@@ -61,6 +63,30 @@ def cvar(backups: jax.Array, alpha: float | jax.Array) -> jax.Array:
 def contaminated(nominal: jax.Array, backups: jax.Array, eps: float | jax.Array) -> jax.Array:
     """``(1 - eps) nominal + eps min(backups)`` (last axis = models), ``0 <= eps <= 1``."""
     return (1.0 - eps) * nominal + eps * jnp.min(backups, axis=-1)
+
+
+# The reductions of per-model backups (last axis = models) that both families use, by name.
+# Each takes ``(backups, strength)``: cvar's ``alpha``, contamination's ``eps`` (its last
+# model is the nominal one); min and mean take none. A new reduction is one entry here.
+REDUCTIONS: dict[str, Callable[[jax.Array, Any], jax.Array]] = {
+    "min": lambda backups, _: jnp.min(backups, axis=-1),
+    "mean": lambda backups, _: jnp.mean(backups, axis=-1),
+    "cvar": cvar,
+    "contamination": lambda backups, eps: contaminated(backups[..., -1], backups[..., :-1], eps),
+}
+assert set(REDUCTIONS) == set(get_args(Reduction))
+
+
+def reduce_models(
+    backups: jax.Array, reduction: Reduction, strength: float | jax.Array | None = None
+) -> jax.Array:
+    """The per-model ``backups`` (last axis = models) reduced by :data:`REDUCTIONS`'
+    ``reduction`` at ``strength`` (cvar's ``alpha``, contamination's ``eps``)."""
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {sorted(REDUCTIONS)}, got {reduction!r}")
+    if reduction in ("cvar", "contamination") and strength is None:
+        raise ValueError(f"the {reduction!r} reduction needs a strength, got None")
+    return REDUCTIONS[reduction](backups, strength)
 
 
 def chosen_by(chooser: jax.Array, backups: jax.Array) -> jax.Array:
@@ -129,23 +155,26 @@ def robust_target(
     models: Any,
     next_value: Callable[[jax.Array, Any], jax.Array],
     gamma: float | jax.Array,
-    reduce: Reduce = "min",
+    reduce: Reduction = "min",
     observed: tuple[jax.Array, jax.Array] | None = None,
+    strength: float | jax.Array | None = None,
 ) -> jax.Array:
-    """sigma(s, a): the worst case (``"min"``) or the average (``"mean"``) over models.
+    """sigma(s, a): the per-model backups reduced by ``reduce`` (:data:`REDUCTIONS`): the
+    worst case (``"min"``), the average (``"mean"``), ``"cvar"`` or ``"contamination"`` (at
+    ``strength``; contamination's nominal model is the last of ``models``).
 
-    See :func:`per_model_backups` for the arguments; vmap this over a batch of
+    See :func:`per_model_backups` for the other arguments; vmap this over a batch of
     transitions.
     """
     backups = per_model_backups(env, s, a, models, next_value, gamma, observed)
-    return REDUCTIONS[reduce](backups, axis=0)
+    return reduce_models(backups, reduce, strength)
 
 
 # ---- continuous sets: the inner minimum over a box --------------------------------------
 def box_starts(
     num_fields: int, random_starts: int = 4, max_vertices: int = 16, seed: int = 0
 ) -> np.ndarray:
-    """Starting points of :func:`box_inner_min` in the box's normalised coordinates.
+    """Starting points of :func:`box_inner_min` in the box's unit coordinates.
 
     Rows of ``(S, num_fields)`` in ``[0, 1]``: the box's ``2^d`` vertices (when
     ``2^d > max_vertices``, ``max_vertices`` distinct ones drawn with ``seed``), its
@@ -173,42 +202,35 @@ def box_starts(
     return np.concatenate([corners, centre, inside]).astype(np.float32)
 
 
-def box_params(
-    nominal: Any, fields: Sequence[str], lo: jax.Array, hi: jax.Array, u: jax.Array
-) -> Any:
-    """The model at normalised point ``u`` of the box ``[lo, hi]`` over ``fields``:
-    ``nominal`` with ``fields[i] = lo[i] + u[i] (hi[i] - lo[i])``.
-
-    ``u`` may be traced (under ``jit``, ``vmap``, ``grad``): params built from tracers are
-    not validated (``envs._params``); the box's bounds were, where the box was built.
-    """
-    values = lo + u * (hi - lo)
-    return nominal.replace(**{name: values[i] for i, name in enumerate(fields)})
+# The signed steps of box_inner_min in unit coordinates, as fractions of each field's width;
+# they decay geometrically from the first to the last. The first moves a quarter of the
+# box: far enough to leave a vertex's neighbourhood in one step, not so far as to cross
+# the box. The last places the minimum to a thousandth of the width.
+FIRST_STEP = 0.25
+LAST_STEP = 1e-3
 
 
 def box_inner_min(
     env: Any,
     s: jax.Array,
     a: jax.Array,
-    nominal: Any,
-    fields: Sequence[str],
-    lo: jax.Array,
-    hi: jax.Array,
+    box: Any,
     next_value: Callable[[jax.Array, Any], jax.Array],
     gamma: float | jax.Array,
     starts: jax.Array,
     steps: int = 16,
     observed: tuple[jax.Array, jax.Array] | None = None,
-    first_step: float = 0.25,
-    last_step: float = 1e-3,
+    first_step: float = FIRST_STEP,
+    last_step: float = LAST_STEP,
 ) -> tuple[jax.Array, jax.Array]:
     """sigma(s, a) over a box of models: ``min_{p in box} r_p + gamma (1 - d_p) V(s'_p)``.
 
-    Projected gradient descent through the dynamics, in the box's normalised coordinates
-    ``u in [0, 1]^d`` (``p = lo + u (hi - lo)``, so a step is a fraction of each field's
-    width whatever its unit). From each of ``starts`` (:func:`box_starts`), ``steps``
-    trial points ``u' = clip(u - eta_t sign(d backup / d u), 0, 1)``, ``eta_t`` decaying
-    geometrically from ``first_step`` to ``last_step``; a trial is kept if it lowers the
+    Projected gradient descent through the dynamics, in the box's unit coordinates
+    ``u in [0, 1]^d`` (``p = lo + u (hi - lo)``, ``box.at_unit(u)``, so a step is a
+    fraction of each field's width whatever its unit). From each of ``starts``
+    (:func:`box_starts`), ``steps`` trial points ``u' = clip(u - eta_t sign(d backup /
+    d u), 0, 1)``, ``eta_t`` decaying geometrically from ``first_step`` to ``last_step``
+    (:data:`FIRST_STEP`, :data:`LAST_STEP`); a trial is kept if it lowers the
     backup (the signed step is blind to the backup's scale, which follows the value
     function's; Madry et al. 2018's projected gradient attack takes the same step).
 
@@ -227,21 +249,20 @@ def box_inner_min(
     Args:
       env, s, a, next_value, gamma, observed: as :func:`per_model_backups`'
         (``next_value(s_next, params)``).
-      nominal: the unbatched params the box's fields are substituted into.
-      fields: the box's fields (scalar ones); ``lo``, ``hi``: ``(d,)`` bounds.
-      starts: ``(S, d)`` normalised starting points.
+      box: the set, anything with ``at_unit(u)``: the params at unit coordinates
+        ``u`` (``(n, d)`` -> a batch of ``n``), traceable (``envs.boxes.Box``).
+      starts: ``(S, d)`` starting points in unit coordinates.
       steps: descent steps per start (static).
 
     Returns:
-      ``(min backup, its normalised point u)``; vmap over transitions.
+      ``(min backup, its point u in unit coordinates)``; vmap over transitions.
     """
-    lo, hi = jnp.asarray(lo, jnp.float32), jnp.asarray(hi, jnp.float32)
 
     def outcome(u: jax.Array) -> tuple[jax.Array, jax.Array]:
         """The backup at ``u`` and its termination (the piece ``u`` lies in)."""
-        params = box_params(nominal, fields, lo, hi, u)
-        s_next, reward, terminated = model_outcomes(env, s, a, _one(params), observed)
-        value = backup(reward, terminated, jax.vmap(next_value)(s_next, _one(params)), gamma)
+        model = box.at_unit(u[None])  # a set of one model
+        s_next, reward, terminated = model_outcomes(env, s, a, model, observed)
+        value = backup(reward, terminated, jax.vmap(next_value)(s_next, model), gamma)
         return value[0], terminated[0]
 
     value_and_grad = jax.value_and_grad(outcome, has_aux=True)
@@ -271,8 +292,3 @@ def box_inner_min(
     values = jax.vmap(lambda u: outcome(u)[0])(points)
     best = jnp.argmin(values)
     return values[best], points[best]
-
-
-def _one(params: Any) -> Any:
-    """``params`` as a set of one model (a leading axis of 1)."""
-    return jax.tree.map(lambda x: x[None], params)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -31,17 +30,18 @@ import jax
 import numpy as np
 
 from robust_options.checkpoint import Checkpoints
+from robust_options.staged import staged_output
 from robust_options.trainer import REQUIRED_METRICS, Trainer
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 CURVES_FILE = "curves.png"
-# The layout of run directories (config.json and the checkpointed state), and who wrote
-# the older ones. Format 1 has no "format" key.
+# The layout of run directories (config.json and the checkpointed state). A directory of
+# another layout is refused naming the layout, so that its user knows what can read it.
 FORMAT_VERSION = 3
 _WRITTEN_BY = {
-    1: "robust-options 0.1, before the deep/ package renamed state fields",
-    2: "robust-options 0.1, before the deep runner state kept per-model returns",
+    1: "robust-options 0.1: no 'format' key, the deep state's older field names",
+    2: "robust-options 0.1: no per-model returns in the deep state",
 }
 # Formats whose runs this version still reads (evaluates, sweeps) but does not resume: a
 # state leaf added since takes its initial value (:meth:`Checkpoints.restore_into`).
@@ -89,6 +89,9 @@ def prepare_directory(
 
     Never replaces an existing run unless ``overwrite`` is set; a resume whose
     ``record`` (config) differs from the saved one is refused, naming the differences.
+    A fresh directory's ``config.json`` and ``write_files``' files are staged
+    (:func:`~robust_options.staged.staged_output`): should writing them fail, ``out``
+    keeps what it held.
     """
     out = os.fspath(out)
     config_path = os.path.join(out, CONFIG_FILE)
@@ -105,18 +108,15 @@ def prepare_directory(
                 f"cannot resume {out}: its config differs from the one given: {'; '.join(diffs)}"
             )
         return
-    if os.path.exists(out) and os.listdir(out):
-        if not overwrite:
-            raise FileExistsError(
-                f"{out} already holds a run; pass --resume to continue it, "
-                "--overwrite to replace it, or choose another --out"
-            )
-        shutil.rmtree(out)
-    os.makedirs(out, exist_ok=True)
-    with open(config_path, "x") as f:
-        json.dump({"format": FORMAT_VERSION, **_jsonable(record)}, f, indent=2)
-    if write_files is not None:
-        write_files(out)
+    refusal = (
+        f"{out} already holds a run; pass --resume to continue it, "
+        "--overwrite to replace it, or choose another --out"
+    )
+    with staged_output(out, overwrite=overwrite, refusal=refusal, prefix=".run-") as staging:
+        with open(os.path.join(staging, CONFIG_FILE), "x") as f:
+            json.dump({"format": FORMAT_VERSION, **_jsonable(record)}, f, indent=2)
+        if write_files is not None:
+            write_files(staging)
 
 
 def _differences(saved: Any, wanted: Any, path: str = "") -> list[str]:

@@ -19,7 +19,7 @@ import jax
 import numpy as np
 
 from robust_options import envs, stats
-from robust_options.envs import uncertainty
+from robust_options.envs import sets, specs
 from robust_options.evaluate import evaluate_grid
 from robust_options.trainer import Built
 
@@ -37,9 +37,9 @@ def parse_grid(spec: str) -> tuple[str, dict[str, np.ndarray]]:
     """``"TASK:field=lo:hi:n[,field=v1/v2/...]"`` -> ``(task, {field: values})``.
 
     ``lo:hi:n`` is ``n`` evenly spaced values; ``v1/v2/...`` an explicit list; several
-    fields make the product grid (:func:`robust_options.envs.uncertainty.parse_spec`).
+    fields make the product grid (:func:`robust_options.envs.specs.parse_spec`).
     """
-    return uncertainty.parse_spec(spec)
+    return specs.parse_spec(spec)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +82,7 @@ def evaluate_run(
     index = built.trainer.tasks.index(task)
     env = envs.make(task)
     nominal = built.trainer.uncertainty[task].nominal
-    grid = uncertainty.grid(nominal, **{k: list(map(float, v)) for k, v in axes.items()})
+    grid = sets.grid(nominal, **{k: list(map(float, v)) for k, v in axes.items()})
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     settings_per_call = _chunks(len(grid) + 1, num_seeds * episodes, max_batch)
     key = jax.random.key(seed)

@@ -16,7 +16,7 @@ from typing import Any
 
 import jax
 
-from robust_options.envs.uncertainty import UncertaintySet
+from robust_options.envs.sets import UncertaintySet
 from robust_options.evaluate import Policy
 
 # Metrics every ``run_chunk`` reports (besides its own):

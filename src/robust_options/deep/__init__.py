@@ -2,7 +2,7 @@
 
 The paper's deep experiment (section "Non-linear ROPI: RO-DQN") trains one network on two
 tasks, CartPole and Acrobot, acting in each task's nominal model. ``algo`` picks the
-switches (:data:`~robust_options.deep.config.ALGORITHMS`):
+switches (:data:`~robust_options.deep.switches.ALGORITHMS`):
 
 ============  ============  ================  ===========================
 algo          option heads  target            acting models
@@ -19,19 +19,24 @@ oracle        yes           nominal           one fixed model of the set
 and the further robust variants (CVaR, contamination and double-estimator targets, the
 episode-static ``static-robust``, ``static-robust-dr`` and ``static-robust-worst``,
 ``odqn-adversary``) listed in
-:data:`~robust_options.deep.config.ALGORITHMS`.
+:data:`~robust_options.deep.switches.ALGORITHMS`.
 
 The modules, in reading order:
 
-* :mod:`~robust_options.deep.config`: :class:`DQNConfig` (traced fields marked once),
-  :class:`Hyperparams`, the learning-rate schedule;
-* :mod:`~robust_options.deep.targets`: the nominal and robust TD targets and the Huber
-  TD loss, free functions of arrays over :mod:`robust_options.robust`;
+* :mod:`~robust_options.deep.switches`: the algorithms by name, each a :class:`Switches`;
+* :mod:`~robust_options.deep.config`: :class:`DQNConfig` (traced fields marked once) and
+  :mod:`~robust_options.deep.hyperparams`: the traced ones as arrays;
 * :mod:`~robust_options.deep.network`: the Q-network, a shared trunk and option heads;
-* :mod:`~robust_options.deep.replay`: the per-task replay buffer and its transition;
-* :mod:`~robust_options.deep.learner`: targets, loss and update of one config;
-* :mod:`~robust_options.deep.acting`, :mod:`~robust_options.deep.agent`: acting and the
-  chunked run (``init`` / ``run_chunk`` / ``train``);
+* :mod:`~robust_options.deep.agent`: :class:`Agent`, what one config fixes (tasks, sets,
+  network inputs, Q-values, acting);
+* :mod:`~robust_options.deep.targets`: the nominal and robust TD targets, free functions
+  over :mod:`robust_options.robust`; :mod:`~robust_options.deep.update`: the loss and the
+  gradient step;
+* :mod:`~robust_options.deep.replay`, :mod:`~robust_options.deep.state`: the replay buffer
+  and the runner state;
+* :mod:`~robust_options.deep.acting`, :mod:`~robust_options.deep.schedule`,
+  :mod:`~robust_options.deep.dqn`: acting, which tasks act, and the chunked run
+  (``init`` / ``run_chunk`` / ``train``);
 * :mod:`~robust_options.deep.family`: the :class:`~robust_options.trainer.Family` that
   ``train.py`` drives; :mod:`~robust_options.deep.search`: hyperparameter search.
 """
@@ -42,24 +47,22 @@ from collections.abc import Sequence
 
 from robust_options import envs
 from robust_options.config import require
-from robust_options.deep.agent import DQN, RunnerState
-from robust_options.deep.config import (
-    ALGORITHMS,
-    TRACED,
-    DQNConfig,
-    Hyperparams,
-    Switches,
-    learning_rate,
-    stack_hyperparams,
-)
+from robust_options.deep.agent import Agent
+from robust_options.deep.config import TRACED, DQNConfig
+from robust_options.deep.dqn import DQN
+from robust_options.deep.hyperparams import Hyperparams, stack_hyperparams
 from robust_options.deep.network import QNetwork
 from robust_options.deep.replay import Transition
-from robust_options.envs.uncertainty import UncertaintySet
+from robust_options.deep.state import RunnerState
+from robust_options.deep.switches import ALGORITHMS, Switches
+from robust_options.deep.update import learning_rate
+from robust_options.envs.sets import UncertaintySet
 
 __all__ = [
     "ALGORITHMS",
     "DQN",
     "TRACED",
+    "Agent",
     "DQNConfig",
     "Hyperparams",
     "RunnerState",
@@ -115,4 +118,4 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) ->
         hidden_size=config.hidden_size,
         dueling=config.dueling,
     )
-    return DQN(config, task_envs, sets, network)
+    return DQN(Agent(config, task_envs, sets, network))

@@ -1,7 +1,7 @@
 """Acting: every task's environments, epsilon-greedy, in the nominal or a drawn model.
 
 Each task steps ``num_envs`` environments per scan step, in the model of its uncertainty
-set that the config's nature picks (:class:`~robust_options.deep.config.Switches`): the
+set that the config's nature picks (:class:`~robust_options.deep.switches.Switches`): the
 nominal one, one drawn at every reset (uniformly, or the worst recent one), a fixed one,
 or the one a per-step adversary picks. Each step's transitions go to the task's replay
 buffer with the physical state, so a robust target can step every model from it.
@@ -9,22 +9,21 @@ buffer with the physical state, so a robust target can step every model from it.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from robust_options import envs, robust
 from robust_options.deep import replay
+from robust_options.deep.agent import Agent
+from robust_options.deep.hyperparams import Hyperparams
 from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
 from robust_options.deep.replay import Transition
-
-if TYPE_CHECKING:
-    from robust_options.deep.agent import DQN, RunnerState
-    from robust_options.deep.config import Hyperparams
+from robust_options.deep.state import RunnerState
 
 
-def acting_params(agent: DQN, task: int, model: jax.Array) -> tuple[Any, int | None]:
+def acting_params(agent: Agent, task: int, model: jax.Array) -> tuple[Any, int | None]:
     """The models ``task``'s environments act in, and their ``vmap`` axis.
 
     ``model`` holds one index per environment. The nominal nature (and the per-step one,
@@ -37,7 +36,7 @@ def acting_params(agent: DQN, task: int, model: jax.Array) -> tuple[Any, int | N
 
 
 def draw_models(
-    agent: DQN,
+    agent: Agent,
     key: jax.Array,
     model_return: jax.Array,
     model_episodes: jax.Array,
@@ -101,7 +100,7 @@ def record_returns(
     return mean_return + rate * (batch_mean - mean_return), episodes
 
 
-def reset(agent: DQN, key: jax.Array, model: jax.Array) -> envs.EnvState:
+def reset(agent: Agent, key: jax.Array, model: jax.Array) -> envs.EnvState:
     """A freshly reset state of every environment of every task (task-major rows)."""
     n = agent.config.num_envs
     states = []
@@ -113,7 +112,7 @@ def reset(agent: DQN, key: jax.Array, model: jax.Array) -> envs.EnvState:
 
 
 def env_step(
-    agent: DQN,
+    agent: Agent,
     task: int,
     q_params: Any,
     eps: jax.Array,
@@ -142,7 +141,7 @@ def env_step(
 
 
 def adversarial_model(
-    agent: DQN, task: int, q_params: Any, s: jax.Array, action: jax.Array, gamma: jax.Array
+    agent: Agent, task: int, q_params: Any, s: jax.Array, action: jax.Array, gamma: jax.Array
 ) -> Any:
     """The model of ``task``'s set a per-step nature picks for ``(s, a)``: the one whose
     outcome minimises the agent's own backup ``r_p + gamma (1 - d_p) max_a' Q(s'_p, a')``.
@@ -165,7 +164,7 @@ def _where_rows(mask: jax.Array, new: Any, old: Any) -> Any:
     )
 
 
-def collect(agent: DQN, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
+def collect(agent: Agent, runner: RunnerState, key: jax.Array, active: jax.Array) -> RunnerState:
     """One epsilon-greedy env step in every environment of every active task.
 
     Stores every environment's transition; env steps and episodes count over the

@@ -1,287 +1,141 @@
-"""The deep agents' run: a PureJaxRL-shaped ``init`` / ``run_chunk`` over a runner state.
+"""The static part of a deep agent: its tasks, sets, network inputs, Q-values and acting.
 
-By default training acts in every task *at once*, ``num_envs`` environments per task
-stepped in lockstep, and each update trains every head on a batch of its own task's
-transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale while
-another task plays. ``schedule="alternate"`` is the paper's alternating optimisation: the
-tasks take turns, one episode each; only the acting task steps (the others are masked,
-so a step costs as much as in lockstep) and only its head learns. The episode budget is
-split equally between the tasks: a task stops acting after its share, and training stops
-when every task has.
-
-:meth:`DQN.init` builds a pytree of arrays, :meth:`DQN.run_chunk` is a ``lax.scan`` over
-``chunk_steps`` env steps, and :meth:`DQN.train` is ``init`` plus every chunk; all three
-jit and vmap over seeds (and configs: they take a traced
-:class:`~robust_options.deep.config.Hyperparams`), and a run stopped between chunks
-resumes exactly from its runner state.
+An :class:`Agent` holds what one config fixes (environments, uncertainty sets, network)
+and turns arrays into arrays. Everything that changes during a run lives in the
+:class:`~robust_options.deep.state.RunnerState`; the TD targets
+(:mod:`~robust_options.deep.targets`), the update (:mod:`~robust_options.deep.update`),
+acting (:mod:`~robust_options.deep.acting`) and the run (:mod:`~robust_options.deep.dqn`)
+are free functions of an agent and arrays.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
-from flax import struct
 
 from robust_options import envs
-from robust_options.deep import acting, replay
-from robust_options.deep.config import Hyperparams
-from robust_options.deep.layout import crossed, split_keys
-from robust_options.deep.network import QNetwork
-from robust_options.deep.replay import Transition
-from robust_options.deep.update import TDLearner
-
-
-@struct.dataclass
-class RunnerState:
-    """Everything a run carries between steps and chunks: a pytree of arrays only.
-
-    Leaves are per task (leading task axis) or per environment (``num_tasks * num_envs``
-    task-major rows, :mod:`~robust_options.deep.layout`). ``key`` is raw key data
-    (uint32), so the state checkpoints like any array pytree.
-    """
-
-    params: Any
-    target_params: Any
-    opt_state: Any
-    buffer: replay.ReplayBuffer
-    env_state: envs.EnvState  # leaves (num_tasks * num_envs, ...)
-    model: jax.Array  # (num_tasks * num_envs,) index of the set's model acted in
-    model_return: jax.Array  # (num_tasks, max set size) recent mean return per model
-    model_episodes: jax.Array  # (num_tasks, max set size) finished episodes per model
-    acting_task: jax.Array  # () the task whose turn it is (``schedule="alternate"``)
-    running_return: jax.Array  # (num_tasks * num_envs,) return of the episode in progress
-    recent_returns: jax.Array  # (num_tasks, return_window) returns of the last episodes
-    episodes: jax.Array  # (num_tasks,) finished episodes, over the task's environments
-    env_steps: jax.Array  # (num_tasks,) env steps taken, over the task's environments
-    step: jax.Array  # scan steps taken (x num_envs = env steps per task while it is active)
-    updates: jax.Array  # gradient updates taken
-    key: jax.Array
-    hyperparams: Hyperparams  # the traced hyperparameters this run trains with
+from robust_options.deep.config import DQNConfig
+from robust_options.deep.hyperparams import Hyperparams
+from robust_options.deep.network import QNetwork, pad_observation
+from robust_options.envs.sets import UncertaintySet
+from robust_options.evaluate import Policy
 
 
 @dataclasses.dataclass(frozen=True)
-class DQN(TDLearner):
-    """The training functions of one config; build with :func:`robust_options.deep.make_train`.
+class Agent:
+    """Inputs, Q-values and acting of one config; built by :func:`robust_options.deep.make_train`.
 
-    ``axis_name`` names the ``vmap`` axis over runs, if any (see :meth:`shared`).
+    Attributes:
+      config: the hyperparameters.
+      envs: one environment per task.
+      uncertainty: each task's uncertainty set; its ``nominal`` is the model acted in.
+      network: the Q-network (one head, or one per task).
     """
 
-    axis_name: str | None = None
-
-    def shared(self, pred: jax.Array) -> jax.Array:
-        """``pred``, or under ``jax.vmap(..., axis_name=self.axis_name)`` whether any run has it.
-
-        A ``lax.cond`` whose predicate is batched becomes a ``select`` that runs both
-        branches and copies the whole state (replay buffer included) every step; with a
-        predicate shared over the runs it stays a ``cond``, and each run masks its own
-        outcome (:meth:`learn_if`).
-        """
-        return pred if self.axis_name is None else jax.lax.pmax(pred, self.axis_name)
+    config: DQNConfig
+    envs: tuple[envs.Environment, ...]
+    uncertainty: tuple[UncertaintySet, ...]
+    network: QNetwork
 
     @property
-    def episodes_per_task(self) -> int | None:
-        """Each task's share of ``total_episodes``; ``None``: no episode cap."""
-        total = self.config.total_episodes
-        return None if total is None else total // self.num_tasks
-
-    def active(self, runner: RunnerState) -> jax.Array:
-        """Per task: still within its episode budget."""
-        quota = self.episodes_per_task
-        return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
+    def num_tasks(self) -> int:
+        """Tasks learnt in the one network."""
+        return len(self.envs)
 
     @property
-    def alternating(self) -> bool:
-        """Whether the tasks take turns (``schedule="alternate"``) rather than lockstep."""
-        return self.config.schedule == "alternate"
+    def input_size(self) -> int:
+        """Width of the shared input layout (the longest observation)."""
+        return max(env.observation_size for env in self.envs)
 
-    def acting(self, runner: RunnerState) -> jax.Array:
-        """Per task: it acts (and learns) this step: within its budget, and its turn."""
-        active = self.active(runner)
-        if not self.alternating:
-            return active
-        return active & (jnp.arange(self.num_tasks) == runner.acting_task)
+    def head(self, task: int) -> int:
+        """The head that acts and learns for ``task``: its own option, or the single head."""
+        return task if self.config.switches.option_heads else 0
 
-    def next_turn(self, runner: RunnerState, episodes_before: jax.Array) -> jax.Array:
-        """The task acting next: after the acting task's episode ends, the next task (in
-        order, cyclically) still within its budget; else the same one."""
-        turn = runner.acting_task
-        ended = runner.episodes[turn] > episodes_before[turn]
-        after = (turn + 1 + jnp.arange(self.num_tasks)) % self.num_tasks
-        active = self.active(runner)
-        following = after[jnp.argmax(active[after])]
-        return jnp.where(ended & jnp.any(active), following, turn)
+    def nominal(self, task: int) -> Any:
+        """The params of ``task``'s nominal model (the one the agent acts in)."""
+        return self.uncertainty[task].nominal
 
-    def init(self, key: jax.Array, hyperparams: Hyperparams | None = None) -> RunnerState:
-        """A fresh run: network, optimiser, empty buffers, and one reset per environment.
+    def observe(self, task: int, s: jax.Array, params: Any) -> jax.Array:
+        """Padded network input of physical state ``s`` (batched or not) of ``task``."""
+        observation = self.envs[task].observation
+        for _ in range(s.ndim - 1):
+            observation = jax.vmap(observation, in_axes=(0, None))
+        return pad_observation(observation(s, params), self.input_size)
 
-        ``hyperparams`` (default: the config's) are stored in the state, which every
-        later step reads them from.
+    def q_values(self, params: Any, task: int, obs: jax.Array) -> jax.Array:
+        """Q-values of padded observations ``obs`` from ``task``'s head."""
+        return self.network.apply(params, obs, self.head(task))
+
+    def q_grouped(self, params: Any, tasks: Sequence[int], obs: Sequence[jax.Array]) -> list:
+        """Q-values of each task's inputs from its head, the trunk run once for all."""
+        heads = [self.head(k) for k in tasks]
+        return self.network.apply(params, list(obs), heads, method=QNetwork.grouped)
+
+    # ---- the episode-static agent's model input -----------------------------------------
+    @property
+    def omega_size(self) -> int:
+        """Width of the model input ``omega`` (0 unless ``model_input``)."""
+        if not self.config.switches.model_input:
+            return 0
+        return max(len(u.values) for u in self.uncertainty)
+
+    def omega(self, task: int, models: Any) -> jax.Array:
+        """``omega``: each varied field of ``models`` scaled to [0, 1] over ``task``'s set.
+
+        ``models`` may be batched (leading axes kept); a set whose field takes one value
+        gives 0. Tasks varying fewer fields are padded with zeros to :attr:`omega_size`.
         """
-        hp = self.config.hyperparams() if hyperparams is None else hyperparams
-        net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
-        dummy = jnp.zeros((self.input_size + self.omega_size,), jnp.float32)
-        params = self.network.init(net_key, dummy, method=QNetwork.all_heads)
-        num_models = max(len(u) for u in self.uncertainty)
-        model_return = jnp.zeros((self.num_tasks, num_models), jnp.float32)
-        model_episodes = jnp.zeros((self.num_tasks, num_models), jnp.int32)
-        model = acting.draw_models(self, model_key, model_return, model_episodes, hp)
-        env_state = acting.reset(self, reset_key, model)
-        s = env_state.physics[0]
-        example = Transition(
-            state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
-        )
-        zeros = jnp.zeros((self.num_tasks,), jnp.int32)
-        return RunnerState(
-            params=params,
-            target_params=params,
-            opt_state=self.make_optimizer(hp).init(params),
-            buffer=replay.init(example, self.num_tasks, self.config.buffer_size),
-            env_state=env_state,
-            model=model,
-            model_return=model_return,
-            model_episodes=model_episodes,
-            acting_task=jnp.int32(0),
-            running_return=jnp.zeros((self.num_tasks * self.config.num_envs,), jnp.float32),
-            recent_returns=jnp.zeros((self.num_tasks, self.config.return_window), jnp.float32),
-            episodes=zeros,
-            env_steps=zeros,
-            step=jnp.int32(0),
-            updates=jnp.int32(0),
-            key=jax.random.key_data(run_key),
-            hyperparams=hp,
-        )
+        columns = []
+        for name, values in self.uncertainty[task].values.items():
+            lo, hi = float(values.min()), float(values.max())
+            value = jnp.asarray(getattr(models, name), jnp.float32)
+            columns.append((value - lo) / (hi - lo) if hi > lo else jnp.zeros_like(value))
+        return pad_observation(jnp.stack(columns, axis=-1), self.omega_size)
 
-    def learn(self, runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
-        """``updates_per_step`` updates, each on a fresh batch (each task's share from its
-        own buffer), against the same target network; their mean loss. When alternating,
-        only the acting task's loss and head learn."""
-        training = self.acting(runner) if self.alternating else None
+    def policy_q(self, params: Any, task: int, obs: jax.Array) -> jax.Array:
+        """The Q-values the agent acts on: its head's, or ``min_omega Q(s, a, omega)``.
 
-        def one(runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
-            batch = replay.sample(runner.buffer, key, self.config.batch_size // self.num_tasks)
-            model_key = jax.random.fold_in(key, 1)  # the per-model target's draws
-            params, opt_state, loss = self.update(
-                runner.params,
-                runner.target_params,
-                runner.opt_state,
-                batch,
-                runner.hyperparams,
-                model_key,
-                training,
-            )
-            return runner.replace(
-                params=params, opt_state=opt_state, updates=runner.updates + 1
-            ), loss
-
-        runner, losses = jax.lax.scan(one, runner, split_keys(key, self.config.updates_per_step))
-        return runner, jnp.mean(losses)
-
-    def learn_if(
-        self, runner: RunnerState, key: jax.Array, updated: jax.Array
-    ) -> tuple[RunnerState, jax.Array]:
-        """:meth:`learn` where ``updated``; the loss, or 0 where not."""
-        learned, loss = jax.lax.cond(
-            self.shared(updated),
-            lambda r: self.learn(r, key),
-            lambda r: (r, jnp.float32(0.0)),
-            runner,
-        )
-        if self.axis_name is None:
-            return learned, loss
-        pick = lambda new, old: jax.tree.map(lambda n, o: jnp.where(updated, n, o), new, old)
-        learned = runner.replace(
-            params=pick(learned.params, runner.params),
-            opt_state=pick(learned.opt_state, runner.opt_state),
-            updates=jnp.where(updated, learned.updates, runner.updates),
-        )
-        return learned, jnp.where(updated, loss, 0.0)
-
-    def step(self, runner: RunnerState) -> tuple[RunnerState, tuple[jax.Array, jax.Array]]:
-        """One scan step: collect, then maybe update and refresh the target network.
-
-        Returns the new state and ``(loss, updated)``. Once every task has spent its episode
-        budget the step leaves the state unchanged by masking, not by a ``lax.cond``
-        around it: a cond whose branches are given the replay buffers, one writing them
-        and one not, copies them every step; the runner stops after the chunk in which
-        every seed is done.
+        The episode-static agent evaluates every model of the set and takes the worst: a
+        greedy policy that is best against the worst fixed model the set holds.
         """
-        c = self.config
-        active = self.acting(runner)
-        alive = jnp.any(self.active(runner))
-        key, collect_key, sample_key = jax.random.split(jax.random.wrap_key_data(runner.key), 3)
-        t = runner.step + 1
-        steps, before = t * c.num_envs, runner.step * c.num_envs  # env steps per task
-        episodes_before = runner.episodes
-        runner = acting.collect(self, runner, collect_key, active)
-        if self.alternating:
-            runner = runner.replace(acting_task=self.next_turn(runner, episodes_before))
-        learning = alive & (steps >= c.learning_starts)
-        updated = learning & crossed(steps, before, c.train_every)
-        runner, loss = self.learn_if(runner, sample_key, updated)
-        refresh = learning & crossed(steps, before, c.target_update_every)
-        tau = runner.hyperparams.target_tau
-        target = optax.incremental_update(runner.params, runner.target_params, tau)
-        target = jax.tree.map(lambda n, o: jnp.where(refresh, n, o), target, runner.target_params)
-        runner = runner.replace(
-            target_params=target,
-            step=jnp.where(alive, t, runner.step),
-            key=jnp.where(alive, jax.random.key_data(key), runner.key),
+        if not self.config.switches.model_input:
+            return self.q_values(params, task, obs)
+        omega = self.omega(task, self.uncertainty[task].params)  # (K, F)
+        shape = (*obs.shape[:-1], omega.shape[0])
+        x = jnp.concatenate(
+            [
+                jnp.broadcast_to(obs[..., None, :], (*shape, obs.shape[-1])),
+                jnp.broadcast_to(omega, (*shape, omega.shape[-1])),
+            ],
+            axis=-1,
         )
-        return runner, (loss, updated)
+        return jnp.min(self.q_values(params, task, x), axis=-2)
 
-    def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
-        """``chunk_steps`` env steps per task; the chunk's metrics (:func:`chunk_metrics`)."""
-        start = runner.step
-        runner, (losses, updated) = jax.lax.scan(
-            lambda r, _: self.step(r), runner, None, self.config.scan_steps
-        )
-        return runner, chunk_metrics(self, runner, start, losses, updated)
+    def epsilon(self, step: jax.Array, hp: Hyperparams) -> jax.Array:
+        """Linear decay from ``epsilon_start`` to ``epsilon_end`` over ``exploration_steps``."""
+        frac = jnp.clip(step / hp.exploration_steps, 0.0, 1.0)
+        return hp.epsilon_start + frac * (hp.epsilon_end - hp.epsilon_start)
 
-    def train(
-        self, key: jax.Array, hyperparams: Hyperparams | None = None
-    ) -> tuple[RunnerState, dict[str, jax.Array]]:
-        """The whole run: ``init`` and ``num_chunks`` chunks; metrics have a chunk axis."""
-        return jax.lax.scan(
-            lambda r, _: self.run_chunk(r),
-            self.init(key, hyperparams),
-            None,
-            self.config.num_chunks,
-        )
+    def act(self, params: Any, task: int, obs: jax.Array, key: jax.Array, eps: jax.Array) -> Any:
+        """Epsilon-greedy action of ``task``'s head for padded observation ``obs``."""
+        explore_key, action_key = jax.random.split(key)
+        greedy = jnp.argmax(self.policy_q(params, task, obs))
+        random = jax.random.randint(action_key, (), 0, self.network.num_actions)
+        return jnp.where(jax.random.uniform(explore_key) < eps, random, greedy)
 
+    def greedy_policy(self, params: Any, task: int) -> Policy:
+        """``policy(key, obs) -> action``: greedy in ``task``'s head, for evaluation.
 
-def chunk_metrics(
-    agent: DQN, runner: RunnerState, start: jax.Array, losses: jax.Array, updated: jax.Array
-) -> dict[str, jax.Array]:
-    """A chunk's metrics (per-task entries have a task axis).
+        ``obs`` is the task's own observation (unpadded), as ``evaluate_grid`` gives it.
+        """
 
-    ``env_steps`` and ``episodes`` (cumulative, per task), ``episode_return`` (mean of the
-    last ``return_window`` episodes per task; NaN before the first), ``loss`` (mean over
-    the chunk's updates; NaN if none), ``updates``, ``epsilon``, ``nonfinite_loss`` (an
-    update's loss was NaN or inf), ``first_nonfinite_step`` (its env step per task, -1 if
-    none) and ``done`` (every task has spent its budget).
-    """
-    c = agent.config
-    bad = updated & ~jnp.isfinite(losses)
-    steps = (start + 1 + jnp.arange(c.scan_steps)) * c.num_envs
-    filled = jnp.minimum(runner.episodes, c.return_window)
-    window = jnp.arange(c.return_window)[None, :] < filled[:, None]
-    recent = jnp.sum(jnp.where(window, runner.recent_returns, 0.0), axis=1) / filled
-    num_updates = jnp.sum(updated)
-    t_max = jnp.iinfo(jnp.int32).max
-    return {
-        "env_steps": runner.env_steps,
-        "episodes": runner.episodes,
-        "episode_return": jnp.where(filled > 0, recent, jnp.nan),
-        "loss": jnp.where(
-            num_updates > 0, jnp.sum(jnp.where(updated, losses, 0.0)) / num_updates, jnp.nan
-        ),
-        "updates": runner.updates,
-        "epsilon": agent.epsilon(runner.step * c.num_envs, runner.hyperparams),
-        "nonfinite_loss": jnp.any(bad),
-        "first_nonfinite_step": jnp.where(jnp.any(bad), jnp.min(jnp.where(bad, steps, t_max)), -1),
-        "done": ~jnp.any(agent.active(runner)),
-    }
+        def policy(key: jax.Array, obs: jax.Array) -> jax.Array:
+            del key
+            q = self.policy_q(params, task, pad_observation(obs, self.input_size))
+            return jnp.argmax(q, axis=-1)
+
+        return policy

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from robust_options.config import prepare_overrides
 from robust_options.deep import ALGORITHMS, DQNConfig, make_train
 from robust_options.trainer import Built, Family, Trainer
 
@@ -12,14 +13,14 @@ PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "epsilon")
 
 def build(algo: str, overrides: dict[str, Any]) -> Built:
     """DQN, Option-DQN, RO-DQN, soft-robust or domain randomisation (``ALGORITHMS``)."""
-    config = DQNConfig(**{**overrides, "algo": algo})
+    config = DQNConfig(**prepare_overrides({**overrides, "algo": algo}))
     sets = config.uncertainty_sets()
-    agent = make_train(config, sets)
+    dqn = make_train(config, sets)
     trainer = Trainer(
-        init=agent.init,
-        run_chunk=agent.run_chunk,
+        init=dqn.init,
+        run_chunk=dqn.run_chunk,
         num_chunks=config.num_chunks,
-        policy=lambda state, task: agent.greedy_policy(state.params, task),
+        policy=lambda state, task: dqn.agent.greedy_policy(state.params, task),
         uncertainty=dict(zip(config.tasks, sets, strict=True)),
         progress=PROGRESS,
     )

@@ -9,6 +9,8 @@ The paper's linear experiment (section "Linear ROPI: ASAP") and its Algorithm 1:
 * :mod:`~robust_options.linear.ropi`: batch ROPI, RPVI to its fixed point and the robust
   policy gradient with compatible features;
 * :mod:`~robust_options.linear.rollout`: acting in the nominal model, the trainer's shape;
+* :mod:`~robust_options.linear.model_set`: the set of models the robust backups use, from
+  the config (the deep agents' set flags and spec grammar);
 * :mod:`~robust_options.linear.family`: the agents as ``train.py``'s families;
 * :mod:`~robust_options.linear.figures`: the learned partition (the paper's Figure 1b).
 

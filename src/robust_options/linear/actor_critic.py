@@ -33,7 +33,7 @@ from flax import struct
 
 from robust_options import envs
 from robust_options.config import field, is_int, is_real, require
-from robust_options.envs.uncertainty import UncertaintySet
+from robust_options.envs.sets import UncertaintySet
 from robust_options.linear import policies
 from robust_options.linear.features import (
     CARTPOLE_HIGHS,
@@ -41,6 +41,7 @@ from robust_options.linear.features import (
     CoarseFeatures,
     partition_features,
 )
+from robust_options.linear.model_set import SetFields, check_set_fields
 from robust_options.linear.rollout import (
     Actor,
     Transition,
@@ -57,8 +58,9 @@ from robust_options.trainer import Trainer
 
 
 @dataclasses.dataclass(frozen=True)
-class ActorCriticConfig:
-    """Online (robust) actor-critic; validated on construction."""
+class ActorCriticConfig(SetFields):
+    """Online (robust) actor-critic; validated on construction (the set's fields:
+    :class:`~robust_options.linear.model_set.SetFields`)."""
 
     num_hyperplanes: int = field(
         1, help="ASAP option hyperplanes K (2^K options); 0: the limited policy (misspecified)"
@@ -84,6 +86,7 @@ class ActorCriticConfig:
 
     def __post_init__(self) -> None:
         validate_common(self)
+        check_set_fields(self, self.robust)
         require(is_real(self.critic_lr) and self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
         for name in ("num_envs", "chunk_steps"):
             value = getattr(self, name)

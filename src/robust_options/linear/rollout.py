@@ -20,7 +20,7 @@ from flax import struct
 
 from robust_options.config import require
 from robust_options.envs import EnvState
-from robust_options.envs.uncertainty import UncertaintySet
+from robust_options.envs.sets import UncertaintySet
 from robust_options.evaluate import Policy
 from robust_options.linear import policies
 from robust_options.linear.features import partition_features

@@ -48,7 +48,7 @@ from jax.flatten_util import ravel_pytree
 
 from robust_options import envs
 from robust_options.config import field, is_int, is_real, require
-from robust_options.envs.uncertainty import UncertaintySet
+from robust_options.envs.sets import UncertaintySet
 from robust_options.linear import policies
 from robust_options.linear.features import (
     CARTPOLE_HIGHS,
@@ -56,6 +56,7 @@ from robust_options.linear.features import (
     CoarseFeatures,
     partition_features,
 )
+from robust_options.linear.model_set import SetFields, check_set_fields
 from robust_options.linear.rollout import (
     Actor,
     Transition,
@@ -215,8 +216,9 @@ def robust_policy_gradient(
 
 
 @dataclasses.dataclass(frozen=True)
-class RopiConfig:
-    """Batch ROPI (Algorithm 1); validated on construction."""
+class RopiConfig(SetFields):
+    """Batch ROPI (Algorithm 1); validated on construction (the set's fields:
+    :class:`~robust_options.linear.model_set.SetFields`)."""
 
     num_hyperplanes: int = field(1, help="ASAP option hyperplanes K (0: the limited policy)")
     robust: bool = field(
@@ -251,6 +253,7 @@ class RopiConfig:
 
     def __post_init__(self) -> None:
         validate_common(self)
+        check_set_fields(self, self.robust)
         for name in ("num_envs", "rollout_steps", "chunk_iterations", "rpvi_max_iters"):
             value = getattr(self, name)
             require(is_int(value) and value >= 1, name, value, "an integer >= 1")

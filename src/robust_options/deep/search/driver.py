@@ -15,7 +15,8 @@ import numpy as np
 
 from robust_options import runner
 from robust_options.deep import make_train
-from robust_options.deep.config import DQNConfig, stack_hyperparams
+from robust_options.deep.config import DQNConfig
+from robust_options.deep.hyperparams import stack_hyperparams
 from robust_options.deep.search.members import Evaluation, member_fn, run_members, vectorised
 from robust_options.deep.search.ranking import markdown, return_range, summarise, train_args
 from robust_options.deep.search.space import Dimension, candidates, configs_of
@@ -121,8 +122,8 @@ def run_search(
     out = os.fspath(out)
     values = search.candidates()
     configs = configs_of(search.base, values)
-    agent = make_train(search.base, search.base.uncertainty_sets())
-    member = member_fn(agent, search.evaluation)
+    dqn = make_train(search.base, search.base.uncertainty_sets())
+    member = member_fn(dqn, search.evaluation)
     writer = jax.process_index() == 0
     if writer:
         runner.prepare_directory(out, search.record(values), resume=resume, overwrite=overwrite)
@@ -162,7 +163,7 @@ def run_search(
             f"{len(configs)} configs, {time.perf_counter() - tic:.0f} s")  # fmt: skip
     results = {k: np.stack([done[i][k] for i in range(len(configs))]) for k in done[0]}
     spans = {
-        t: return_range(t, int(agent.nominal(k).max_steps_in_episode))
+        t: return_range(t, int(dqn.agent.nominal(k).max_steps_in_episode))
         for k, t in enumerate(search.base.tasks)
     }
     rows = summarise(values, results, spans)

@@ -18,9 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from robust_options.deep.agent import DQN
-from robust_options.deep.config import Hyperparams
-from robust_options.envs import uncertainty
+from robust_options.deep.agent import Agent
+from robust_options.deep.dqn import DQN
+from robust_options.deep.hyperparams import Hyperparams
+from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
 
 AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
@@ -35,17 +36,17 @@ class Evaluation:
     seed: int
 
 
-def settings_of(agent: DQN, task: int, evaluation: Evaluation) -> Any:
+def settings_of(agent: Agent, task: int, evaluation: Evaluation) -> Any:
     """Task ``task``'s nominal model followed by its evaluation grid, one batched pytree."""
     nominal = agent.nominal(task)
     axes = evaluation.grids[agent.config.tasks[task]]
-    grid = uncertainty.grid(nominal, **{k: [float(x) for x in v] for k, v in axes.items()})
+    grid = sets.grid(nominal, **{k: [float(x) for x in v] for k, v in axes.items()})
     return jax.tree.map(
         lambda n, g: jnp.concatenate([jnp.asarray(n)[None], jnp.asarray(g)]), nominal, grid.params
     )
 
 
-def member_fn(agent: DQN, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
+def member_fn(dqn: DQN, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
     """``member(key_data, hyperparams) -> {task: returns (1 + settings, episodes), ...}``.
 
     Trains one run and evaluates its greedy policy per task on the nominal model (row 0)
@@ -53,11 +54,11 @@ def member_fn(agent: DQN, evaluation: Evaluation) -> Callable[[jax.Array, Any], 
     vmapped with ``axis_name=AXIS`` (:func:`vectorised`): the agent's conds then share
     their predicates over the members (``DQN.shared``).
     """
-    agent = dataclasses.replace(agent, axis_name=AXIS)
+    dqn, agent = dataclasses.replace(dqn, axis_name=AXIS), dqn.agent
     settings = [settings_of(agent, k, evaluation) for k in range(agent.num_tasks)]
 
     def member(key_data: jax.Array, hp: Hyperparams) -> dict[str, jax.Array]:
-        state, metrics = agent.train(jax.random.wrap_key_data(key_data), hp)
+        state, metrics = dqn.train(jax.random.wrap_key_data(key_data), hp)
         key = jax.random.key(evaluation.seed)
         out = {"diverged": jnp.any(metrics["nonfinite_loss"])}
         for k, (task, env) in enumerate(zip(agent.config.tasks, agent.envs, strict=True)):

@@ -1,0 +1,49 @@
+"""Which tasks act and learn at a step: the episode budget, and whose turn it is.
+
+``schedule="lockstep"`` (the default): every task within its episode budget acts and
+learns at every step. ``schedule="alternate"`` is the paper's alternating optimisation:
+the tasks take turns, one episode each; only the acting task steps (the others are
+masked, so a step costs as much as in lockstep) and only its head learns. The episode
+budget ``total_episodes`` is split equally between the tasks: a task stops acting after
+its share, and training stops when every task has.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from robust_options.deep.config import DQNConfig
+from robust_options.deep.state import RunnerState
+
+
+def episodes_per_task(config: DQNConfig) -> int | None:
+    """Each task's share of ``total_episodes``; ``None``: no episode cap."""
+    total = config.total_episodes
+    return None if total is None else total // len(config.tasks)
+
+
+def active(config: DQNConfig, runner: RunnerState) -> jax.Array:
+    """Per task: still within its episode budget."""
+    quota = episodes_per_task(config)
+    return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
+
+
+def acting(config: DQNConfig, runner: RunnerState) -> jax.Array:
+    """Per task: it acts (and learns) this step: within its budget, and its turn."""
+    within = active(config, runner)
+    if config.schedule != "alternate":
+        return within
+    return within & (jnp.arange(len(config.tasks)) == runner.acting_task)
+
+
+def next_turn(config: DQNConfig, runner: RunnerState, episodes_before: jax.Array) -> jax.Array:
+    """The task acting next: after the acting task's episode ends, the next task (in
+    order, cyclically) still within its budget; else the same one."""
+    n = len(config.tasks)
+    turn = runner.acting_task
+    ended = runner.episodes[turn] > episodes_before[turn]
+    after = (turn + 1 + jnp.arange(n)) % n
+    within = active(config, runner)
+    following = after[jnp.argmax(within[after])]
+    return jnp.where(ended & jnp.any(within), following, turn)
