@@ -250,11 +250,13 @@ def with_reference(rows: list[dict], reference: dict) -> list[dict]:
     """``rows`` plus, where a row's 1-D setting is in the reference, its reference return
     and the row's mean return as a fraction of it (of its distance from the worst return
     where returns are negative: ``fraction = ref / mean`` for Acrobot's step costs)."""
+    from robust_options.envs import GRID_DECIMALS  # grid values are keyed at this rounding
+
     out = []
     for row in rows:
         field, table = reference.get(row["task"], (None, {}))
         value = row.get(field)
-        ref = table.get(round(float(value), 6)) if value not in (None, "") else None
+        ref = table.get(round(float(value), GRID_DECIMALS)) if value not in (None, "") else None
         if ref is None:
             out.append(row)
             continue

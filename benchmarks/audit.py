@@ -28,8 +28,8 @@ audit's counting its search and its shortlist's validation, in models and in epi
 
     python benchmarks/audit.py RUN                  # e.g. a 5-seed dr-worst run
     python benchmarks/audit.py RUN --random 2000 --repeats 1
-    python benchmarks/audit.py RUN --box CartPole:gravity=5:15,length=0.5:2.5 --random-key 777
-    python benchmarks/audit.py RUN --line CartPole:masscart=0.5:2.5   # another 1-D range
+    python benchmarks/audit.py RUN --box CartPole:gravity=5~15,length=0.5~2.5 --random-key 777
+    python benchmarks/audit.py RUN --line CartPole:masscart=0.5~2.5   # another 1-D range
     python benchmarks/audit.py RUN --devices 2 1    # the audit split over 2 devices, then 1
     python benchmarks/audit.py RUN --search-episodes 16 --validation-episodes 128 \
         --final-episodes 384                        # the audit's stages at other sizes
@@ -66,13 +66,13 @@ def cpu_devices_asked(argv: list[str]) -> int | None:
 request_cpu_devices(cpu_devices_asked(sys.argv[1:]))
 
 from robust_options import algorithms, audit, stats  # noqa: E402
-from robust_options.envs import uncertainty  # noqa: E402
+from robust_options.envs import boxes, specs  # noqa: E402
 
 # One 4-D box per task: four fields of the dynamics each (Acrobot's link_length_2 is not in
 # its dynamics, as gymnasium's, so the moment of inertia is the fourth).
 BOXES = {
-    "CartPole": "CartPole:length=0.5:5,masspole=0.05:0.5,masscart=0.5:2,force_mag=5:15",
-    "Acrobot": "Acrobot:link_mass_1=1:5,link_mass_2=0.5:2,link_length_1=0.5:1.5,link_moi=0.5:2",
+    "CartPole": "CartPole:length=0.5~5,masspole=0.05~0.5,masscart=0.5~2,force_mag=5~15",
+    "Acrobot": "Acrobot:link_mass_1=1~5,link_mass_2=0.5~2,link_length_1=0.5~1.5,link_moi=0.5~2",
 }
 # The audit's flags, as eval_sweep.py --attack names them; the audit's defaults by default.
 PROTOCOL = ("budget", "search_episodes", "validation_episodes", "final_episodes",
@@ -96,14 +96,14 @@ def load() -> str:
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min), {os.cpu_count()} CPUs"
 
 
-def box_of(spec: str, built: Any) -> tuple[str, uncertainty.Box]:
-    task, b = uncertainty.box_from_spec(spec)
-    return task, uncertainty.Box(
+def box_of(spec: str, built: Any) -> tuple[str, boxes.Box]:
+    task, b = specs.box_from_spec(spec)
+    return task, boxes.Box(
         built.trainer.uncertainty[task].nominal, b.fields, b.lows, b.highs, b.provenance
     )
 
 
-def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.ndarray,
+def scored(built: Any, state: Any, task: str, box: boxes.Box, values: np.ndarray,
            episodes: int, key: jax.Array, devices: int,
            batch: int = 128) -> np.ndarray:  # fmt: skip
     """``(seeds, n)`` mean returns of the same ``n`` models for every seed, in batches."""
@@ -117,7 +117,7 @@ def scored(built: Any, state: Any, task: str, box: uncertainty.Box, values: np.n
     return np.concatenate(out, axis=1)
 
 
-def paired(built: Any, state: Any, task: str, box: uncertainty.Box, ours: np.ndarray,
+def paired(built: Any, state: Any, task: str, box: boxes.Box, ours: np.ndarray,
            theirs: np.ndarray, episodes: int, devices: int) -> list[dict[str, Any]]:  # fmt: skip
     """Per seed, its audit's model ``ours[seed]`` and a reference's ``theirs[seed]`` on the
     same ``episodes`` comparison episodes (a stream neither search saw): each mean with a
@@ -140,7 +140,7 @@ def interval(m: tuple[float, float, float]) -> str:
     return f"{m[0]:.2f} [{m[1]:.2f}, {m[2]:.2f}]"
 
 
-def timed_audit(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any,
+def timed_audit(built: Any, state: Any, task: str, box: boxes.Box, args: Any,
                 devices: int) -> tuple[Any, float, float]:  # fmt: skip
     """The audit's result, its first time (after ``jax.clear_caches()``) and the median of
     its ``--repeats - 1`` warm ones, on ``devices`` of this process's devices."""
@@ -174,7 +174,7 @@ def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
     return float(first), float(warm)
 
 
-def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: Any) -> Any:
+def timed_audits(built: Any, state: Any, task: str, box: boxes.Box, args: Any) -> Any:
     """The audit timed at each of ``--devices`` in turn: the first count in this process
     (its result returned), each further one in a child process with that many CPU devices;
     each count's times over the first's."""
@@ -190,11 +190,11 @@ def timed_audits(built: Any, state: Any, task: str, box: uncertainty.Box, args: 
     return result
 
 
-def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, result: Any,
+def random_comparison(built: Any, state: Any, task: str, box: boxes.Box, result: Any,
                       args: Any) -> None:  # fmt: skip
     keys = audit.audit_keys(0)
     u = np.asarray(jax.random.uniform(jax.random.key(args.random_key), (args.random, box.dims)))
-    values = box.lows + u * (box.highs - box.lows)
+    values = box.values_at_unit(u)  # as evaluated: the params' float32
     tic = time.perf_counter()
     scores = scored(
         built, state, task, box, values, args.random_episodes, keys.search, args.devices[0]
@@ -233,7 +233,7 @@ def random_comparison(built: Any, state: Any, task: str, box: uncertainty.Box, r
 
 def dense_comparison(built: Any, state: Any, task: str, line: str | None, args: Any) -> None:
     nominal = built.trainer.uncertainty[task].nominal
-    box = box_of(line, built)[1] if line else uncertainty.paper_box(task, nominal)
+    box = box_of(line, built)[1] if line else boxes.paper_box(task, nominal)
     devices = args.devices[0]
     result = audit.audit_run(built, state, task, box, **protocol(args), lanes=args.lanes,
                              devices=devices)  # fmt: skip
@@ -284,11 +284,11 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     parser.add_argument("--random-key", type=int, default=12345, help="seed of the random draw")
     parser.add_argument(
-        "--box", action="append", default=[], metavar="TASK:field=lo:hi,...",
+        "--box", action="append", default=[], metavar="TASK:field=lo~hi,...",
         help="a task's 4-D box instead of the default (repeatable, one per task)",
     )  # fmt: skip
     parser.add_argument(
-        "--line", action="append", default=[], metavar="TASK:field=lo:hi",
+        "--line", action="append", default=[], metavar="TASK:field=lo~hi",
         help="a task's 1-D range instead of the paper's (repeatable, one per task)",
     )  # fmt: skip
     parser.add_argument("--repeats", type=int, default=3, help="timed audits per box")
@@ -306,11 +306,11 @@ def main(argv: list[str] | None = None) -> int:
         "--time-only", action="store_true", help="only time the audit at the one --devices"
     )
     args = parser.parse_args(argv)
-    boxes, lines = dict(BOXES), {}  # lines: a task's 1-D range, where not the paper's
-    for flag, specs, into in (("--box", args.box, boxes), ("--line", args.line, lines)):
-        for spec in specs:
+    box_specs, lines = dict(BOXES), {}  # lines: a task's 1-D range, where not the paper's
+    for flag, given, into in (("--box", args.box, box_specs), ("--line", args.line, lines)):
+        for spec in given:
             try:
-                task, box = uncertainty.box_from_spec(spec)
+                task, box = specs.box_from_spec(spec)
             except ValueError as error:
                 parser.error(f"{flag} {spec!r}: {error}")
             if flag == "--line" and box.dims != 1:
@@ -352,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )
     for task in args.tasks or built.trainer.tasks:
-        task, box = box_of(boxes[task], built)
+        task, box = box_of(box_specs[task], built)
         print(f"{task} {box}", flush=True)
         if args.time_only:
             _, first, warm = timed_audit(built, state, task, box, args, args.devices[0])

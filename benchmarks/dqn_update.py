@@ -1,6 +1,6 @@
 """Cost of one jitted DQN update: bare flax + optax references, DQN, Option-DQN, RO-DQN.
 
-The update is :meth:`robust_options.deep.DQN.update`, the function training runs: the
+The update is :func:`robust_options.deep.update.update`, the function training runs: the
 Huber TD loss of every task's head, its gradient, global-norm clipping and Adam. The
 references are the same update written bare with flax and optax (:func:`bare_update`):
 the target network's forward pass on the next observations, the Huber loss, clipping and
@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import optax
 
 from robust_options import deep
+from robust_options.deep.update import update as deep_update
 
 ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
 # ``odqn-alternate``: Option-DQN's update under the alternating schedule (one task's loss,
@@ -50,11 +51,11 @@ BOXES = ("CartPole:length=0.5~5.0", "Acrobot:link_mass_1=1.0~5.0")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
-def random_batch(trainer: deep.DQN, key: jax.Array, per_task: int) -> deep.Transition:
+def random_batch(agent: deep.Agent, key: jax.Array, per_task: int) -> deep.Transition:
     """Plausible transitions of every task, stacked on a leading task axis."""
     items = []
-    for k, env in enumerate(trainer.envs):
-        nominal = trainer.nominal(k)
+    for k, env in enumerate(agent.envs):
+        nominal = agent.nominal(k)
         keys = jax.random.split(jax.random.fold_in(key, k), per_task)
         s = jax.vmap(lambda kk, p=nominal, e=env: 20.0 * e.sample_initial(kk, p))(keys)
         a = jax.random.randint(jax.random.fold_in(key, 100 + k), (per_task,), 0, 2)
@@ -145,16 +146,17 @@ def compiled_updates(
         uncertainty=BOXES if boxed else (),
     )
     trainer = deep.make_train(config, config.uncertainty_sets())
-    training = jnp.arange(trainer.num_tasks) == 0 if alternate else None
+    agent = trainer.agent
+    training = jnp.arange(agent.num_tasks) == 0 if alternate else None
     runner = trainer.init(jax.random.key(0))
     keys = jax.random.split(jax.random.key(1), BANK)
-    bank = jax.vmap(lambda k: random_batch(trainer, k, batch_size // trainer.num_tasks))(keys)
+    bank = jax.vmap(lambda k: random_batch(agent, k, batch_size // agent.num_tasks))(keys)
     hp, target_params = runner.hyperparams, runner.target_params
 
     def update(params, opt_state, i):
         batch = jax.tree.map(lambda x: x[i % BANK], bank)
         key = jax.random.fold_in(jax.random.key(2), i)  # the per-model target's draws
-        return trainer.update(params, target_params, opt_state, batch, hp, key, training)
+        return deep_update(agent, params, target_params, opt_state, batch, hp, key, training)
 
     return timed(update, runner.params, runner.opt_state, inner)
 

@@ -197,12 +197,12 @@ def run_ours(
 
     config = our_config(hidden, variant, smoke)
     nominal = envs.cartpole.GYMNASIUM_V1
-    agent = deep.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
-    (runner, metrics), compile_s, run_s = timed_train(jax.jit(agent.train), jax.random.key(seed))
+    dqn = deep.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
+    (runner, metrics), compile_s, run_s = timed_train(jax.jit(dqn.train), jax.random.key(seed))
     grid = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
     returns, _ = jax.jit(evaluate_grid, static_argnums=(0, 1, 4))(
-        agent.envs[0],
-        agent.greedy_policy(runner.params, 0),
+        dqn.agent.envs[0],
+        dqn.agent.greedy_policy(runner.params, 0),
         grid,
         jax.random.key(10_000 + seed),
         eval_episodes,

@@ -104,10 +104,10 @@ def main(argv: list[str] | None = None) -> int:
         grid = sets[k].params
 
         def score(r: deep.RunnerState, index: jax.Array, k: int = k, grid=grid) -> jax.Array:
-            policy = trainer.greedy_policy(r.params, k)
+            policy = trainer.agent.greedy_policy(r.params, k)
             setting = jax.tree.map(lambda x: x[index][None], grid)
             returns, _ = evaluate_grid(
-                trainer.envs[k], policy, setting, jax.random.key(0), args.episodes
+                trainer.agent.envs[k], policy, setting, jax.random.key(0), args.episodes
             )
             return returns.mean()
 

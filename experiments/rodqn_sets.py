@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from robust_options import deep, envs
+from robust_options.config import prepare_overrides
 from robust_options.envs.sets import UncertaintySet, from_values, paper_set, sample
 from robust_options.envs.tasks import TruncatedNormal
 from robust_options.evaluate import evaluate_grid
@@ -115,7 +116,7 @@ def main() -> None:
         fields.update(SMOKE)
         args.seeds, args.episodes = 1, 2
     fields.update(parse_flag(f) for f in args.flag)
-    config = deep.DQNConfig(**fields)
+    config = deep.DQNConfig(**prepare_overrides(fields))  # plugins, Task=FILE.json sets
     sets = tuple(
         make_set(args.set, task, config.num_models, config.uncertainty_seed)
         for task in config.tasks
@@ -127,12 +128,12 @@ def main() -> None:
     keys = jax.random.split(jax.random.key(0), args.seeds)
     runner, _ = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys))
     print(f"trained {args.seeds} seeds in {time.perf_counter() - start:.0f} s")
-    for k, env in enumerate(trainer.envs):
+    for k, env in enumerate(trainer.agent.envs):
         field, values = FIELDS[env.name], EVALUATION[env.name]
-        grid = from_values(trainer.nominal(k), **{field: values}).params
+        grid = from_values(trainer.agent.nominal(k), **{field: values}).params
 
         def returns(r: deep.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
-            policy = trainer.greedy_policy(r.params, k)
+            policy = trainer.agent.greedy_policy(r.params, k)
             return evaluate_grid(env, policy, grid, jax.random.key(1), args.episodes)[0].mean(-1)
 
         table = np.asarray(jax.jit(jax.vmap(returns))(runner))

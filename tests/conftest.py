@@ -45,9 +45,18 @@ import pytest  # noqa: E402
 from robust_options import deep, envs  # noqa: E402
 from robust_options.envs.sets import UncertaintySet  # noqa: E402
 
+# The modules whose tests each take minutes (a child pytest, a reproduction's subprocesses):
+# run first, so that the other workers take the rest of the suite meanwhile, instead of
+# one of them running last, alone, after the others are done.
+FIRST = ("test_two_devices.py", "test_reproduce.py")
+
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Skips the ``two_devices`` tests where jax has one device (test_two_devices.py runs them)."""
+    """Moves the tests of :data:`FIRST` to the front (each module's order kept); skips the
+    ``two_devices`` tests where jax has one device (test_two_devices.py runs them)."""
+    rank = {name: i for i, name in enumerate(FIRST)}
+    first = lambda item: rank.get(item.path.name, len(FIRST))
+    items[:] = sorted(items, key=first)  # stable: the order within each group is kept
     if jax.device_count() >= 2:
         return
     skip = pytest.mark.skip(reason="needs 2 devices: run by test_two_devices.py in a child process")
@@ -136,7 +145,7 @@ def random_transitions(env: Any, nominal: Any, key: jax.Array, n: int) -> deep.T
 
 def random_batch(trainer: deep.DQN, key: jax.Array, n: int) -> deep.Transition:
     """``n`` CartPole transitions from wide random states under random actions."""
-    env, nominal = trainer.envs[0], trainer.nominal(0)
+    env, nominal = trainer.agent.envs[0], trainer.agent.nominal(0)
     s = jax.random.uniform(key, (n, 4), minval=-2.0, maxval=2.0) * jnp.array([1, 1, 0.1, 1])
     a = jax.random.randint(jax.random.fold_in(key, 1), (n,), 0, 2)
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))

@@ -7,6 +7,7 @@ compares bit for bit with the record of the machine it runs on.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -86,6 +87,7 @@ def leaf_sum(x: jax.Array) -> float:
     return np.asarray(x, np.float64).sum()
 
 
+@functools.cache  # the audit audits dr-worst's run: one training per process
 def trained(name: str) -> tuple:
     """``(built, final state of 2 seeds, every chunk's metrics)`` of golden run ``name``."""
     from robust_options import algorithms
@@ -109,7 +111,8 @@ def fingerprint(name: str) -> dict[str, list]:
     :data:`AUDIT`, the audit's every number."""
     if name == AUDIT:
         return audit_fingerprint()
-    _, state, out = trained(name)
+    _, state, metrics = trained(name)
+    out = dict(metrics)
     # Sorted, so that renaming or regrouping the state's fields keeps the fingerprint.
     out["state_leaf_sums"] = sorted(float(leaf_sum(x)) for x in jax.tree.leaves(state))
     return out
@@ -119,10 +122,10 @@ def audit_fingerprint() -> dict[str, list]:
     """A small audit (search, halved stages, race, fresh episodes) of dr-worst's golden run
     over a 2-D CartPole box: every model and return it reports."""
     from robust_options import audit
-    from robust_options.envs import uncertainty
+    from robust_options.envs import boxes as model_boxes
 
     built, state, _ = trained("dr-worst")
-    box = uncertainty.box(
+    box = model_boxes.box(
         built.trainer.uncertainty["CartPole"].nominal, length=(0.5, 5.0), force_mag=(5.0, 15.0)
     )
     result = audit.audit_run(

@@ -214,20 +214,20 @@ def test_1d_audit_is_as_bad_as_a_dense_grid():
     keys = audit.audit_keys(0)
     dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
     returns = audit.returns_fn(built, "CartPole", box)
-    on_search = np.asarray(returns(state, dense, jax.random.split(keys.search, 8)))
-    on_fresh = np.asarray(returns(state, dense, jax.random.split(keys.fresh, 32))).mean(axis=2)
-    dense_worst = on_fresh[[0, 1], np.argmin(on_search.mean(axis=2), axis=1)]
+    on_search = np.asarray(returns(state, dense, jax.random.split(keys.search, 8))).mean(axis=2)
+    picked = dense[[0, 1], np.argmin(on_search, axis=1)]
+    found = np.array([[s.worst["length"]] for s in result.seeds])
+    both = np.stack([found, picked], axis=1)  # per seed: the audit's model, the dense worst
+    fresh = np.asarray(returns(state, both, jax.random.split(keys.fresh, 32))).mean(axis=2)
     for s, seed_audit in enumerate(result.seeds):
         assert seed_audit.evaluations == 64
         assert seed_audit.fresh_ci[0] <= seed_audit.fresh_return <= seed_audit.fresh_ci[1]
+        # The model reported is the model evaluated: its fresh mean, recomputed.
+        assert seed_audit.fresh_return == pytest.approx(float(fresh[s, 0]), abs=1e-4)
         # Within one return of the dense grid's worst on the same episodes, a margin that
-        # most of the range's models miss (this policy's median model by 5 or more).
-        assert seed_audit.fresh_return <= dense_worst[s] + 1.0, (seed_audit, dense_worst[s])
-        assert np.median(on_fresh[s]) > dense_worst[s] + 5.0
-        # The model reported is the model evaluated: its own fresh returns, recomputed.
-        worst = np.full((2, 1, 1), seed_audit.worst["length"])
-        fresh = np.asarray(returns(state, worst, jax.random.split(keys.fresh, 32)))[s, 0]
-        assert seed_audit.fresh_return == pytest.approx(float(fresh.mean()), abs=1e-4)
+        # most of the range's models miss (the median model by 5 or more).
+        assert seed_audit.fresh_return <= fresh[s, 1] + 1.0, (seed_audit, fresh[s, 1])
+        assert np.median(on_search[s]) > fresh[s, 1] + 5.0
     assert 0.5 < result.seeds[0].worst["length"] < 5.0  # an interior minimum, found
     again = audit.audit_run(
         built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
@@ -459,8 +459,8 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     assert saved["seeds"][1]["progress"][-1][0] == 40
     assert saved["tie_mass"] is None and rows[0]["tie_mass"] == ""
     search = saved["stages"]["search"]
-    assert search["whole"] == 0
-    assert search["episodes"] == search["models"] * saved["search_episodes"]
+    # The search scores whole batches of STARTS * POPULATION = 32 models: 40 in 2 per seed.
+    assert search == {"models": 2 * 64, "whole": 0, "episodes": 2 * 64 * 2}
     assert (out / "audit_CartPole.png").stat().st_size > 0
     before = (out / "audit.csv").read_bytes()
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 2
@@ -471,7 +471,7 @@ def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run,
     assert saved["tie_mass"] == audit.TIE_MASS
     # Halved, the first half of 2 episodes is 1, and one return is all one value: every
     # model with a return above the floor (CartPole's 0: every one) is tied, and gets both.
-    assert saved["stages"]["search"] == {"models": 2 * 40, "whole": 2 * 40, "episodes": 4 * 40}
+    assert saved["stages"]["search"] == {"models": 2 * 64, "whole": 2 * 64, "episodes": 2 * 64 * 2}
 
 
 @pytest.mark.parametrize(

@@ -224,7 +224,7 @@ def test_a_batch_given_to_one_model_is_refused_naming_field_and_shape(build):
         ValueError, match=r"CartPoleParams\.length must hold one model's value"
     ) as e:
         build()
-    assert "got shape (" in str(e.value) and "robust_options.envs.uncertainty" in str(e.value)
+    assert "got shape (" in str(e.value) and "go through robust_options.envs.sets" in str(e.value)
 
 
 def test_vector_fields_hold_one_list_per_model():

@@ -18,16 +18,16 @@ from conftest import (
 )
 
 from robust_options import deep, envs
-from robust_options.deep import acting, replay
+from robust_options.deep import acting, replay, schedule, targets, update
 from robust_options.deep.network import head_params
-from robust_options.envs import uncertainty
+from robust_options.envs import sets as model_sets
 from robust_options.evaluate import evaluate_grid
 
 # Acting ----------------------------------------------------------------------------------
 
 
 def test_domain_randomisation_acts_in_models_of_the_set():
-    sets = (uncertainty.from_values(envs.CartPoleParams(), length=[1.5, 3.0]),)
+    sets = (model_sets.from_values(envs.CartPoleParams(), length=[1.5, 3.0]),)
     config = small_deep(
         algo="dr",
         num_models=2,
@@ -47,7 +47,7 @@ def test_domain_randomisation_acts_in_models_of_the_set():
     per_model = np.stack([error(sets[0].model(m)) for m in range(2)])
     assert (per_model.min(axis=0) < 1e-6).all()  # every step came from a model of the set
     assert (per_model < 1e-6).any(axis=1).all()  # both models were drawn
-    assert (error(trainer.nominal(0)) > 1e-6).mean() > 0.9  # not the nominal model
+    assert (error(trainer.agent.nominal(0)) > 1e-6).mean() > 0.9  # not the nominal model
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_num_envs_stores_every_environments_transition_and_counts_env_steps(four
     assert int(runner.step) == 40 and int(metrics["env_steps"][0]) == 160
     assert int(runner.buffer.size[0]) == 160 and runner.env_state.time.shape == (4,)
     rows = jax.tree.map(lambda x: np.asarray(x[0, :160]), runner.buffer.data)
-    step = jax.vmap(lambda s, a: envs.cartpole.transition(s, a, trainer.nominal(0)))
+    step = jax.vmap(lambda s, a: envs.cartpole.transition(s, a, trainer.agent.nominal(0)))
     np.testing.assert_allclose(step(rows.state, rows.action), rows.next_state, atol=1e-6)
     # rows are (scan step, env) in order: env j's next row continues its episode or resets
     by_env = jax.tree.map(lambda x: x.reshape(40, 4, *x.shape[1:]), rows)
@@ -74,7 +74,7 @@ def test_num_envs_stores_every_environments_transition_and_counts_env_steps(four
     assert len(np.unique(by_env.state[0], axis=0)) == 4  # distinct resets per env
     assert int(metrics["episodes"][0]) == int(rows.terminated.sum()) > 4
     np.testing.assert_allclose(
-        metrics["epsilon"], trainer.epsilon(jnp.int32(160), trainer.config.hyperparams())
+        metrics["epsilon"], trainer.agent.epsilon(jnp.int32(160), trainer.config.hyperparams())
     )
 
 
@@ -84,14 +84,14 @@ def test_one_env_keeps_the_single_env_key_stream():
     runner, keys = jax.jit(trainer.init)(jax.random.key(3)), jax.random.split(jax.random.key(4), 16)
     collect = jax.vmap(functools.partial(acting.collect, trainer), in_axes=(None, 0, None))
     collected = jax.jit(collect)(runner, keys, jnp.array([True]))
-    state, nominal = jax.tree.map(lambda x: x[0], runner.env_state), trainer.nominal(0)
-    obs = trainer.observe(0, state.physics, nominal)
+    state, nominal = jax.tree.map(lambda x: x[0], runner.env_state), trainer.agent.nominal(0)
+    obs = trainer.agent.observe(0, state.physics, nominal)
 
     def by_hand(key):  # the keys of the single-environment loop: fold_in(key, task)
         act_key, env_key, _ = jax.random.split(key, 3)
         eps = jnp.float32(0.5)
-        action = trainer.act(runner.params, 0, obs, jax.random.fold_in(act_key, 0), eps)
-        step = trainer.envs[0].step(jax.random.fold_in(env_key, 0), state, action, nominal)
+        action = trainer.agent.act(runner.params, 0, obs, jax.random.fold_in(act_key, 0), eps)
+        step = trainer.agent.envs[0].step(jax.random.fold_in(env_key, 0), state, action, nominal)
         return action, step[1].physics
 
     actions, physics = jax.jit(jax.vmap(by_hand))(keys)
@@ -165,8 +165,8 @@ def test_each_task_stops_acting_at_its_share_of_the_budget_while_the_other_goes_
     its 55-step time limit, so CartPole stops first and Acrobot keeps acting, then stops
     mid-chunk."""
     sets = (
-        uncertainty.paper_set("CartPole", 0, 1),
-        uncertainty.paper_set("Acrobot", 0, 1, nominal=envs.AcrobotParams(max_steps_in_episode=55)),
+        model_sets.paper_set("CartPole", 0, 1),
+        model_sets.paper_set("Acrobot", 0, 1, nominal=envs.AcrobotParams(max_steps_in_episode=55)),
     )
     config = small_deep(
         algo="odqn",
@@ -180,7 +180,7 @@ def test_each_task_stops_acting_at_its_share_of_the_budget_while_the_other_goes_
         hidden_size=8,
     )
     trainer = deep.make_train(config, sets)
-    assert trainer.episodes_per_task == 2
+    assert schedule.episodes_per_task(trainer.config) == 2
     run_chunk = jax.jit(trainer.run_chunk)
     runner = trainer.init(jax.random.key(0))
     steps, episodes, done = [], [], []
@@ -243,15 +243,19 @@ def head_leaves(params, head):
 def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     trainer = two_task_trainer("odqn")
     runner = jax.jit(trainer.init)(jax.random.key(0))
-    batch = random_transitions(trainer.envs[0], trainer.nominal(0), jax.random.key(3), 32)
+    batch = random_transitions(
+        trainer.agent.envs[0], trainer.agent.nominal(0), jax.random.key(3), 32
+    )
     hp = trainer.config.hyperparams()
-    target = trainer.td_target(runner.target_params, 0, batch, hp, runner.params)
+    target = targets.td_target(trainer.agent, runner.target_params, 0, batch, hp, runner.params)
     loss = jax.grad(trainer.task_loss)
     grads = jax.jit(loss, static_argnums=1)(runner.params, 0, batch, target, hp)
     assert all(np.all(g == 0) for g in head_leaves(grads, 1))
     assert all(np.any(g != 0) for g in head_leaves(grads, 0))
     assert all(np.any(g != 0) for g in jax.tree.leaves(grads["params"]["trunk_1"]))
-    updates, _ = trainer.make_optimizer(hp).update(grads, runner.opt_state, runner.params)
+    updates, _ = update.make_optimizer(trainer.config, hp).update(
+        grads, runner.opt_state, runner.params
+    )
     new = jax.tree.map(lambda p, u: p + u, runner.params, updates)
     chex.assert_trees_all_equal(
         head_params(runner.params["params"], 1), head_params(new["params"], 1)
@@ -284,9 +288,9 @@ def test_updates_per_step_updates_that_often_and_one_is_a_plain_update():
     runner = runner.replace(buffer=replay.extend(runner.buffer, items, jnp.array([True])))
     learned, loss = jax.jit(one.learn)(runner, key)
     batch = replay.sample(runner.buffer, key, 8)
-    update = jax.jit(one.update)
+    one_update = jax.jit(functools.partial(update.update, one.agent))
     args = (runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams)
-    params, _, expected = update(*args)
+    params, _, expected = one_update(*args)
     np.testing.assert_allclose(loss, expected, rtol=1e-6)
     chex.assert_trees_all_close(learned.params, params, rtol=1e-6, atol=1e-7)
 
@@ -307,9 +311,9 @@ def test_a_short_fixed_seed_run_learns_cartpole_beyond_random():
     )  # greedy returns of seeds 0-3 at this budget, measured: 123, 127, 124, 187
     trainer = deep.make_train(config, config.uncertainty_sets())
     runner, metrics = jax.jit(trainer.train)(jax.random.key(0))
-    env, grid = trainer.envs[0], jax.tree.map(lambda x: x[None], trainer.nominal(0))
+    env, grid = trainer.agent.envs[0], jax.tree.map(lambda x: x[None], trainer.agent.nominal(0))
     returns, _ = jax.jit(
-        lambda r, k: evaluate_grid(env, trainer.greedy_policy(r.params, 0), grid, k, 20)
+        lambda r, k: evaluate_grid(env, trainer.agent.greedy_policy(r.params, 0), grid, k, 20)
     )(runner, jax.random.key(1))
     random_policy = lambda key, obs: jax.random.randint(key, (), 0, 2)
     baseline, _ = evaluate_grid(env, random_policy, grid, jax.random.key(1), 20)

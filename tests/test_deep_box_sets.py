@@ -11,8 +11,11 @@ from conftest import agent_of, random_batch, scaled_params, small_deep
 
 import train
 from robust_options import deep, envs, robust
-from robust_options.deep.config import box_of, box_points
-from robust_options.envs import uncertainty
+from robust_options.deep import targets, update
+from robust_options.envs import boxes as model_boxes
+from robust_options.envs import sets as model_sets
+from robust_options.envs.boxes import box_of
+from robust_options.envs.boxes import held_points as box_points
 
 BOX = "CartPole:length=0.5~5.0"
 
@@ -21,20 +24,22 @@ def targets_of(agent, batch, seed=0):
     """The TD targets of one CartPole batch at fixed scaled networks (online and target)."""
     online, target = scaled_params(agent, seed), scaled_params(agent, seed + 1)
     hp = agent.config.hyperparams()
-    return np.asarray(jax.jit(lambda: agent.td_target(target, 0, batch, hp, online))())
+    return np.asarray(
+        jax.jit(lambda: targets.td_target(agent.agent, target, 0, batch, hp, online))()
+    )
 
 
 def test_a_box_spec_holds_its_vertices_centre_and_seeded_points():
     config = small_deep(algo="rodqn", uncertainty=(BOX,), box_samples=3, uncertainty_seed=7)
     (held,) = config.uncertainty_sets()
     made = box_of(held)
-    assert made == uncertainty.box(envs.CartPoleParams(), length=(0.5, 5.0))
+    assert made == model_boxes.box(envs.CartPoleParams(), length=(0.5, 5.0))
     unit = robust.box_starts(1, 3, seed=7)
     np.testing.assert_allclose(
         held.values["length"], 0.5 + 4.5 * unit[:, 0].astype(float), rtol=1e-12
     )
     assert held.values["length"][:3].tolist() == [0.5, 5.0, 2.75]  # vertices, centre
-    assert box_of(uncertainty.paper_set("CartPole")) is None
+    assert box_of(model_sets.paper_set("CartPole")) is None
 
 
 @pytest.mark.parametrize(
@@ -45,8 +50,8 @@ def test_a_point_box_gives_the_one_model_sets_update(options):
     # lows < highs in float64, one float32 value: a box of one model in the arithmetic
     c = dict(algo="rodqn", gamma=0.9, **options)
     boxed = agent_of(small_deep(**c, uncertainty=("CartPole:length=2.0~2.0000000001",)))
-    nominal = boxed.uncertainty[0].nominal
-    finite = agent_of(small_deep(**c), [uncertainty.from_values(nominal, length=[2.0])])
+    nominal = boxed.agent.uncertainty[0].nominal
+    finite = agent_of(small_deep(**c), [model_sets.from_values(nominal, length=[2.0])])
     batch = random_batch(boxed, jax.random.key(3), 16)
     # the box's backups are one network pass per transition, the set's one batched pass:
     # float32 sums in another order, equal to 1e-6 of the targets' scale
@@ -56,9 +61,11 @@ def test_a_point_box_gives_the_one_model_sets_update(options):
     stacked = jax.tree.map(lambda x: x[None], batch)
 
     def updated(agent):
-        opt_state = agent.make_optimizer(agent.config.hyperparams()).init(params)
+        opt_state = update.make_optimizer(agent.config, agent.config.hyperparams()).init(params)
         step = jax.jit(
-            lambda: agent.update(params, target, opt_state, stacked, agent.config.hyperparams())
+            lambda: update.update(
+                agent.agent, params, target, opt_state, stacked, agent.config.hyperparams()
+            )
         )
         return step()[0]
 
@@ -75,9 +82,10 @@ def test_box_targets_are_at_most_the_held_points_and_the_vertices(observed):
         algo="rodqn", uncertainty=(BOX,), nominal_reward_termination=observed, gamma=0.9
     )
     boxed = agent_of(config)
-    held = boxed.uncertainty[0]
-    as_finite = uncertainty.from_values(held.nominal, length=held.values["length"])
-    vertices = box_of(held).vertices()
+    held = boxed.agent.uncertainty[0]
+    as_finite = model_sets.from_values(held.nominal, length=held.values["length"])
+    ((lo, hi),) = box_of(held).bounds.values()
+    vertices = model_sets.from_values(held.nominal, length=[lo, hi])
     finite = lambda s: targets_of(
         agent_of(small_deep(**{**config.__dict__, "uncertainty": ()}), [s]), batch
     )
@@ -91,28 +99,30 @@ def test_box_targets_are_at_most_the_held_points_and_the_vertices(observed):
 
 def test_the_static_agent_draws_omega_uniformly_from_the_box():
     agent = agent_of(small_deep(algo="static-robust", uncertainty=(BOX,), gamma=0.9))
-    drawn = np.asarray(agent.drawn_models(0, jax.random.key(0), 4096))
+    drawn = np.asarray(targets.drawn_models(agent.agent, 0, jax.random.key(0), 4096))
     assert drawn.shape == (4096, 1) and np.all((drawn >= 0) & (drawn <= 1))
     assert abs(drawn.mean() - 0.5) < 0.02 and abs(drawn.var() - 1 / 12) < 0.005
     assert len(np.unique(drawn)) > 4000  # continuous, not the held points
-    chosen = agent.drawn_params(0, jnp.asarray(drawn[:64]))
+    chosen = targets.drawn_params(agent.agent, 0, jnp.asarray(drawn[:64]))
     np.testing.assert_allclose(chosen.length, 0.5 + 4.5 * drawn[:64, 0], rtol=1e-6)
-    np.testing.assert_allclose(agent.omega(0, chosen), drawn[:64], atol=1e-6)
+    np.testing.assert_allclose(agent.agent.omega(0, chosen), drawn[:64], atol=1e-6)
     # the per-model target backs each transition up in its own drawn model
     batch = random_batch(agent, jax.random.key(5), 8)
     m = jnp.asarray(drawn[:8])
     online, target = scaled_params(agent, 0), scaled_params(agent, 1)
     got = jax.jit(
-        lambda: agent.td_target(target, 0, batch, agent.config.hyperparams(), online, m)
+        lambda: targets.td_target(
+            agent.agent, target, 0, batch, agent.config.hyperparams(), online, m
+        )
     )()
-    env = agent.envs[0]
+    env = agent.agent.envs[0]
     for i in range(8):
-        p = agent.drawn_params(0, m[i : i + 1])
+        p = targets.drawn_params(agent.agent, 0, m[i : i + 1])
         p = jax.tree.map(lambda x: x[0], p)
         s_next = env.transition(batch.state[i], batch.action[i], p)
         done = env.is_terminal(s_next, p)
-        obs = jnp.concatenate([agent.observe(0, s_next, p), agent.omega(0, p)])
-        value = jnp.max(agent.q_values(target, 0, obs))
+        obs = jnp.concatenate([agent.agent.observe(0, s_next, p), agent.agent.omega(0, p)])
+        value = jnp.max(agent.agent.q_values(target, 0, obs))
         want = env.reward(s_next, done, p) + 0.9 * (1.0 - done) * value
         np.testing.assert_allclose(got[i], want, rtol=1e-5)
 
@@ -130,8 +140,8 @@ def test_a_short_box_run_trains_saves_and_reloads_its_box(algo, tmp_path):
     argv = [*FLAGS.split(), "--algo", algo, "--uncertainty", BOX, "--out", str(out)]
     assert train.main(argv) == 0
     path = out / "uncertainty" / "CartPole.json"
-    saved = uncertainty.load(path)
-    assert box_of(saved) == uncertainty.box(envs.CartPoleParams(), length=(0.5, 5.0))
+    saved = model_sets.load(path)
+    assert box_of(saved) == model_boxes.box(envs.CartPoleParams(), length=(0.5, 5.0))
     # the saved set trains again as the same box, from the same points
     again = deep.DQNConfig(algo=algo, tasks=("CartPole",), uncertainty=(f"CartPole={path}",))
     (held,) = again.uncertainty_sets()
@@ -157,10 +167,10 @@ def test_bad_box_settings_are_refused_by_name(changes, word):
 
 
 def test_a_box_held_as_points_round_trips_through_json(tmp_path):
-    made = uncertainty.box(
+    made = model_boxes.box(
         envs.AcrobotParams(), link_mass_1=(1.0, 5.0), link_com_pos_1=(0.25, 0.75)
     )
     held = box_points(made, 2, 0)
     assert len(held) == 4 + 1 + 2
     held.save(tmp_path / "set.json")
-    assert box_of(uncertainty.load(tmp_path / "set.json")) == made
+    assert box_of(model_sets.load(tmp_path / "set.json")) == made

@@ -1,6 +1,7 @@
 """The deep agents' config: validation, algorithm switches, traced fields, the CLI."""
 
 import dataclasses
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -11,7 +12,7 @@ from conftest import agent_of, small_two_models
 import train
 from robust_options import config as cfg
 from robust_options import deep
-from robust_options.envs import uncertainty
+from robust_options.envs import sets, uncertainty
 
 
 @pytest.mark.parametrize(
@@ -161,3 +162,20 @@ def test_switches_name_a_known_target_and_nature():
         deep.Switches(option_heads=True, target="mni")
     with pytest.raises(ValueError, match="nature must be one of"):
         deep.Switches(option_heads=True, target="min", nature="random")
+
+
+def test_constructing_a_config_imports_no_plugin_and_reads_no_file(tmp_path):
+    # The constructor only validates; the CLI's prepare_overrides imports and reads.
+    config = deep.DQNConfig(plugins=("no_such_module_xyz",))
+    assert "no_such_module_xyz" not in sys.modules and config.plugins == ("no_such_module_xyz",)
+    with pytest.raises(ValueError, match="plugins: cannot import 'no_such_module_xyz'"):
+        cfg.prepare_overrides({"plugins": ("no_such_module_xyz",)})
+    path = tmp_path / "set.json"
+    sets.paper_set("CartPole", 0, 2).save(path)
+    spec = f"CartPole={path}"
+    with pytest.raises(ValueError, match="an inline spec: read Task=FILE.json first"):
+        deep.DQNConfig(uncertainty=(spec,))
+    prepared = cfg.prepare_overrides({"uncertainty": (spec,)})
+    path.unlink()  # the spec now holds the set itself
+    held = deep.DQNConfig(**prepared).uncertainty_sets()[0]
+    assert held.to_dict() == sets.paper_set("CartPole", 0, 2).to_dict()

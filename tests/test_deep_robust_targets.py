@@ -4,6 +4,8 @@ Brute force: step every model of the set from each replayed physical state with 
 environment's own ``step_env``, back each outcome up in numpy, and reduce by hand.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,7 +13,8 @@ import pytest
 from conftest import agent_of
 
 from robust_options import deep, envs
-from robust_options.envs import uncertainty
+from robust_options.deep import targets, update
+from robust_options.envs import sets as model_sets
 
 GAMMA = 0.9
 TASKS = ("CartPole", "Acrobot")
@@ -29,7 +32,7 @@ def params_of(agent, seed):
 
 def transitions(agent, task, key, n=12):
     """``n`` stored transitions of ``task`` from widened initial states, random actions."""
-    env, nominal = agent.envs[task], agent.nominal(task)
+    env, nominal = agent.agent.envs[task], agent.agent.nominal(task)
     keys = jax.random.split(key, n)
     s = jax.vmap(lambda k: 8.0 * env.sample_initial(k, nominal))(keys)
     a = jax.random.randint(jax.random.fold_in(key, 1), (n,), 0, 2)
@@ -41,9 +44,9 @@ def transitions(agent, task, key, n=12):
 
 def brute_backups(agent, params, task, batch, omega_of=None):
     """``(B, K)``: ``r_p + gamma (1 - d_p) max_a Q(obs_p [, omega_p], a)`` for every model."""
-    env, models = agent.envs[task], agent.uncertainty[task]
+    env, models = agent.agent.envs[task], agent.agent.uncertainty[task]
     step = jax.jit(env.step_env)
-    q = jax.jit(lambda x: agent.q_values(params, task, x))
+    q = jax.jit(lambda x: agent.agent.q_values(params, task, x))
     out = np.zeros((batch.action.shape[0], len(models)))
     for i in range(batch.action.shape[0]):
         state = envs.EnvState(batch.state[i], jnp.int32(0))
@@ -57,7 +60,11 @@ def brute_backups(agent, params, task, batch, omega_of=None):
 
 
 def brute_nominal(agent, params, task, batch):
-    q = jax.jit(lambda s: agent.q_values(params, task, agent.observe(task, s, agent.nominal(task))))
+    q = jax.jit(
+        lambda s: agent.agent.q_values(
+            params, task, agent.agent.observe(task, s, agent.agent.nominal(task))
+        )
+    )
     alive = 1.0 - np.asarray(batch.terminated, np.float64)
     return np.asarray(batch.reward) + GAMMA * alive * np.max(np.asarray(q(batch.next_state)), -1)
 
@@ -65,7 +72,7 @@ def brute_nominal(agent, params, task, batch):
 def target(agent, params, task, batch, online=None, hp=None, drawn=None):
     hp = agent.config.hyperparams() if hp is None else hp
     online = params if online is None else online
-    fn = jax.jit(agent.td_target, static_argnums=1)
+    fn = jax.jit(functools.partial(targets.td_target, agent.agent), static_argnums=1)
     return np.asarray(fn(params, task, batch, hp, online, drawn))
 
 
@@ -139,7 +146,7 @@ def test_episode_static_target_backs_up_each_transition_in_its_drawn_model(task)
     agent = static_agent()
     params = params_of(agent, 60 + task)
     batch = transitions(agent, task, jax.random.key(70 + task))
-    models = agent.uncertainty[task]
+    models = agent.agent.uncertainty[task]
     drawn = jax.random.randint(jax.random.key(5), (batch.action.shape[0],), 0, len(models))
     field = next(iter(models.values))
     values = models.values[field]
@@ -153,8 +160,8 @@ def test_episode_static_target_backs_up_each_transition_in_its_drawn_model(task)
 
 def test_episode_static_target_on_a_one_model_set_is_option_dqns():
     sets = (
-        uncertainty.from_values(envs.CartPoleParams(), length=[0.5]),
-        uncertainty.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
+        model_sets.from_values(envs.CartPoleParams(), length=[0.5]),
+        model_sets.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
     )
     agent, odqn = static_agent(sets, num_models=1), agent_of(config("odqn", num_models=1), sets)
     static_params = params_of(agent, 80)
@@ -173,12 +180,14 @@ def test_episode_static_target_on_a_one_model_set_is_option_dqns():
 def test_episode_static_agent_acts_on_the_worst_models_q_values():
     agent = static_agent()
     params = params_of(agent, 99)
-    obs = agent.observe(1, transitions(agent, 1, jax.random.key(3), 5).state, agent.nominal(1))
-    got = np.asarray(agent.policy_q(params, 1, obs))
-    omegas = agent.omega(1, agent.uncertainty[1].params)
+    obs = agent.agent.observe(
+        1, transitions(agent, 1, jax.random.key(3), 5).state, agent.agent.nominal(1)
+    )
+    got = np.asarray(agent.agent.policy_q(params, 1, obs))
+    omegas = agent.agent.omega(1, agent.agent.uncertainty[1].params)
     per_model = [
         np.asarray(
-            agent.q_values(params, 1, jnp.concatenate([obs, jnp.broadcast_to(w, (5, 1))], -1))
+            agent.agent.q_values(params, 1, jnp.concatenate([obs, jnp.broadcast_to(w, (5, 1))], -1))
         )
         for w in omegas
     ]
@@ -193,8 +202,13 @@ def test_the_per_model_update_needs_a_key_and_trains_end_to_end():
     runner = jax.jit(agent.init)(jax.random.key(1))
     batch = jax.tree.map(lambda x: x[None], transitions(agent, 0, jax.random.key(2), 4))
     with pytest.raises(ValueError, match="needs a key"):
-        agent.update(
-            runner.params, runner.target_params, runner.opt_state, batch, runner.hyperparams
+        update.update(
+            agent.agent,
+            runner.params,
+            runner.target_params,
+            runner.opt_state,
+            batch,
+            runner.hyperparams,
         )
 
 
@@ -208,15 +222,25 @@ def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup
     env_key = jax.random.key(6)
     step = jax.jit(
         lambda: deep.acting.env_step(
-            agent, 0, params, jnp.float32(0.0), state, agent.nominal(0), env_key, env_key, GAMMA
+            agent.agent,
+            0,
+            params,
+            jnp.float32(0.0),
+            state,
+            agent.agent.nominal(0),
+            env_key,
+            env_key,
+            GAMMA,
         )
     )
     item = step()[0]
     batch = deep.Transition(state.physics[None], item.action[None], None, None, None)
     backups = brute_backups(agent, params, 0, batch)[0]
-    worst = agent.uncertainty[0].model(int(np.argmin(backups)))
+    worst = agent.agent.uncertainty[0].model(int(np.argmin(backups)))
     np.testing.assert_allclose(
-        item.next_state, agent.envs[0].transition(state.physics, item.action, worst), rtol=1e-6
+        item.next_state,
+        agent.agent.envs[0].transition(state.physics, item.action, worst),
+        rtol=1e-6,
     )
     assert int(item.action) in (0, 1) and np.ptp(backups) > 1e-3
 
@@ -232,9 +256,9 @@ def test_bounded_targets_clip_to_the_tasks_possible_values(task, bounds):
 
 
 def test_the_even_set_spans_the_papers_range_with_the_nominal_first():
-    lengths = uncertainty.even_set("CartPole", 4).values["length"]
+    lengths = model_sets.even_set("CartPole", 4).values["length"]
     np.testing.assert_allclose(lengths, [0.5, 2.0, 3.5, 5.0])
-    masses = uncertainty.even_set("Acrobot", 3, envs.AcrobotParams(link_mass_1=2.5)).values
+    masses = model_sets.even_set("Acrobot", 3, envs.AcrobotParams(link_mass_1=2.5)).values
     np.testing.assert_allclose(masses["link_mass_1"], [2.5, 1.0, 3.0, 5.0])
     assert deep.DQNConfig(uncertainty_kind="even").uncertainty_sets()[1].num_models == 5
     with pytest.raises(ValueError, match="uncertainty_kind"):

@@ -12,9 +12,9 @@ from robust_options import deep, envs
 from robust_options.deep import acting
 from robust_options.deep.layout import task_slice
 from robust_options.deep.network import head_params
-from robust_options.envs import uncertainty
+from robust_options.envs import sets as model_sets
 
-CARTPOLE_SET = (uncertainty.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 3.0, 4.5]),)
+CARTPOLE_SET = (model_sets.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 3.0, 4.5]),)
 
 # The per-model return estimates -------------------------------------------------------
 
@@ -70,7 +70,7 @@ def draws(algo, n=64, **changes):
     mean = jnp.array([[200.0, 150.0, 20.0, 90.0]])
     count = jnp.full((1, 4), 5, jnp.int32)
     return np.asarray(
-        acting.draw_models(agent, jax.random.key(1), mean, count, config.hyperparams())
+        acting.draw_models(agent.agent, jax.random.key(1), mean, count, config.hyperparams())
     )
 
 
@@ -121,7 +121,7 @@ def test_the_oracle_acts_in_its_model_in_every_episode():
 
 def test_dr_worst_acts_most_in_the_model_where_it_does_worst():
     """Early in training the shortest pole falls first: its episodes return least."""
-    sets = (uncertainty.from_values(envs.CartPoleParams(), length=[5.0, 0.5, 3.0, 4.0]),)
+    sets = (model_sets.from_values(envs.CartPoleParams(), length=[5.0, 0.5, 3.0, 4.0]),)
     config = small_deep(algo="dr-worst", worst_model_rate=0.9, max_steps=2000, chunk_steps=2000)
     trainer = deep.make_train(config, sets)
     runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
@@ -146,8 +146,8 @@ def alternating(algo="odqn"):
         anneal_lr=False,
     )
     short = envs.AcrobotParams(max_steps_in_episode=30)
-    acrobot = uncertainty.from_values(short, link_mass_1=[1.0])
-    cartpole = uncertainty.from_values(envs.CartPoleParams(), length=[0.5])
+    acrobot = model_sets.from_values(short, link_mass_1=[1.0])
+    cartpole = model_sets.from_values(envs.CartPoleParams(), length=[0.5])
     return deep.make_train(config, (cartpole, acrobot))
 
 

@@ -1,5 +1,7 @@
 """The deep agents' TD targets: nominal, robust, soft-robust and double, against brute force."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,8 +18,9 @@ from conftest import (
 )
 
 from robust_options import deep, envs
+from robust_options.deep import targets
 from robust_options.deep.network import pad_observation
-from robust_options.envs import uncertainty
+from robust_options.envs import sets as model_sets
 
 
 def disputed_transitions(env, nominal, models, key, n):
@@ -41,9 +44,9 @@ def disputed_transitions(env, nominal, models, key, n):
 
 def brute_force_backups(trainer, target_params, task, batch, observed):
     """Per transition and model: step that model with ``env.step_env``, back up in numpy."""
-    env, models = trainer.envs[task], trainer.uncertainty[task]
+    env, models = trainer.agent.envs[task], trainer.agent.uncertainty[task]
     step = jax.jit(env.step_env)
-    q = jax.jit(lambda obs: trainer.q_values(target_params, task, pad_observation(obs, 6)))
+    q = jax.jit(lambda obs: trainer.agent.q_values(target_params, task, pad_observation(obs, 6)))
     backups = np.zeros((batch.action.shape[0], len(models)))
     terminations = np.zeros_like(backups, dtype=bool)
     for i in range(batch.action.shape[0]):
@@ -65,14 +68,16 @@ def test_robust_target_equals_brute_force_stepping_of_every_model(algo, observed
     trainer = two_task_trainer(algo, nominal_reward_termination=observed)
     target_params = scaled_params(trainer, 1)
     reduce = np.min if algo == "rodqn" else np.mean
-    for task, env in enumerate(trainer.envs):
-        nominal, models = trainer.nominal(task), trainer.uncertainty[task].params
+    for task, env in enumerate(trainer.agent.envs):
+        nominal, models = trainer.agent.nominal(task), trainer.agent.uncertainty[task].params
         batch = random_transitions(env, nominal, jax.random.key(task), 8)
         if env.name == "Acrobot":
             disputed = disputed_transitions(env, nominal, models, jax.random.key(7), 4)
             batch = jax.tree.map(lambda *x: jnp.concatenate(x), batch, disputed)
         hp = trainer.config.hyperparams()
-        got = jax.jit(trainer.td_target, static_argnums=1)(target_params, task, batch, hp, None)
+        got = jax.jit(functools.partial(targets.td_target, trainer.agent), static_argnums=1)(
+            target_params, task, batch, hp, None
+        )
         backups, terminations = brute_force_backups(trainer, target_params, task, batch, observed)
         np.testing.assert_allclose(got, reduce(backups, axis=1), rtol=1e-5, atol=1e-4)
         # The batch exercises termination, its per-model variant and the reduction.
@@ -84,8 +89,8 @@ def test_robust_target_equals_brute_force_stepping_of_every_model(algo, observed
 
 def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
     sets = (
-        uncertainty.from_values(envs.CartPoleParams(), length=[0.5]),
-        uncertainty.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
+        model_sets.from_values(envs.CartPoleParams(), length=[0.5]),
+        model_sets.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
     )
     config = dict(gamma=GAMMA, num_models=1)
     robust = deep.make_train(deep.DQNConfig(algo="rodqn", **config), sets)
@@ -116,13 +121,15 @@ def test_double_dqn_target_equals_a_hand_computation(algo):
     trainer = agent_of(small_two_models(algo=algo, double_dqn=True))
     online, target = scaled_params(trainer, 0), scaled_params(trainer, 1)
     batch = random_batch(trainer, jax.random.key(2), 32)
-    y = jax.jit(trainer.td_target, static_argnums=1)
+    y = jax.jit(functools.partial(targets.td_target, trainer.agent), static_argnums=1)
     got = np.asarray(y(target, 0, batch, trainer.config.hyperparams(), online))
-    q_values = jax.jit(lambda p, s: trainer.q_values(p, 0, pad_observation(s, trainer.input_size)))
+    q_values = jax.jit(
+        lambda p, s: trainer.agent.q_values(p, 0, pad_observation(s, trainer.agent.input_size))
+    )
     q = lambda p, s: np.asarray(q_values(p, s))
-    env = trainer.envs[0]
+    env = trainer.agent.envs[0]
     outcome = jax.jit(jax.vmap(lambda s, a, p: _outcome(env, s, a, p), in_axes=(None, None, 0)))
-    models = trainer.uncertainty[0] if algo == "rodqn" else None
+    models = trainer.agent.uncertainty[0] if algo == "rodqn" else None
     expected, plain = [], []
     for i in range(32):
         s, a = batch.state[i], batch.action[i]
@@ -147,7 +154,7 @@ def test_double_dqn_target_equals_a_hand_computation(algo):
 def truncating_run():
     """Twelve random steps of CartPole with a 5-step time limit, no updates."""
     nominal = envs.CartPoleParams(max_steps_in_episode=5)
-    sets = (uncertainty.paper_set("CartPole", 0, nominal=nominal),)
+    sets = (model_sets.paper_set("CartPole", 0, nominal=nominal),)
     trainer = deep.make_train(
         small_deep(algo="rodqn", gamma=GAMMA, max_steps=12, chunk_steps=12, learning_starts=99),
         sets,
@@ -162,12 +169,14 @@ def test_truncation_is_stored_and_bootstrapped_as_non_terminal(truncating_run):
     assert int(metrics["episodes"][0]) == 2 and int(runner.env_state.time[0]) == 2
     assert not rows.terminated.any()  # two time limits, no pole fell
     for last in (4, 9):  # the truncated steps keep their real outcome, not the reset state
-        expected = envs.cartpole.transition(rows.state[last], rows.action[last], trainer.nominal(0))
+        expected = envs.cartpole.transition(
+            rows.state[last], rows.action[last], trainer.agent.nominal(0)
+        )
         np.testing.assert_allclose(rows.next_state[last], expected, rtol=1e-6)
         assert np.abs(rows.state[last + 1] - rows.next_state[last]).max() > 1e-3
         assert np.abs(rows.state[last + 1]).max() <= 0.05  # the next row starts from a reset
     batch = jax.tree.map(lambda x: jnp.asarray(x[[4, 9]]), rows)
-    nominal = deep.make_train(small_deep(algo="odqn", gamma=GAMMA), trainer.uncertainty)
+    nominal = deep.make_train(small_deep(algo="odqn", gamma=GAMMA), trainer.agent.uncertainty)
     target_params = scaled_params(nominal, 0)
     q_next = nominal.q_values(
         target_params, 0, pad_observation(batch.next_state, nominal.input_size)

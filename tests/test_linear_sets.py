@@ -15,8 +15,10 @@ from robust_options.linear.family import ACTOR_CRITIC, ROPI
 
 TINY = {
     "robust-asap": ["--algo", "robust-asap", "--chunk-steps", "50", "--num-chunks", "1"],
-    "ropi": ["--algo", "ropi", "--num-envs", "2", "--rollout-steps", "10",
-             "--chunk-iterations", "1", "--num-chunks", "1"],  # fmt: skip
+    "ropi": [
+        *["--algo", "ropi", "--num-envs", "2", "--rollout-steps", "10"],
+        *["--chunk-iterations", "1", "--num-chunks", "1"],
+    ],
 }
 RUN = ["--seeds", "1", "--eval-episodes", "0"]
 

@@ -3,6 +3,7 @@ they save, and the refusal of directories written in another format."""
 
 import csv
 import dataclasses
+import functools
 import json
 import os
 import re
@@ -17,6 +18,7 @@ from conftest import random_batch
 import train
 from robust_options import algorithms, deep
 from robust_options.checkpoint import Checkpoints
+from robust_options.deep import targets
 from robust_options.envs.sets import load as load_set
 
 # Tiny runs of two chunks each (2 seeds, no final evaluation).
@@ -170,14 +172,15 @@ def test_the_saved_uncertainty_sets_are_the_ones_the_run_trained_on(algo, run_of
         sets = [saved[t] for t in built.trainer.tasks]
         agent = built.trainer.run_chunk.__self__
         assert isinstance(agent, deep.DQN)
-        for mine, model_set in zip(agent.uncertainty, sets, strict=True):
+        for mine, model_set in zip(agent.agent.uncertainty, sets, strict=True):
             assert_same_set(mine, model_set)
         params = jax.tree.map(lambda x: x[0], state.params)
         batch = random_batch(agent, jax.random.key(0), 16)
 
         def target(a):
             hp = a.config.hyperparams()
-            return np.asarray(jax.jit(a.td_target, static_argnums=1)(params, 0, batch, hp, None))
+            y = jax.jit(functools.partial(targets.td_target, a.agent), static_argnums=1)
+            return np.asarray(y(params, 0, batch, hp, None))
 
         np.testing.assert_array_equal(target(agent), target(deep.make_train(built.config, sets)))
 

@@ -178,7 +178,7 @@ TRACED: tuple[str, ...] = traced_fields(DQNConfig)
 def _check_choices(c: DQNConfig) -> None:
     """The fields that take one of a few values, or a bool."""
     for name, kinds in (("schedule", ("lockstep", "alternate")),
-                        ("uncertainty_kind", ("sampled", "even"))):  # fmt: skip
+                        ("uncertainty_kind", specs.KINDS)):  # fmt: skip
         value = getattr(c, name)
         require(value in kinds, name, value, f"one of {list(kinds)}")
     flags = ("dueling", "double_dqn", "anneal_lr", "nominal_reward_termination")

@@ -58,50 +58,15 @@ class DQN:
         return pred if self.axis_name is None else jax.lax.pmax(pred, self.axis_name)
 
     def init(self, key: jax.Array, hyperparams: Hyperparams | None = None) -> RunnerState:
-        """A fresh run: network, optimiser, empty buffers, and one reset per environment.
-
-        ``hyperparams`` (default: the config's) are stored in the state, which every
-        later step reads them from.
-        """
-        agent, c = self.agent, self.config
-        hp = c.hyperparams() if hyperparams is None else hyperparams
-        net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
-        dummy = jnp.zeros((agent.input_size + agent.omega_size,), jnp.float32)
-        params = agent.network.init(net_key, dummy, method=QNetwork.all_heads)
-        num_models = max(len(u) for u in agent.uncertainty)
-        model_return = jnp.zeros((agent.num_tasks, num_models), jnp.float32)
-        model_episodes = jnp.zeros((agent.num_tasks, num_models), jnp.int32)
-        model = acting.draw_models(agent, model_key, model_return, model_episodes, hp)
-        env_state = acting.reset(agent, reset_key, model)
-        s = env_state.physics[0]
-        example = Transition(
-            state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
-        )
-        zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
-        return RunnerState(
-            params=params,
-            target_params=params,
-            opt_state=make_optimizer(c, hp).init(params),
-            buffer=replay.init(example, agent.num_tasks, c.buffer_size),
-            env_state=env_state,
-            model=model,
-            model_return=model_return,
-            model_episodes=model_episodes,
-            acting_task=jnp.int32(0),
-            running_return=jnp.zeros((agent.num_tasks * c.num_envs,), jnp.float32),
-            recent_returns=jnp.zeros((agent.num_tasks, c.return_window), jnp.float32),
-            episodes=zeros,
-            env_steps=zeros,
-            step=jnp.int32(0),
-            updates=jnp.int32(0),
-            key=jax.random.key_data(run_key),
-            hyperparams=hp,
-        )
+        """A fresh run (:func:`init_state`); ``hyperparams`` default to the config's."""
+        hp = self.config.hyperparams() if hyperparams is None else hyperparams
+        return init_state(self.agent, key, hp)
 
     def learn(self, runner: RunnerState, key: jax.Array) -> tuple[RunnerState, jax.Array]:
         """``updates_per_step`` updates, each on a fresh batch (each task's share from its
         own buffer), against the same target network; their mean loss. When alternating,
-        only the tasks acting now (:func:`~.schedule.acting`) learn: their losses and heads."""
+        only the heads of the tasks whose turn it is now (:func:`~.schedule.acting`) learn:
+        after an episode ends, the next task's (:mod:`~robust_options.deep.schedule`)."""
         c = self.config
         training = schedule.acting(c, runner) if c.schedule == "alternate" else None
 
@@ -196,6 +161,46 @@ class DQN:
             None,
             self.config.num_chunks,
         )
+
+
+def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
+    """A fresh run: network, optimiser, empty buffers, and one reset per environment.
+
+    ``hp`` is stored in the state, which every later step reads it from.
+    """
+    c = agent.config
+    net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
+    dummy = jnp.zeros((agent.input_size + agent.omega_size,), jnp.float32)
+    params = agent.network.init(net_key, dummy, method=QNetwork.all_heads)
+    num_models = max(len(u) for u in agent.uncertainty)
+    model_return = jnp.zeros((agent.num_tasks, num_models), jnp.float32)
+    model_episodes = jnp.zeros((agent.num_tasks, num_models), jnp.int32)
+    model = acting.draw_models(agent, model_key, model_return, model_episodes, hp)
+    env_state = acting.reset(agent, reset_key, model)
+    s = env_state.physics[0]
+    example = Transition(
+        state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
+    )
+    zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
+    return RunnerState(
+        params=params,
+        target_params=params,
+        opt_state=make_optimizer(c, hp).init(params),
+        buffer=replay.init(example, agent.num_tasks, c.buffer_size),
+        env_state=env_state,
+        model=model,
+        model_return=model_return,
+        model_episodes=model_episodes,
+        acting_task=jnp.int32(0),
+        running_return=jnp.zeros((agent.num_tasks * c.num_envs,), jnp.float32),
+        recent_returns=jnp.zeros((agent.num_tasks, c.return_window), jnp.float32),
+        episodes=zeros,
+        env_steps=zeros,
+        step=jnp.int32(0),
+        updates=jnp.int32(0),
+        key=jax.random.key_data(run_key),
+        hyperparams=hp,
+    )
 
 
 def chunk_metrics(

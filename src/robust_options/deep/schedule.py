@@ -3,9 +3,11 @@
 ``schedule="lockstep"`` (the default): every task within its episode budget acts and
 learns at every step. ``schedule="alternate"`` is the paper's alternating optimisation:
 the tasks take turns, one episode each; only the acting task steps (the others are
-masked, so a step costs as much as in lockstep) and only its head learns. The episode
-budget ``total_episodes`` is split equally between the tasks: a task stops acting after
-its share, and training stops when every task has.
+masked, so a step costs as much as in lockstep) and only the head whose turn it is
+learns. A step collects before it updates, so at the step where the acting task's
+episode ends the turn has already passed: that step's update trains the next task's
+head. The episode budget ``total_episodes`` is split equally between the tasks: a task
+stops acting after its share, and training stops when every task has.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ def active(config: DQNConfig, runner: RunnerState) -> jax.Array:
 
 
 def acting(config: DQNConfig, runner: RunnerState) -> jax.Array:
-    """Per task: it acts (and learns) this step: within its budget, and its turn."""
+    """Per task: within its budget, and its turn. A step collects in the tasks this gives
+    before the step, and updates the heads it gives after the turn has passed."""
     within = active(config, runner)
     if config.schedule != "alternate":
         return within
