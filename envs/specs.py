@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from robust_options.envs.boxes import Box, box, held_points
+from robust_options.envs.boxes import Box, box, box_of, held_points
 from robust_options.envs.registry import REGISTRY, make
 from robust_options.envs.sets import UncertaintySet, even_set, from_dict, grid, paper_set
 from robust_options.envs.tasks import GRID_DECIMALS
@@ -213,6 +213,25 @@ def set_from_spec(spec: str) -> tuple[str, UncertaintySet | Box]:
     :func:`from_spec`'s (a saved set: a box, or the :func:`~.boxes.held_points` a
     box-trained run saved, which stand for their box)."""
     return box_from_spec(spec) if is_box_spec(spec) else from_spec(spec)
+
+
+def config_spec(spec: str, name: str = "uncertainty") -> tuple[str, UncertaintySet | Box, bool]:
+    """A spec as a config field ``name`` holds it: ``(task, its set or box, whether it
+    stands for a box)`` (a box, or a box-trained run's saved points, :func:`~.boxes.box_of`).
+
+    A config reads no file, so a ``TASK=FILE.json`` spec is refused here: inline it first
+    (:func:`inline_spec`, as ``robust_options.config.prepare_overrides`` does).
+    """
+    if is_file_spec(spec):
+        raise ValueError(
+            f"{name} must be an inline spec: read Task=FILE.json first "
+            f"(robust_options.config.prepare_overrides), got {spec!r}"
+        )
+    try:
+        task, made = set_from_spec(spec)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} {spec!r} is not a valid set: {err}") from None
+    return task, made, isinstance(made, Box) or box_of(made) is not None
 
 
 def sets_for(

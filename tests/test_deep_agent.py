@@ -82,7 +82,7 @@ def test_one_env_keeps_the_single_env_key_stream():
     """With ``num_envs=1`` a step draws its action and env step from the keys it always did."""
     trainer = agent_of(small_two_models(epsilon_start=0.5, epsilon_end=0.5))
     runner, keys = jax.jit(trainer.init)(jax.random.key(3)), jax.random.split(jax.random.key(4), 16)
-    collect = jax.vmap(functools.partial(acting.collect, trainer), in_axes=(None, 0, None))
+    collect = jax.vmap(functools.partial(acting.collect, trainer.agent), in_axes=(None, 0, None))
     collected = jax.jit(collect)(runner, keys, jnp.array([True]))
     state, nominal = jax.tree.map(lambda x: x[0], runner.env_state), trainer.agent.nominal(0)
     obs = trainer.agent.observe(0, state.physics, nominal)
@@ -248,7 +248,7 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     )
     hp = trainer.config.hyperparams()
     target = targets.td_target(trainer.agent, runner.target_params, 0, batch, hp, runner.params)
-    loss = jax.grad(trainer.task_loss)
+    loss = jax.grad(functools.partial(update.task_loss, trainer.agent))
     grads = jax.jit(loss, static_argnums=1)(runner.params, 0, batch, target, hp)
     assert all(np.all(g == 0) for g in head_leaves(grads, 1))
     assert all(np.any(g != 0) for g in head_leaves(grads, 0))
@@ -269,8 +269,9 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     # The single-head DQN has no such protection: CartPole moves the head Acrobot uses.
     single = two_task_trainer("dqn")
     params = jax.jit(single.init)(jax.random.key(0)).params
-    grads = jax.jit(jax.grad(single.task_loss), static_argnums=1)(params, 0, batch, target, hp)
-    assert single.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, 0))
+    single_loss = jax.grad(functools.partial(update.task_loss, single.agent))
+    grads = jax.jit(single_loss, static_argnums=1)(params, 0, batch, target, hp)
+    assert single.agent.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, 0))
 
 
 def test_updates_per_step_updates_that_often_and_one_is_a_plain_update():

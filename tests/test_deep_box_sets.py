@@ -11,6 +11,7 @@ from conftest import agent_of, random_batch, scaled_params, small_deep
 
 import train
 from robust_options import deep, envs, robust
+from robust_options.config import prepare_overrides
 from robust_options.deep import targets, update
 from robust_options.envs import boxes as model_boxes
 from robust_options.envs import sets as model_sets
@@ -143,7 +144,8 @@ def test_a_short_box_run_trains_saves_and_reloads_its_box(algo, tmp_path):
     saved = model_sets.load(path)
     assert box_of(saved) == model_boxes.box(envs.CartPoleParams(), length=(0.5, 5.0))
     # the saved set trains again as the same box, from the same points
-    again = deep.DQNConfig(algo=algo, tasks=("CartPole",), uncertainty=(f"CartPole={path}",))
+    given = dict(algo=algo, tasks=("CartPole",), uncertainty=(f"CartPole={path}",))
+    again = deep.DQNConfig(**prepare_overrides(given))  # reads the file
     (held,) = again.uncertainty_sets()
     assert json.loads(json.dumps(held.to_dict())) == json.loads(path.read_text())
 

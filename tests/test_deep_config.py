@@ -12,7 +12,7 @@ from conftest import agent_of, small_two_models
 import train
 from robust_options import config as cfg
 from robust_options import deep
-from robust_options.envs import sets, uncertainty
+from robust_options.envs import sets
 
 
 @pytest.mark.parametrize(
@@ -57,7 +57,7 @@ def test_bad_feature_values_fail_naming_the_field(changes, field):
 
 def test_the_paper_budget_is_one_field():
     config = deep.DQNConfig(total_episodes=3000)
-    assert deep.make_train(config, config.uncertainty_sets()).episodes_per_task == 1500
+    assert deep.schedule.episodes_per_task(config) == 1500
 
 
 def test_make_train_rejects_a_set_of_the_wrong_environment():
@@ -110,7 +110,7 @@ def test_defaults_keep_the_paper_agent():
 def test_uncertainty_sets_come_from_the_config():
     sets = deep.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
     assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
-    expected = uncertainty.paper_set("CartPole", 4, 3).values["length"]
+    expected = sets.paper_set("CartPole", 4, 3).values["length"]
     np.testing.assert_array_equal(sets[0].values["length"], expected)
 
 

@@ -96,13 +96,14 @@ def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
     robust = deep.make_train(deep.DQNConfig(algo="rodqn", **config), sets)
     nominal = deep.make_train(deep.DQNConfig(algo="odqn", **config), sets)
     target_params = scaled_params(nominal, 2)
-    for task, env in enumerate(nominal.envs):
-        batch = random_transitions(env, nominal.nominal(task), jax.random.key(10 + task), 64)
+    target_of = lambda run: jax.jit(
+        functools.partial(targets.td_target, run.agent), static_argnums=1
+    )
+    for task, env in enumerate(nominal.agent.envs):
+        batch = random_transitions(env, nominal.agent.nominal(task), jax.random.key(10 + task), 64)
         hp = nominal.config.hyperparams()
-        y_robust = jax.jit(robust.td_target, static_argnums=1)(target_params, task, batch, hp, None)
-        y_nominal = jax.jit(nominal.td_target, static_argnums=1)(
-            target_params, task, batch, hp, None
-        )
+        y_robust = target_of(robust)(target_params, task, batch, hp, None)
+        y_nominal = target_of(nominal)(target_params, task, batch, hp, None)
         # Equal up to float32 rounding: the robust path recomputes s' = transition(s, a, p)
         # inside a vmap, which XLA may fuse differently from the stored next observation.
         np.testing.assert_allclose(y_robust, y_nominal, rtol=1e-5, atol=1e-4)
@@ -178,15 +179,15 @@ def test_truncation_is_stored_and_bootstrapped_as_non_terminal(truncating_run):
     batch = jax.tree.map(lambda x: jnp.asarray(x[[4, 9]]), rows)
     nominal = deep.make_train(small_deep(algo="odqn", gamma=GAMMA), trainer.agent.uncertainty)
     target_params = scaled_params(nominal, 0)
-    q_next = nominal.q_values(
-        target_params, 0, pad_observation(batch.next_state, nominal.input_size)
+    q_next = nominal.agent.q_values(
+        target_params, 0, pad_observation(batch.next_state, nominal.agent.input_size)
     )
     bootstrap = 1.0 + GAMMA * np.max(np.asarray(q_next), axis=1)
     assert np.all(np.abs(bootstrap - 1.0) > 0.1)
     hp = nominal.config.hyperparams()
-    y = nominal.td_target(target_params, 0, batch, hp, target_params)
+    y = targets.td_target(nominal.agent, target_params, 0, batch, hp, target_params)
     np.testing.assert_allclose(y, bootstrap, rtol=1e-6)  # bootstrapped through the time limit
     ended = batch.replace(terminated=jnp.ones(2, bool))  # a real termination: no bootstrap
     np.testing.assert_array_equal(
-        nominal.td_target(target_params, 0, ended, hp, target_params), [1.0, 1.0]
+        targets.td_target(nominal.agent, target_params, 0, ended, hp, target_params), [1.0, 1.0]
     )

@@ -110,3 +110,26 @@ def test_the_double_estimator_values_the_model_its_chooser_finds_worst():
     other = BACKUPS[:, ::-1] * 2.0
     expected = [other[i, np.argmin(BACKUPS[i])] for i in range(len(BACKUPS))]
     np.testing.assert_array_equal(robust.chosen_by(BACKUPS, other), expected)
+
+
+def test_one_registry_of_reductions_serves_both_families():
+    backups = jnp.array([[3.0, -1.0, 2.0, 7.0], [0.5, 0.5, 4.0, -2.0]])  # nominal last
+    expected = {
+        "min": np.array([-1.0, -2.0]),
+        "mean": np.array([2.75, 0.75]),
+        "cvar": np.array([0.5, -0.75]),  # alpha 0.5: the mean of the worst 2 of 4
+        "contamination": 0.75 * np.array([7.0, -2.0]) + 0.25 * np.array([-1.0, 0.5]),
+    }
+    strength = {"cvar": 0.5, "contamination": 0.25}
+    assert set(robust.REDUCTIONS) == set(expected)
+    for name, want in expected.items():
+        got = robust.reduce_models(backups, name, strength.get(name))
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    # The deep family's targets name every reduction (one Literal each side, kept in step).
+    from robust_options.deep import switches
+
+    assert set(robust.REDUCTIONS) <= set(switches.TARGETS)
+    with pytest.raises(ValueError, match="reduction must be one of .* got 'median'"):
+        robust.reduce_models(backups, "median")
+    with pytest.raises(ValueError, match="the 'cvar' reduction needs a strength"):
+        robust.reduce_models(backups, "cvar")

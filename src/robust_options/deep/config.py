@@ -26,7 +26,7 @@ from robust_options.config import (
 )
 from robust_options.deep.hyperparams import Hyperparams, hyperparams_of
 from robust_options.deep.switches import ALGORITHMS, BOX_TARGETS, GENERAL_DEFAULTS, Switches
-from robust_options.envs import boxes, specs
+from robust_options.envs import specs
 from robust_options.envs.sets import UncertaintySet
 
 
@@ -220,19 +220,10 @@ def _check_uncertainty(c: DQNConfig) -> None:
     require(all(isinstance(s, str) for s in given), "uncertainty", given, "strings")
     seen = []
     for spec in given:
-        require(
-            not specs.is_file_spec(spec),
-            "uncertainty",
-            spec,
-            "an inline spec: read Task=FILE.json first (robust_options.config.prepare_overrides)",
-        )
-        try:
-            task, made = specs.set_from_spec(spec)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"uncertainty {spec!r} is not a valid set: {err}") from None
+        task, _, is_box = specs.config_spec(spec)
         require(task in c.tasks, "uncertainty", spec, f"a set of one of {c.tasks}")
         require(task not in seen, "uncertainty", spec, f"the only set given for {task}")
-        if isinstance(made, boxes.Box) or boxes.box_of(made) is not None:
+        if is_box:
             target = c.switches.target
             require(
                 target in BOX_TARGETS,

@@ -19,7 +19,7 @@ import dataclasses
 from typing import Literal
 
 from robust_options.config import field, is_int, require
-from robust_options.envs import boxes, specs
+from robust_options.envs import specs
 from robust_options.envs.sets import UncertaintySet
 
 TASK = "CartPole"
@@ -79,18 +79,8 @@ def check_set_fields(config: SetFields, robust: bool) -> None:
 
 def _check_spec(spec: str) -> None:
     """One ``uncertainty`` spec: inline, a valid finite set of :data:`TASK` models."""
-    require(
-        not specs.is_file_spec(spec),
-        "uncertainty",
-        spec,
-        "an inline spec: read Task=FILE.json first (robust_options.config.prepare_overrides)",
-    )
-    try:
-        task, made = specs.set_from_spec(spec)
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"uncertainty {spec!r} is not a valid set: {err}") from None
+    task, _, is_box = specs.config_spec(spec)
     require(task == TASK, "uncertainty", spec, f"a set of {TASK} models (the linear agents' task)")
-    is_box = isinstance(made, boxes.Box) or boxes.box_of(made) is not None
     require(
         not is_box,
         "uncertainty",
