@@ -33,7 +33,15 @@ RUNS: dict[str, dict] = {
     "oracle": dict(DEEP, acting_model=2),
     "static-robust-worst": DEEP,
     # A box set: the robust min searched by projected gradient, the per-model target drawn.
-    "rodqn-box": dict(DEEP, algo="rodqn", uncertainty=("CartPole:length=0.5~5,masspole=0.05~0.5",)),
+    "rodqn-box": dict(
+        DEEP,
+        algo="rodqn",
+        uncertainty=("CartPole:length=0.5~5,masspole=0.05~0.5",),
+        max_steps=1_000,
+        chunk_steps=500,
+        learning_starts=500,
+        box_steps=4,
+    ),
     "static-robust-box": dict(DEEP, algo="static-robust", uncertainty=("Acrobot:link_mass_1=1~5",)),
     "misspecified": dict(chunk_steps=1_000, num_chunks=2),
     "asap": dict(chunk_steps=1_000, num_chunks=2),

@@ -10,7 +10,8 @@ import pytest
 from jax.experimental import checkify
 
 from robust_options import envs
-from robust_options.envs import _params, checked_mode, uncertainty
+from robust_options.envs import _params, checked_mode
+from robust_options.envs import sets as model_sets
 from robust_options.envs.checked_mode import CheckedEnvironment, checked
 
 ENV_NAMES = ["CartPole", "Acrobot"]
@@ -140,7 +141,7 @@ def test_non_finite_observations_are_reported_unless_disabled():
 def test_a_valid_checked_step_is_bit_identical_to_the_plain_step(name):
     env, safe = envs.make(name), checked(envs.make(name))
     n = 64
-    batch = uncertainty.paper_set(name, seed=0).params
+    batch = model_sets.paper_set(name, seed=0).params
     models = jax.tree.map(lambda x: jnp.resize(x, (n, *x.shape[1:])), batch)
     keys = jax.random.split(jax.random.key(3), n)
     _obs, state = jax.vmap(env.reset)(keys, models)
@@ -199,7 +200,7 @@ def test_checked_env_is_a_drop_in_for_the_agents(name):
     assert safe.num_actions(env.default_params) == env.num_actions(env.default_params)
     assert safe.default_params == env.default_params
     assert checked(safe).env is safe.env  # never nested
-    models = uncertainty.paper_set(name, seed=0).params
+    models = model_sets.paper_set(name, seed=0).params
     s = jnp.array([0.1, -0.2, 0.05, 0.3])
 
     def target(e, a):
@@ -247,7 +248,7 @@ def test_batched_builds_what_stacking_models_builds_and_checks_elementwise():
         assert got.dtype == want.dtype
         np.testing.assert_array_equal(got, want)
     # A set over the vector field builds the same batch (2-d torques).
-    model_set = uncertainty.from_values(nominal, link_mass_1=[1.0, 2.0, 3.0], torques=torques)
+    model_set = model_sets.from_values(nominal, link_mass_1=[1.0, 2.0, 3.0], torques=torques)
     np.testing.assert_array_equal(model_set.params.torques, torques)
     bad = [
         (dict(link_mass_1=[1.0, -2.0, 3.0]), r"link_mass_1 must be > 0 and finite, got \[-2.0\]"),
@@ -262,7 +263,7 @@ def test_batched_builds_what_stacking_models_builds_and_checks_elementwise():
 
 
 def test_replace_on_a_batch_checks_only_the_changed_fields():
-    batch = uncertainty.grid(envs.CartPoleParams(), length=[0.5, 1.0]).params
+    batch = model_sets.grid(envs.CartPoleParams(), length=[0.5, 1.0]).params
     shorter = batch.replace(tau=0.01)  # the batched length is not re-checked as one model
     np.testing.assert_array_equal(shorter.length, batch.length)
     assert float(shorter.tau) == pytest.approx(0.01)

@@ -12,7 +12,7 @@ from conftest import agent_of, small_two_models
 import train
 from robust_options import config as cfg
 from robust_options import deep
-from robust_options.envs import sets
+from robust_options.envs import sets as model_sets
 
 
 @pytest.mark.parametrize(
@@ -68,7 +68,7 @@ def test_make_train_rejects_a_set_of_the_wrong_environment():
 
 
 def test_algorithms_are_switches_of_one_code_path():
-    heads = {a: agent_of(deep.DQNConfig(algo=a)).network.num_heads for a in deep.ALGORITHMS}
+    heads = {a: agent_of(deep.DQNConfig(algo=a)).agent.network.num_heads for a in deep.ALGORITHMS}
     assert heads == {a: 1 if a == "dqn" else 2 for a in deep.ALGORITHMS}
     assert {a: s.target for a, s in deep.ALGORITHMS.items()} == {
         "dqn": "nominal",
@@ -110,7 +110,7 @@ def test_defaults_keep_the_paper_agent():
 def test_uncertainty_sets_come_from_the_config():
     sets = deep.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
     assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
-    expected = sets.paper_set("CartPole", 4, 3).values["length"]
+    expected = model_sets.paper_set("CartPole", 4, 3).values["length"]
     np.testing.assert_array_equal(sets[0].values["length"], expected)
 
 
@@ -171,11 +171,11 @@ def test_constructing_a_config_imports_no_plugin_and_reads_no_file(tmp_path):
     with pytest.raises(ValueError, match="plugins: cannot import 'no_such_module_xyz'"):
         cfg.prepare_overrides({"plugins": ("no_such_module_xyz",)})
     path = tmp_path / "set.json"
-    sets.paper_set("CartPole", 0, 2).save(path)
+    model_sets.paper_set("CartPole", 0, 2).save(path)
     spec = f"CartPole={path}"
     with pytest.raises(ValueError, match="an inline spec: read Task=FILE.json first"):
         deep.DQNConfig(uncertainty=(spec,))
     prepared = cfg.prepare_overrides({"uncertainty": (spec,)})
     path.unlink()  # the spec now holds the set itself
     held = deep.DQNConfig(**prepared).uncertainty_sets()[0]
-    assert held.to_dict() == sets.paper_set("CartPole", 0, 2).to_dict()
+    assert held.to_dict() == model_sets.paper_set("CartPole", 0, 2).to_dict()
