@@ -123,19 +123,19 @@ def test_the_task_trains_sweeps_and_is_searched_from_the_command_line(plugin, tm
 
 
 def test_a_set_from_a_saved_json_file_is_what_the_config_holds_and_trains_on(plugin, tmp_path):
-    from robust_options.deep import family
+    from robust_options import algorithms
 
     nominal = envs.make("MountainCar").default_params
     saved = sets.from_values(nominal, force=[0.001, 0.0006], gravity=[0.0025, 0.003])
     path = tmp_path / "set.json"
     saved.save(path)
     overrides = {"plugins": (PLUGIN,), "tasks": ("MountainCar",)}
-    built = family.build("rodqn", {**overrides, "uncertainty": (f"MountainCar={path}",)})
+    built = algorithms.build("rodqn", {**overrides, "uncertainty": (f"MountainCar={path}",)})
     path.unlink()  # the config copied the set: the file is no longer needed
     trained_on = built.trainer.uncertainty["MountainCar"]
     assert trained_on.to_dict() == saved.to_dict()
-    again = family.build("rodqn", {**overrides, "uncertainty": built.config.uncertainty})
+    again = algorithms.build("rodqn", {**overrides, "uncertainty": built.config.uncertainty})
     assert again.trainer.uncertainty["MountainCar"].to_dict() == saved.to_dict()
     with pytest.raises(ValueError, match="holds MountainCarParams models, not CartPoleParams"):
         saved.save(tmp_path / "again.json")
-        family.build("rodqn", {"uncertainty": (f"CartPole={tmp_path / 'again.json'}",)})
+        algorithms.build("rodqn", {"uncertainty": (f"CartPole={tmp_path / 'again.json'}",)})

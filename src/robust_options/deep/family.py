@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from robust_options.config import prepare_overrides
 from robust_options.deep import ALGORITHMS, DQNConfig, make_train
 from robust_options.trainer import Built, Family, Trainer
 
@@ -12,8 +11,9 @@ PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "epsilon")
 
 
 def build(algo: str, overrides: dict[str, Any]) -> Built:
-    """DQN, Option-DQN, RO-DQN, soft-robust or domain randomisation (``ALGORITHMS``)."""
-    config = DQNConfig(**prepare_overrides({**overrides, "algo": algo}))
+    """DQN, Option-DQN, RO-DQN, soft-robust or domain randomisation (``ALGORITHMS``), from
+    overrides prepared by :func:`robust_options.algorithms.build`."""
+    config = DQNConfig(**{**overrides, "algo": algo})
     sets = config.uncertainty_sets()
     dqn = make_train(config, sets)
     trainer = Trainer(
