@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal, get_args
 
-from robust_options import robust
 from robust_options.config import require
 
 # How the TD target treats the uncertainty set: the stored outcome, a reduction of every
@@ -19,7 +18,6 @@ Target = Literal["nominal", "min", "mean", "cvar", "contamination", "double", "p
 Nature = Literal["nominal", "uniform", "worst", "fixed", "per-step"]
 TARGETS: tuple[str, ...] = get_args(Target)
 NATURES: tuple[str, ...] = get_args(Nature)
-REDUCED: tuple[str, ...] = get_args(robust.Reduction)  # the targets robust.reduce_models does
 # The targets a box set trains: the min searches it, the per-model target draws from it.
 BOX_TARGETS = ("min", "per-model")
 
