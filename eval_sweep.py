@@ -15,7 +15,8 @@ parameter for 1-D grids, heatmaps for 2-D grids). ``--reference`` (a table writt
 ``experiments/oracle.py``, e.g. ``docs/oracle.json``) adds each setting's reference
 return and the agent's fraction of it to ``sweep.csv`` and draws it on the figures.
 Everything is checked before anything runs, and the outputs appear together at the end:
-a failed sweep leaves nothing behind.
+a failed sweep leaves nothing behind. A run imports its own plugins (where a plugin file
+is gone, from the run's copy); ``--plugins MODULE_OR_FILE ...`` imports more first.
 
 ``--attack TASK:field=lo~hi[,field=lo~hi...]`` (repeatable) audits instead of sweeping:
 for every seed it searches the box for the worst fixed model (CMA-ES, ``--budget`` models
@@ -45,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from robust_options.config import BAD_INPUT
 from robust_options.evaluate import check_devices, request_cpu_devices
 from robust_options.staged import refuse_existing, staged_output
 
@@ -101,6 +103,15 @@ def sweep_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--smoke", action="store_true", help="sweep a tiny run of its own, 2 episodes (no runs)"
+    )
+    parser.add_argument(
+        "--plugins",
+        nargs="+",
+        default=[],
+        metavar="MODULE_OR_FILE",
+        help="modules or .py files that register tasks, imported before the runs (a run "
+        "imports its own plugins: from their paths, or the run's copies where the paths are "
+        "gone; give one here when a run's plugin module is not on the import path)",
     )
     return parser
 
@@ -378,10 +389,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def restore_runs(args: argparse.Namespace) -> dict[str, tuple]:
-    """``agent name -> algorithms.restore(run)`` for every run of ``args``. Restoring a run
-    imports its plugins, which register the custom tasks that a grid or box may name."""
+    """``agent name -> algorithms.restore(run)`` for every run of ``args``, after the
+    ``--plugins``. Restoring a run imports its plugins, which register the custom tasks
+    that a grid or box may name."""
     from robust_options import algorithms
+    from robust_options.config import import_plugin
 
+    for plugin in args.plugins:
+        import_plugin(plugin)
     names = agent_names(args.runs)
     return {n: algorithms.restore(r) for n, r in zip(names, args.runs, strict=True)}
 
@@ -426,10 +441,10 @@ def run(args: argparse.Namespace) -> int:
         tidy, table, sweeps = sweep_runs(args, restored, grids)
     except (ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     if not tidy:
         print("error: no run learned a task of the grids given", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     with staged_output(args.out, overwrite=args.overwrite, prefix=".sweep-") as staging:
         write_csv(os.path.join(staging, "sweep.csv"), with_reference(tidy, reference or {}))
         write_csv(os.path.join(staging, "summary.csv"), table)
@@ -463,10 +478,10 @@ def attack(args: argparse.Namespace) -> int:
         ]
     except (ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     if not jobs:
         print("error: no run learned a task of the boxes given", file=sys.stderr)
-        return 2
+        return BAD_INPUT
     tic = time.perf_counter()
     results: dict[str, dict[str, audit.TaskAudit]] = {}
     for agent, task, b in jobs:

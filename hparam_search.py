@@ -11,11 +11,12 @@ The space: ``field=v1,v2,...`` (a list), ``field=log:low:high`` or ``field=linea
 (continuous; random search), ``...:low:high:n`` (n points); a ``--space-file`` holds the
 same as a JSON or TOML table (``learning_rate = "log:1e-4:1e-3"``, ``gamma = [0.98, 0.99]``).
 Only traced fields (``robust_options.deep.TRACED``) can be searched; every other
-``DQNConfig`` flag sets the base config all candidates share, and the base config itself
-is always candidate 0. Each config x seed trains, then its greedy policy is evaluated on
-each task's evaluation grid (``--grid``, as ``eval_sweep.py``; default the paper's grids)
-with ``--episodes`` episodes per setting; the objective is the mean over tasks of the grid
-mean return scaled to [0, 1] (``worst_score``: the same of the worst setting).
+``DQNConfig`` flag sets the base config all candidates share (``--plugins MODULE_OR_FILE``
+as train.py's), and the base config itself is always candidate 0. Each config x seed
+trains, then its greedy policy is evaluated on each task's evaluation grid (``--grid``,
+as ``eval_sweep.py``; default the paper's grids) with ``--episodes`` episodes per
+setting; the objective is the mean over tasks of the grid mean return scaled to [0, 1]
+(``worst_score``: the same of the worst setting).
 
 Writes into ``--out``: ``config.json`` (the search), ``chunks/*.npz`` (every finished call;
 ``--resume`` skips them), ``results.csv`` and ``results.md`` (ranked), ``best_config.json``
@@ -135,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (FileExistsError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
+        return cfg.BAD_INPUT
     if jax.process_index() == 0:
         with open(f"{out}/{search.RESULTS_MD}") as f:
             print(f.read())

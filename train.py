@@ -51,15 +51,19 @@ def versions() -> dict[str, str]:
 
 def saved_record(argv: Sequence[str]) -> dict[str, Any] | None:
     """With ``--resume``: the record (``config.json``) of the run in ``--out``, so that a
-    resume needs no flag repeated; ``None`` otherwise or when there is none yet."""
+    resume needs no flag repeated; ``None`` without ``--resume``. A resume of a directory
+    that holds no run is refused (``FileNotFoundError``)."""
     first = argparse.ArgumentParser(add_help=False)
     first.add_argument("--algo", default=MAIN_JOB["algo"])
     first.add_argument("--out", default=None)
     first.add_argument("--resume", action="store_true")
     known, _ = first.parse_known_args(argv)
-    out = known.out or os.path.join("runs", known.algo)
-    if not known.resume or not os.path.exists(os.path.join(out, runner.CONFIG_FILE)):
+    if not known.resume:
         return None
+    out = known.out or os.path.join("runs", known.algo)
+    config_path = os.path.join(out, runner.CONFIG_FILE)
+    if not os.path.exists(config_path):
+        raise FileNotFoundError(f"cannot resume {out}: {config_path} does not exist")
     return algorithms.read_record(out)
 
 
@@ -76,9 +80,9 @@ def parse_args(
     first.add_argument("--algo", default=defaults["algo"])
     known, _ = first.parse_known_args(argv)
     if known.algo not in algorithms.ALGO_FAMILY:
-        raise SystemExit(
-            f"error: unknown --algo {known.algo!r}; choose one of {sorted(algorithms.ALGO_FAMILY)}"
-        )
+        choices = sorted(algorithms.ALGO_FAMILY)
+        print(f"error: unknown --algo {known.algo!r}; choose one of {choices}", file=sys.stderr)
+        raise SystemExit(cfg.BAD_INPUT)
     family = algorithms.ALGO_FAMILY[known.algo]
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -132,25 +136,9 @@ def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict
     return out
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if not argv:
-        print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']}")
-    try:
-        saved = saved_record(argv)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
-    args, family = parse_args(argv, saved)
-    overrides = cfg.overrides_from(args, family.config_cls)
-    if saved is not None:  # the saved config, under the flags given (the resume compares)
-        overrides = {**algorithms.from_json(args.algo, saved["config"]), **overrides}
-    try:
-        built = algorithms.build(args.algo, overrides)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    out = args.out or os.path.join("runs", args.algo)
+def run_record(args: argparse.Namespace, built: Built) -> dict[str, Any]:
+    """What ``config.json`` holds: the algorithm, its config, the seeds, the versions, and
+    the plugin files with their hashes (:func:`robust_options.algorithms.plugin_files`)."""
     record = {
         "algo": args.algo,
         "config": dataclasses.asdict(built.config),
@@ -158,11 +146,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seeds": args.seeds,
         "versions": versions(),
     }
+    files = algorithms.plugin_files(getattr(built.config, "plugins", ()))
+    return {**record, "plugin_files": files} if files else record
 
-    def write_uncertainty(directory: str) -> None:
+
+def prepared(argv: Sequence[str]) -> tuple[argparse.Namespace, Built, str, dict[str, Any]]:
+    """``(args, built, run directory, record)`` of ``argv``, every input checked (the run
+    directory too) before anything is announced or written; bad input raises."""
+    saved = saved_record(argv)
+    args, family = parse_args(argv, saved)
+    out = args.out or os.path.join("runs", args.algo)
+    overrides = cfg.overrides_from(args, family.config_cls)
+    if saved is not None:  # the saved config, under the flags given (the resume compares)
+        algorithms.import_run_plugins(saved, out)
+        overrides = {**algorithms.from_json(args.algo, saved["config"]), **overrides}
+    built = algorithms.build(args.algo, overrides)
+    record = run_record(args, built)
+    runner.check_directory(out, record, resume=args.resume, overwrite=args.overwrite)
+    return args, built, out, record
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Trains the run of ``argv``; the exit status (:data:`~robust_options.config.BAD_INPUT`
+    for bad input, 1 for a loss that stopped being finite)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:
+        print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']}")
+    try:
+        args, built, out, record = prepared(argv)
+    except (FileExistsError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return cfg.BAD_INPUT
+    files = record.get("plugin_files", [])
+
+    def write_files(directory: str) -> None:
         os.makedirs(os.path.join(directory, "uncertainty"))
         for task, model_set in built.trainer.uncertainty.items():
             model_set.save(os.path.join(directory, "uncertainty", f"{task}.json"))
+        algorithms.write_plugin_copies(directory, files)
 
     tic = time.perf_counter()
     print(f"training {args.algo} ({args.seeds} seeds) into {out}", flush=True)
@@ -175,11 +196,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             record=record,
             resume=args.resume,
             overwrite=args.overwrite,
-            write_files=write_uncertainty,
+            write_files=write_files,
         )
-    except (FileExistsError, FileNotFoundError, ValueError, runner.NonFiniteLossError) as err:
+    except runner.NonFiniteLossError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    except (FileExistsError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return cfg.BAD_INPUT
     if args.eval_episodes:
         evaluation = evaluate_nominal(built, state, args.eval_episodes, args.seed)
         with open(os.path.join(out, "evaluation.json"), "w") as f:

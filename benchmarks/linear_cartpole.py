@@ -175,7 +175,7 @@ def main() -> None:
                 agent, lengths, evaluate(env, trainer, states, grid, args.episodes), seconds
             )
             results[agent]["config"] = repr(config)
-            results[agent]["final_chunk_return"] = metrics["episode_return"][:, -1].tolist()
+            results[agent]["final_chunk_return"] = metrics["chunk_return"][:, -1].tolist()
             learned[agent] = states.policy
         print(f"\ntraining, all three agents x {args.seeds} seeds: {total:.1f} s")
         if args.ropi:

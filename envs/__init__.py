@@ -16,6 +16,9 @@ see :mod:`robust_options.envs.gymnasium_adapter`.
 The task names resolve in :mod:`.registry` (``make``, ``register``, ``REGISTRY``,
 ``TASKS``, re-exported here); the uncertainty sets are :mod:`.sets` (finite),
 :mod:`.boxes` (continuous) and :mod:`.specs` (the one text grammar that names either).
+A task of one's own declares its params with ``params_dataclass`` and ``param`` (or
+``static``), re-exported here from :mod:`._params`, and describes itself in a
+:class:`TaskSpec`.
 """
 
 from __future__ import annotations
@@ -33,7 +36,14 @@ from typing import Any
 import numpy as np
 
 from robust_options.envs import _params, acrobot, boxes, cartpole, registry, sets, specs
-from robust_options.envs._params import field_docs, from_dict, to_dict
+from robust_options.envs._params import (
+    field_docs,
+    from_dict,
+    param,
+    params_dataclass,
+    static,
+    to_dict,
+)
 from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
 from robust_options.envs.checked_mode import CheckedEnvironment, checked
@@ -144,9 +154,12 @@ __all__ = [
     "field_docs",
     "from_dict",
     "make",
+    "param",
+    "params_dataclass",
     "register",
     "registry",
     "sets",
     "specs",
+    "static",
     "to_dict",
 ]

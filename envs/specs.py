@@ -60,25 +60,34 @@ def _task_and_axes(spec: str, form: str) -> tuple[str, list[tuple[str, str]]]:
     return task, axes
 
 
+def _grid_values(spec: str, name: str, text: str) -> np.ndarray:
+    """One axis of a grid spec: ``v1/v2/...`` as listed, ``lo:hi:n`` evenly spaced with
+    ``lo < hi`` (as a box's ``lo~hi``), rounded to :data:`GRID_DECIMALS` decimals."""
+    try:
+        if "/" in text or ":" not in text:
+            return np.array([float(v) for v in text.split("/")])
+        lo, hi, n = text.split(":")
+        spaced = np.round(np.linspace(float(lo), float(hi), int(n)), GRID_DECIMALS)
+    except ValueError:
+        raise _bad(spec, f"cannot read the values {text!r} of axis {name!r}") from None
+    if float(lo) > float(hi):
+        raise _bad(spec, f"{name}={text} runs from high to low: write {name}={hi}:{lo}:{n}")
+    if float(lo) == float(hi):
+        raise _bad(spec, f"{name}={text} has low = high: write {name}={lo} for one value")
+    return spaced
+
+
 def parse_spec(spec: str) -> tuple[str, dict[str, np.ndarray]]:
     """A grid spec ``"TASK:field=lo:hi:n[,field=v1/v2/...]"`` -> ``(task, {field: values})``.
 
-    ``lo:hi:n`` is ``n`` evenly spaced values (rounded to
+    ``lo:hi:n`` is ``n`` evenly spaced values from ``lo`` up to ``hi`` (rounded to
     :data:`~robust_options.envs.tasks.GRID_DECIMALS` decimals); ``v1/v2/...`` an explicit
     list. The syntax of sweep grids and of a finite ``--uncertainty`` set.
     """
     task, pairs = _task_and_axes(spec, "field=lo:hi:n")
     axes: dict[str, np.ndarray] = {}
-    for name, values in pairs:
-        try:
-            if "/" in values or ":" not in values:
-                axes[name] = np.array([float(v) for v in values.split("/")])
-            else:
-                lo, hi, n = values.split(":")
-                spaced = np.linspace(float(lo), float(hi), int(n))
-                axes[name] = np.round(spaced, GRID_DECIMALS)
-        except ValueError:
-            raise _bad(spec, f"cannot read the values {values!r} of axis {name!r}") from None
+    for name, text in pairs:
+        axes[name] = _grid_values(spec, name, text)
         if axes[name].size == 0:
             raise _bad(spec, f"axis {name!r} is empty")
     return task, axes

@@ -9,7 +9,7 @@ registers it, so every tool that takes a task name accepts ``"MountainCar"``::
 
 Three pieces make a task (see the README's "Add your own environment"):
 
-1. a params dataclass (:func:`~robust_options.envs._params.params_dataclass`): every
+1. a params dataclass (:func:`~robust_options.envs.params_dataclass`): every
    physical constant a traced, validated field, so an uncertainty set is a batch of them;
 2. an :class:`~robust_options.envs.Environment` subclass: five pure functions of
    ``(state, action, params)``; ``reset``/``step`` (auto-reset, time limit) come with it;
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from robust_options import envs
-from robust_options.envs._params import param, params_dataclass
+from robust_options.envs import param, params_dataclass
 from robust_options.envs.tasks import TaskSpec, Uniform, linspace
 
 

@@ -357,9 +357,11 @@ def test_the_audit_split_over_devices_is_the_same_audit():
     one = audit.audit_run(built, state, "CartPole", box, devices=1, **settings)
     split = audit.audit_run(built, state, "CartPole", box, devices=2, **settings)
     assert (one.devices, split.devices) == (1, 2)
+    arrays = ("progress", "searched", "searched_returns")
     for a, b in zip(one.seeds, split.seeds, strict=True):
-        assert a == dataclasses.replace(b, progress=a.progress)
-        np.testing.assert_array_equal(a.progress, b.progress)
+        assert a == dataclasses.replace(b, **{name: getattr(a, name) for name in arrays})
+        for name in arrays:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert audit.default_devices(None) == jax.device_count()
     assert audit.default_devices(2) == min(2, jax.device_count())
 
@@ -438,11 +440,39 @@ ATTACK = ["--attack", "CartPole:length=0.5~5,masspole=0.05~0.5", "--budget", "40
           "--episodes", "4", "--lanes", "3"]  # fmt: skip
 
 
-def test_attack_writes_rows_json_and_a_figure_and_refuses_to_overwrite(tiny_run, tmp_path):
+def markdown_rows(text):
+    """Every row of the Markdown tables in ``text`` (rules left out), its cells stripped."""
+    lines = [line.strip() for line in text.splitlines() if line.startswith("|")]
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in lines]
+    return [row for row in cells if not all(set(c) <= {"-"} for c in row)]
+
+
+def test_attack_writes_rows_json_a_table_and_figures_and_refuses_to_overwrite(
+    tiny_run, tmp_path, capsys
+):
     out = tmp_path / "audit"
     assert eval_sweep.main([str(tiny_run), *ATTACK, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
     with open(out / "audit.csv", newline="") as f:
         rows = list(csv.DictReader(f))
+    # The table, printed last for the run and in audit.md: per seed the model found, its
+    # fresh return and interval, and the grid's worst's, as the CSV has them.
+    header = ["seed", "length [m]", "masspole [kg]", "fresh return", "95% interval",
+              "grid's worst", "its interval"]  # fmt: skip
+    one = lambda r, name: f"{float(r[name]):.1f}"  # a return, an interval's end
+    both = lambda r, name: f"{one(r, name + '_low')} to {one(r, name + '_high')}"
+    want = [header] + [
+        [r["seed"], f"{float(r['worst_length']):.4g}", f"{float(r['worst_masspole']):.4g}",
+         one(r, "fresh_return"), both(r, "fresh_ci"), one(r, "grid_fresh_return"),
+         both(r, "grid_fresh_ci")]
+        for r in rows
+    ]  # fmt: skip
+    summary = (out / "audit.md").read_text()
+    assert markdown_rows(summary) == want
+    assert "## CartPole" in summary and "### asap" in summary and "4 fresh episodes" in summary
+    table = printed[printed.index("asap on CartPole: the model found per seed") :]
+    assert markdown_rows(table) == want and "](audit_CartPole_models.png)" in summary
+    assert (out / "audit_CartPole_models.png").stat().st_size > 0
     assert [r["seed"] for r in rows] == ["0", "1"]
     assert {r["agent"] for r in rows} == {"asap"} and {r["evaluations"] for r in rows} == {"40"}
     for r in rows:

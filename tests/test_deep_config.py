@@ -1,6 +1,7 @@
 """The deep agents' config: validation, algorithm switches, traced fields, the CLI."""
 
 import dataclasses
+import json
 import sys
 
 import jax
@@ -10,8 +11,8 @@ import pytest
 from conftest import agent_of, small_two_models
 
 import train
+from robust_options import algorithms, deep
 from robust_options import config as cfg
-from robust_options import deep
 from robust_options.envs import sets as model_sets
 
 
@@ -27,7 +28,8 @@ from robust_options.envs import sets as model_sets
         ({"tasks": ("CartPole", "Pendulum")}, "tasks"),
         ({"tasks": ()}, "tasks"),
         ({"gamma": 1.5}, "gamma"),
-        ({"max_steps": 1000, "chunk_steps": 300}, "max_steps"),
+        ({"max_steps": 1009, "chunk_steps": 300}, "max_steps"),  # 1009 is prime
+        ({"max_steps": 1001, "chunk_steps": 500, "num_envs": 2}, "max_steps"),
         ({"total_episodes": 3001}, "total_episodes"),
         ({"target_tau": 0.0}, "target_tau"),
         ({"epsilon_end": -0.1}, "epsilon_end"),
@@ -53,6 +55,46 @@ def test_bad_config_values_fail_naming_the_field(changes, field):
 def test_bad_feature_values_fail_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=rf"^{field} must be .*got"):
         small_two_models(**changes)
+
+
+@pytest.mark.parametrize(
+    "max_steps, chunk_steps, num_envs, length",
+    [
+        (150_000, 15_000, 1, 15_000),  # divides: the chunks asked for, nothing said
+        (20_000, 15_000, 1, 10_000),  # a first small run: 2 chunks of 10k
+        (25_000, 15_000, 1, 12_500),
+        (20_001, 15_000, 1, 6_667),  # 3 x 59 x 113: 3 chunks
+        (12_345, 15_000, 1, 12_345),  # less than a chunk: one chunk
+        (1_000, 300, 4, 200),  # multiples of num_envs: 250 would not be
+    ],
+)
+def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_does(
+    max_steps, chunk_steps, num_envs, length
+):
+    config = deep.DQNConfig("odqn", max_steps=max_steps, chunk_steps=chunk_steps, num_envs=num_envs)
+    assert config.chunk_length == length and config.num_chunks * length == max_steps
+    assert config.scan_steps * num_envs == length and config.chunk_steps == chunk_steps
+    if length == chunk_steps:
+        assert config.notes == ()
+    else:
+        (note,) = config.notes
+        assert f"max_steps {max_steps} is not a multiple of chunk_steps {chunk_steps}" in note
+        assert f"of {length} env steps per task instead" in note
+    # What train.py builds, and what a resume rebuilds from the saved config.json.
+    argv = ["--algo", "odqn", "--max-steps", str(max_steps), "--chunk-steps", str(chunk_steps),
+            "--num-envs", str(num_envs)]  # fmt: skip
+    args, family = train.parse_args(argv)
+    built = family.build("odqn", cfg.overrides_from(args, family.config_cls))
+    assert built.trainer.num_chunks == config.num_chunks and built.config == config
+    saved = json.loads(json.dumps(dataclasses.asdict(built.config)))
+    assert deep.DQNConfig(**algorithms.from_json("odqn", saved), algo="odqn") == built.config
+
+
+def test_a_max_steps_that_splits_only_into_short_chunks_is_refused_naming_two_that_do():
+    with pytest.raises(ValueError, match=r"^max_steps must be .* as 20002 and 20004 are, got"):
+        deep.DQNConfig(max_steps=20_003)  # 83 x 241: chunks of at most 241 steps
+    with pytest.raises(ValueError, match=r"num_envs \(4\), as 4032 and 4048 are, got 4036"):
+        deep.DQNConfig(max_steps=4_036, chunk_steps=300, num_envs=4)  # 4 x 1009
 
 
 def test_the_paper_budget_is_one_field():

@@ -109,10 +109,17 @@ def steps_match(trainer, runner, params):
 
 
 def test_the_oracle_acts_in_its_model_in_every_episode():
-    config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=200)
+    # 150 does not divide max_steps: two chunks of 100 steps run instead.
+    config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=150)
     trainer = deep.make_train(config, CARTPOLE_SET)
-    runner, metrics = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
-    assert int(metrics["episodes"][0]) > 3
+    assert config.num_chunks == 2 and config.notes
+    run_chunk = jax.jit(trainer.run_chunk)
+    first, halfway = run_chunk(trainer.init(jax.random.key(0)))
+    runner, metrics = run_chunk(first)
+    assert [int(m["env_steps"][0]) for m in (halfway, metrics)] == [100, config.max_steps]
+    # episodes counts since the start (trainer.METRICS): the second chunk's are added.
+    assert int(metrics["episodes"][0]) == int(runner.episodes[0]) > 3
+    assert int(metrics["episodes"][0]) > int(halfway["episodes"][0]) > 0
     assert steps_match(trainer, runner, CARTPOLE_SET[0].model(2)).all()
     assert not steps_match(trainer, runner, CARTPOLE_SET[0].model(0)).all()
     with pytest.raises(ValueError, match="acting_model.*4 models"):

@@ -190,7 +190,7 @@ def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
     assert not np.allclose(critic[0], critic[1])
     assert not np.allclose(final.policy.chi[0], final.policy.chi[1])
     assert int(second["env_steps"][0]) == 2 * 300 * 2
-    assert np.isfinite(second["td_error_abs"]).all() and (second["episodes"] > 0).all()
+    assert np.isfinite(second["td_error_abs"]).all() and (second["chunk_episodes"] > 0).all()
 
 
 def test_greedy_policy_drives_evaluate_grid():

@@ -60,7 +60,7 @@ def test_robust_asap_trains_saves_resumes_and_restores_the_set_its_command_line_
     assert train.main(["--out", str(out), "--resume", "--eval-episodes", "0"]) == 0
     capsys.readouterr()
     other = ["--uncertainty", "CartPole:length=0.5/0.8"]
-    assert train.main(["--out", str(out), "--resume", *other, "--eval-episodes", "0"]) == 1
+    assert train.main(["--out", str(out), "--resume", *other, "--eval-episodes", "0"]) == 2
     assert "uncertainty" in capsys.readouterr().err
 
 

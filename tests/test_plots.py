@@ -11,6 +11,7 @@ from matplotlib.collections import QuadMesh
 
 import eval_sweep
 from robust_options import envs, plots, sweep
+from robust_options.trainer import METRICS
 
 CARTPOLE, ACROBOT = envs.TASKS["CartPole"], envs.TASKS["Acrobot"]
 LENGTHS, MASSES = np.linspace(0.5, 5.0, 19), np.array([0.05, 0.2, 0.35, 0.5])
@@ -141,15 +142,34 @@ def panels(fig):
 def test_curves_drop_failure_counters_that_never_fired(tmp_path):
     fig = plots.learning_curves_figure(write_metrics(tmp_path / "m.csv"), "rodqn")
     titles = [ax.get_title() for ax in panels(fig)]
-    assert titles == ["episode return (recent episodes), CartPole",
-                      "loss (mean over the chunk's updates)"]  # fmt: skip
+    # Each panel says what its metric counts, the one meaning of its name in every family.
+    assert titles == [f"{METRICS['episode_return']}, CartPole", METRICS["loss"]]
+    assert titles[0] == "mean return of the last return_window episodes, CartPole"
     suptitle = fig.get_suptitle()
     assert suptitle.startswith("rodqn: learning curves, 2 seeds")
     assert "mean over seeds" in suptitle and "min-max over seeds" in suptitle
-    assert panels(fig)[0].get_xlabel() == "env steps (all tasks)"
-    x, mean = panels(fig)[0].lines[0].get_data()
-    np.testing.assert_array_equal(x, [200.0, 400.0, 600.0])  # the sum over tasks
+    # Per task, as --max-steps counts: a per-task metric against its own task's env steps.
+    assert [ax.get_xlabel() for ax in panels(fig)] == ["env steps of CartPole",
+                                                       "env steps per task"]  # fmt: skip
+    for ax in panels(fig):
+        np.testing.assert_array_equal(ax.lines[0].get_xdata(), [100.0, 200.0, 300.0])
+    mean = panels(fig)[0].lines[0].get_ydata()
     np.testing.assert_array_equal(mean[1:], [20.5, 30.5])  # the mean over seeds; NaN first
+
+
+def test_curves_of_tasks_that_stepped_apart_say_the_mean_and_one_task_all_environments(
+    tmp_path,
+):
+    rows = write_metrics(tmp_path / "m.csv")
+    for r in rows:  # Acrobot's share of an alternating schedule: half of CartPole's steps
+        r["env_steps/Acrobot"] = str(float(r["env_steps/Acrobot"]) / 2)
+    ax = panels(plots.learning_curves_figure(rows, "odqn"))[1]
+    assert ax.get_xlabel() == "env steps per task (mean over 2 tasks)"
+    np.testing.assert_array_equal(ax.lines[0].get_xdata(), [75.0, 150.0, 225.0])
+    one = [{"chunk": "1", "seed": "0", "env_steps": "600", "chunk_episodes": "12"}]
+    (ax,) = panels(plots.learning_curves_figure(one, "asap"))
+    assert ax.get_title() == METRICS["chunk_episodes"] == "episodes finished in the chunk"
+    assert ax.get_xlabel() == "env steps (all environments)"
 
 
 def test_a_counter_that_fired_is_drawn_in_red(tmp_path):
@@ -157,7 +177,7 @@ def test_a_counter_that_fired_is_drawn_in_red(tmp_path):
     fig = plots.learning_curves_figure(rows, "rodqn")
     failing = [ax for ax in panels(fig) if ax.title.get_color() == "tab:red"]
     assert [ax.get_title() for ax in failing] == [
-        "non-finite loss (a failure)", "first non-finite step (a failure)"
+        METRICS["nonfinite_loss"], METRICS["first_nonfinite_step"]
     ]  # fmt: skip
     assert len(panels(fig)) == 4
     assert np.asarray(failing[0].lines[0].get_ydata())[1] == 0.5  # one of two seeds fired
@@ -213,5 +233,5 @@ def test_ropis_non_converged_rpvi_counter_is_a_failure_signal():
     assert panel.title.get_color() == "tab:red"
     quiet = [{**r, "rpvi_failures": "0.0", "value": "1.0"} for r in rows]
     assert [ax.get_title() for ax in panels(plots.learning_curves_figure(quiet, "ropi"))] == [
-        "value estimate (mean)"
+        METRICS["value"]
     ]

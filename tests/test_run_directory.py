@@ -102,7 +102,7 @@ def test_resume_reads_the_saved_flags_and_refuses_a_contradicting_one_by_name(
     before = snapshot(again)
     capsys.readouterr()
     argv = ["--out", str(again), "--resume", "--hidden-size", "32", "--eval-episodes", "0"]
-    assert train.main(argv) == 1
+    assert train.main(argv) == 2  # bad input (config.BAD_INPUT)
     assert "hidden_size: saved 16, given 32" in capsys.readouterr().err
     assert snapshot(again) == before
     agreeing = ["--out", str(again), "--resume", "--hidden-size", "16", "--seeds", "2"]
@@ -252,7 +252,7 @@ def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     with pytest.raises(ValueError, match=message):
         algorithms.read_record(old)
     capsys.readouterr()
-    assert train.main(argv("asap", old, "--resume")) == 1
+    assert train.main(argv("asap", old, "--resume")) == 2
     err = capsys.readouterr().err
     assert f"run-directory format {number} ({version}" in err
     assert "reads format 3" in err
@@ -291,6 +291,6 @@ def test_a_format_2_deep_run_is_read_with_the_new_leaves_initial_but_not_resumed
     )
     chex.assert_trees_all_equal(plain(read), plain(expected))
     capsys.readouterr()
-    assert train.main(argv("rodqn", old, "--resume")) == 1
+    assert train.main(argv("rodqn", old, "--resume")) == 2
     err = capsys.readouterr().err
     assert "format 2" in err and "resumes only format 3" in err and "evaluate and sweep" in err

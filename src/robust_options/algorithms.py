@@ -4,6 +4,10 @@ Each family (:mod:`robust_options.deep`; :mod:`robust_options.linear`: the actor
 agents and batch ROPI) supplies a :class:`~robust_options.trainer.Family`: its config
 dataclass and a ``build`` that returns a :class:`~robust_options.trainer.Built`.
 :func:`restore` rebuilds a saved run from its ``config.json`` and its latest checkpoint.
+
+A run whose plugins include files saves, for each, its path and the sha256 of the code it
+trained with (``config.json``'s ``plugin_files``) and a copy (``plugins/``), which a later
+restore imports where the path is gone (:func:`import_run_plugins`).
 """
 
 from __future__ import annotations
@@ -11,13 +15,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
+import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
 
+from robust_options import config as cfg
 from robust_options import runner
 from robust_options.checkpoint import Checkpoints
-from robust_options.config import prepare_overrides
 from robust_options.deep.family import FAMILY as DEEP
 from robust_options.linear.family import ACTOR_CRITIC, ROPI
 from robust_options.trainer import Built, Family
@@ -41,7 +48,7 @@ def build(algo: str, overrides: dict[str, Any]) -> Built:
     """
     if algo not in ALGO_FAMILY:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {sorted(ALGO_FAMILY)}")
-    return ALGO_FAMILY[algo].build(algo, prepare_overrides(overrides))
+    return ALGO_FAMILY[algo].build(algo, cfg.prepare_overrides(overrides))
 
 
 def read_record(run_dir: str | os.PathLike) -> dict[str, Any]:
@@ -63,6 +70,7 @@ def restore(run_dir: str | os.PathLike) -> tuple[Built, Any, dict[str, Any]]:
     added since takes its value in a fresh ``init`` of the run's seeds.
     """
     record = read_record(run_dir)
+    import_run_plugins(record, run_dir)
     built = build(record["algo"], from_json(record["algo"], record["config"]))
     keys = jax.random.split(jax.random.key(record["seed"]), record["seeds"])
     older = record.get("format", 1) != runner.FORMAT_VERSION
@@ -85,3 +93,73 @@ def from_json(algo: str, saved: dict[str, Any]) -> dict[str, Any]:
     """Config values as the dataclass wants them (JSON turned tuples into lists)."""
     allowed = config_fields(algo)
     return {k: tuple(v) if isinstance(v, list) else v for k, v in saved.items() if k in allowed}
+
+
+PLUGIN_COPIES = "plugins"  # a run's copies of its plugin files
+
+
+def plugin_files(plugins: Sequence[str]) -> list[dict[str, str]]:
+    """The ``plugin_files`` record of a run's plugins (imported already): for each file,
+    its path, the sha256 of the code imported and its copy's place in the run (files of
+    one name are one module, :func:`~robust_options.config.plugin_module_name`)."""
+    return [
+        {
+            "plugin": path,
+            "sha256": cfg.code_sha256(sys.modules[cfg.plugin_module_name(path)]),
+            "copy": f"{PLUGIN_COPIES}/{cfg.plugin_module_name(path)}.py",
+        }
+        for path in plugins
+        if cfg.is_plugin_file(path)
+    ]
+
+
+def write_plugin_copies(directory: str, files: Sequence[dict[str, str]]) -> None:
+    """Copies each plugin file's imported code into ``directory`` (a run), where ``files``
+    (:func:`plugin_files`) say; a file changed since its import is refused."""
+    for entry in files:
+        source = sys.modules[cfg.plugin_module_name(entry["plugin"])].__file__
+        copy = os.path.join(directory, entry["copy"])
+        os.makedirs(os.path.dirname(copy), exist_ok=True)
+        shutil.copyfile(source, copy)
+        if cfg.file_sha256(copy) != entry["sha256"]:
+            raise ValueError(f"plugins: {source} changed while the run was being set up")
+
+
+def import_run_plugins(
+    record: dict[str, Any], run_dir: str | os.PathLike, log: Callable[[str], None] = print
+) -> None:
+    """Imports the plugin files a run saved (``record["plugin_files"]``), each from
+    :func:`plugin_source`; code that differs from what the run trained with is imported
+    with a warning."""
+    for entry in record.get("plugin_files", []):
+        path, saved = entry["plugin"], entry["sha256"]
+        imported = cfg.code_sha256(cfg.import_plugin_file(path, plugin_source(entry, run_dir, log)))
+        if imported != saved:
+            log(f"warning: {run_dir} trained with {path} at sha256 {saved}; the code "
+                f"imported has sha256 {imported}")  # fmt: skip
+
+
+def plugin_source(
+    entry: dict[str, str], run_dir: str | os.PathLike, log: Callable[[str], None]
+) -> str:
+    """The file to import a run's plugin from: its path; where that is gone, the same code
+    imported already (``eval_sweep.py --plugins FILE``), else the run's copy, which ``log``
+    names with its hash (importing it runs its code), refused unless the hash is the
+    saved one."""
+    path, saved = entry["plugin"], entry["sha256"]
+    if os.path.isfile(path):
+        return path
+    loaded = sys.modules.get(cfg.plugin_module_name(path))
+    elsewhere = getattr(loaded, "__file__", None) or ""
+    if loaded is not None and os.path.isfile(elsewhere) and cfg.code_sha256(loaded) == saved:
+        return elsewhere
+    copy = os.path.join(os.fspath(run_dir), entry["copy"])
+    found = cfg.file_sha256(copy) if os.path.isfile(copy) else None
+    if found != saved:
+        state = "is missing" if found is None else f"has changed (sha256 {found}, saved {saved})"
+        raise ValueError(
+            f"{run_dir}'s plugin {path} is gone, and its copy {copy} {state}: refused, as "
+            "importing it runs its code"
+        )
+    log(f"{path} is gone: importing the run's copy {copy} (sha256 {saved}), which runs its code")
+    return copy

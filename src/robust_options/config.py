@@ -4,18 +4,27 @@ Every algorithm's config is a frozen dataclass whose ``__post_init__`` checks ea
 (:func:`require` and friends), so a bad value fails at construction with a message that
 names the field and the value, long before anything is compiled. :func:`add_arguments`
 turns the same dataclass into command-line flags, so defaults live in one place.
+:func:`prepare_overrides` does what building a config from user input needs and a config
+must not do itself: it imports the plugins (:func:`import_plugin`: a module name or a
+``.py`` file) and reads ``Task=FILE.json`` sets.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import importlib
 import math
+import os
+import sys
 import types
 import typing
 from collections.abc import Mapping
 from typing import Any
+
+# The exit status of every refusal of bad input by the command lines (argparse's own).
+BAD_INPUT = 2
 
 
 def require(ok: bool, name: str, value: Any, requirement: str) -> None:
@@ -128,8 +137,9 @@ def prepare_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
     """Config ``overrides`` as a config takes them, with what a config must not do itself.
 
     Constructing a config has no side effects; this does the two that building one from
-    user input needs, once, where the CLI builds it: the modules in ``plugins`` are
-    imported (they register the tasks that validation then finds), and each
+    user input needs, once, where the CLI builds it: each of the ``plugins`` is imported
+    (:func:`import_plugin`; they register the tasks that validation then finds) and kept
+    as :func:`import_plugin` names it (a file by its absolute path), and each
     ``uncertainty`` spec ``Task=FILE.json`` is replaced by the file's contents
     (:func:`robust_options.envs.specs.inline_spec`), so the config saved with a run holds
     the set itself, not a path that may change.
@@ -137,14 +147,112 @@ def prepare_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
     from robust_options.envs import specs  # the envs package imports jax and gymnasium ids
 
     out = dict(overrides)
-    plugins = out.get("plugins", ())
-    if isinstance(plugins, (tuple, list)):
-        for module in plugins:
-            try:
-                importlib.import_module(module)
-            except ImportError as err:
-                raise ValueError(f"plugins: cannot import {module!r}: {err}") from None
+    plugins = out.get("plugins")
+    if isinstance(plugins, (tuple, list)) and all(isinstance(p, str) for p in plugins):
+        out["plugins"] = tuple(import_plugin(p) for p in plugins)
     given = out.get("uncertainty")
     if isinstance(given, (tuple, list)) and all(isinstance(s, str) for s in given):
         out["uncertainty"] = tuple(specs.inline_spec(spec) for spec in given)
     return out
+
+
+# ---- plugins: modules or .py files that register tasks (robust_options.envs.register) ----
+def is_plugin_file(plugin: str) -> bool:
+    """Whether a plugin names a file (it ends in ``.py`` or holds a ``/``), not a module."""
+    return plugin.endswith(".py") or "/" in plugin or os.sep in plugin
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of a file's bytes, in hex."""
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def plugin_module_name(path: str | os.PathLike) -> str:
+    """The module a plugin file is imported as: its name without ``.py``, as Python would
+    import it from its folder (so a run that saved that module name finds it too)."""
+    return os.path.splitext(os.path.basename(path))[0]
+
+
+def code_sha256(module: types.ModuleType) -> str | None:
+    """The sha256 of the code ``module`` was imported from (None: not from a file)."""
+    known = getattr(module, "__plugin_sha256__", None)
+    source = getattr(module, "__file__", None)
+    if known is None and source and source.endswith(".py") and os.path.isfile(source):
+        return file_sha256(source)
+    return known
+
+
+def import_plugin_file(path: str, source: str | None = None) -> types.ModuleType:
+    """The plugin file ``path`` (absolute) imported as :func:`plugin_module_name`, from
+    ``source`` (a copy of it; default: ``path``), once: a module imported for ``path``
+    already, or from the same code, is returned as it is.
+
+    The bytes hashed are the bytes run: the module's ``__plugin_sha256__`` is their
+    sha256, its ``__plugin_paths__`` the paths it was imported for. A module of that name
+    from other code is refused.
+    """
+    name = plugin_module_name(path)
+    loaded = sys.modules.get(name)
+    if loaded is not None and path in getattr(loaded, "__plugin_paths__", ()):
+        return loaded
+    source = source or path
+    try:
+        with open(source, "rb") as f:
+            code = f.read()
+    except OSError as err:
+        raise ValueError(f"plugins: cannot import {path!r}: {err.strerror}: {source}") from None
+    sha = hashlib.sha256(code).hexdigest()
+    if loaded is not None:
+        if code_sha256(loaded) == sha:
+            loaded.__plugin_paths__ = {*getattr(loaded, "__plugin_paths__", ()), path}
+            return loaded
+        raise ValueError(
+            f"plugins: cannot import {path!r} as module {name!r}: a module of that name is "
+            f"imported already, from {getattr(loaded, '__file__', None) or 'elsewhere'}; "
+            "rename the file"
+        )
+    module = types.ModuleType(name)
+    module.__file__, module.__plugin_paths__, module.__plugin_sha256__ = source, {path}, sha
+    sys.modules[name] = module  # before its code runs, as an import does (dataclasses need it)
+    try:
+        exec(compile(code, source, "exec"), module.__dict__)
+    except Exception as err:
+        del sys.modules[name]
+        raise ValueError(
+            f"plugins: importing {source} raised {type(err).__name__}: {err}"
+        ) from None
+    return module
+
+
+def import_plugin(plugin: str) -> str:
+    """Imports a plugin, a module name or a ``.py`` file; returns it as a config keeps it:
+    a module by its name, a file by its absolute path.
+
+    A module name that is not on the import path is looked for as a file in the working
+    directory (``a.b`` as ``a/b.py``). A plugin that cannot be imported is refused by
+    name, saying what was tried.
+    """
+    if is_plugin_file(plugin):
+        path = os.path.abspath(plugin)
+        import_plugin_file(path)
+        return path
+    try:
+        importlib.import_module(plugin)
+        return plugin
+    except ModuleNotFoundError as err:
+        if not (err.name and (plugin == err.name or plugin.startswith(err.name + "."))):
+            raise ValueError(f"plugins: importing {plugin!r} failed: {err}") from None
+    except Exception as err:
+        raise ValueError(
+            f"plugins: importing {plugin!r} raised {type(err).__name__}: {err}"
+        ) from None
+    local = os.path.abspath(plugin.replace(".", os.sep) + ".py")
+    if os.path.isfile(local):
+        import_plugin_file(local)
+        return local
+    raise ValueError(
+        f"plugins: cannot import {plugin!r}: no module of that name is on the import path "
+        f"(sys.path), and there is no file {local}; give the plugin's file "
+        f"(--plugins path/to/{plugin.rpartition('.')[2]}.py)"
+    )

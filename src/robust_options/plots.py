@@ -30,54 +30,46 @@ from matplotlib.ticker import EngFormatter
 
 from robust_options.envs import field_docs
 from robust_options.envs.tasks import TaskSpec
+from robust_options.trainer import METRICS
 
 # Columns of metrics.csv that index the rows, or that say only that a run has ended.
 _BOOKKEEPING = ("chunk", "seed", "done")
 # Failure counters: a panel only when they fire, then with a red title. Each maps to the
 # value it holds while nothing has gone wrong.
 FAILURE_SIGNALS = {"nonfinite_loss": 0.0, "first_nonfinite_step": -1.0, "rpvi_failures": 0.0}
-_TITLES = {
-    "episode_return": "episode return (recent episodes)",
-    "episodes": "episodes finished",
-    "env_steps": "env steps",
-    "loss": "loss (mean over the chunk's updates)",
-    "updates": "gradient updates",
-    "epsilon": "exploration epsilon",
-    "td_error_abs": "|TD error| (mean)",
-    "value": "value estimate (mean)",
-    "entropy": "policy entropy (mean)",
-    "nonfinite_loss": "non-finite loss (a failure)",
-    "first_nonfinite_step": "first non-finite step (a failure)",
-    "rpvi_failures": "RPVI runs that did not converge (a failure)",
-    "rpvi_iterations": "RPVI iterations (mean)",
-    "rpvi_residual": "RPVI residual (max)",
-    "rpvi_contraction": "RPVI contraction (max)",
-    "grad_norm": "policy gradient norm (mean)",
-}
 _UNIT = re.compile(r"\s*\[([^\]]+)\]")
+
+
+def _doc(spec: TaskSpec, field: str) -> str:
+    """The ``param(doc=...)`` of a field of ``spec``'s params; an unknown field raises."""
+    docs = field_docs(spec.params_type)
+    if field not in docs:
+        raise ValueError(f"{spec.params_type.__name__} has no field {field!r}")
+    return docs[field]
+
+
+def field_label(spec: TaskSpec, field: str) -> str:
+    """``"field [unit]"`` for a field of ``spec``'s params (a table's column, a small axis):
+    the task's uncertain field's is :attr:`TaskSpec.axis_label`; a field whose doc names
+    no unit keeps its name."""
+    unit = _UNIT.search(_doc(spec, field))
+    if field == spec.field:
+        return spec.axis_label
+    return f"{field} [{unit.group(1)}]" if unit else field
 
 
 def axis_label(spec: TaskSpec, field: str) -> str:
     """``"field [unit]: what it is"`` for a field of ``spec``'s params, for figure axes.
 
     The unit and description come from the field's ``param(doc=...)`` (e.g. CartPole's
-    ``length`` -> ``"length [m]: half the pole's length"``); the task's uncertain field
-    takes its ``field [unit]`` from :attr:`TaskSpec.axis_label`. A field whose doc names no
-    unit keeps its name and description only.
+    ``length`` -> ``"length [m]: half the pole's length"``); the name and unit are
+    :func:`field_label`'s. A field whose doc names no unit keeps its name and description.
     """
-    docs = field_docs(spec.params_type)
-    if field not in docs:
-        raise ValueError(f"{spec.params_type.__name__} has no field {field!r}")
-    doc = docs[field]
-    unit = _UNIT.search(doc)
-    what = _UNIT.sub("", doc, count=1).strip()
+    name = field_label(spec, field)
+    what = _UNIT.sub("", _doc(spec, field), count=1).strip()
     words = what.split(" ", 1)
     if words[0].isupper():  # emphasis in the doc ("HALF the pole's length"), not an acronym
         what = " ".join([words[0].lower(), *words[1:]])
-    if field == spec.field:
-        name = spec.axis_label
-    else:
-        name = f"{field} [{unit.group(1)}]" if unit else field
     return f"{name}: {what}" if what else name
 
 
@@ -108,10 +100,31 @@ def _save(fig: Figure, out_png: str | os.PathLike, dpi: int) -> None:
 
 
 def _title(column: str) -> str:
-    """``"episode_return/CartPole"`` -> ``"episode return (recent episodes), CartPole"``."""
+    """A panel's title: the metric's meaning (:data:`~robust_options.trainer.METRICS`), and
+    its task where it is per task (``"episodes/CartPole"`` -> ``"episodes finished since
+    the start, CartPole"``)."""
     name, _, label = column.partition("/")
-    title = _TITLES.get(name, name.replace("_", " "))
+    title = METRICS.get(name, name.replace("_", " "))
     return f"{title}, {label}" if label else title
+
+
+def _x_axis(
+    column: str, table: Mapping[str, np.ndarray], steps: Sequence[str], chunks: Sequence[int]
+) -> tuple[np.ndarray, str]:
+    """A panel's x values (mean over seeds) and label. A per-task metric's: its task's env
+    steps; another's: the env steps per task (``--max-steps`` counts them so), their mean
+    where the tasks' differ; ``env_steps`` where there is one; else the chunk."""
+    own = f"env_steps/{column.partition('/')[2]}"
+    if own in steps:
+        return np.nanmean(table[own], axis=1), f"env steps of {own.partition('/')[2]}"
+    if steps == ["env_steps"]:
+        return np.nanmean(table["env_steps"], axis=1), "env steps (all environments)"
+    if steps:
+        per_task = np.stack([table[c] for c in steps])
+        alike = bool(np.all(per_task == per_task[0]))
+        label = "env steps per task" + ("" if alike else f" (mean over {len(steps)} tasks)")
+        return np.nanmean(per_task.mean(axis=0), axis=1), label
+    return np.array(chunks, float), "chunk"
 
 
 def _quiet(column: str, values: np.ndarray) -> bool:
@@ -130,10 +143,11 @@ def _band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def learning_curves_figure(rows: Sequence[Mapping[str, str]], algo: str) -> Figure:
     """A grid of panels, one per metric of ``metrics.csv`` rows, against env steps.
 
-    Each panel: the mean over seeds (line) and the min-max over seeds (band) per chunk.
-    The x axis is ``env_steps`` (their sum over tasks where they are per task, or the
-    chunk where there are none). Metrics that are zero in every row, and failure signals
-    that never fired, get no panel; a failure signal that fired gets one, titled in red.
+    Each panel: the mean over seeds (line) and the min-max over seeds (band) per chunk,
+    titled with what the metric counts. The x axis is env steps (:func:`_x_axis`: a
+    per-task metric's own task's, else per task; the chunk where there are none). Metrics
+    that are zero in every row, and failure signals that never fired, get no panel; a
+    failure signal that fired gets one, titled in red.
     """
     if not rows:
         raise ValueError("metrics has no rows to plot")
@@ -147,11 +161,6 @@ def learning_curves_figure(rows: Sequence[Mapping[str, str]], algo: str) -> Figu
         i, j = at[int(r["chunk"]), int(r["seed"])]
         for c in columns:
             table[c][i, j] = float(r[c]) if r[c] != "" else np.nan
-    if steps:
-        x = np.nanmean(sum(table[c] for c in steps), axis=1)
-        x_label = "env steps" if steps == ["env_steps"] else "env steps (all tasks)"
-    else:
-        x, x_label = np.array(chunks, float), "chunk"
     names = [c for c in columns if c not in _BOOKKEEPING and c not in steps]
     shown = [c for c in names if not _quiet(c, table[c])]
     cols = min(3, max(1, len(shown)))
@@ -160,6 +169,7 @@ def learning_curves_figure(rows: Sequence[Mapping[str, str]], algo: str) -> Figu
         nrows, cols, figsize=(4.2 * cols, 2.9 * nrows + 0.9), squeeze=False, layout="constrained"
     )
     for ax, name in zip(axes.flat, shown, strict=False):
+        x, x_label = _x_axis(name, table, steps, chunks)
         mean, low, high = _band(table[name])
         ax.plot(x, mean, lw=1.5, label=f"mean over {len(seeds)} seeds")
         ax.fill_between(x, low, high, alpha=0.25, label="min-max over seeds")

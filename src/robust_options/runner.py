@@ -11,6 +11,7 @@ Run directory::
 
     DIR/config.json        everything needed to rerun (algorithm, config, seeds, versions)
     DIR/uncertainty/*.json the exact uncertainty sets (``UncertaintySet.save``)
+    DIR/plugins/*.py       copies of the plugin files (``algorithms.write_plugin_copies``)
     DIR/metrics.csv        one row per (chunk, seed)
     DIR/curves.png         learning curves, mean and range over seeds
     DIR/checkpoints/       orbax checkpoints, the latest two chunks
@@ -30,7 +31,7 @@ import jax
 import numpy as np
 
 from robust_options.checkpoint import Checkpoints
-from robust_options.staged import staged_output
+from robust_options.staged import refuse_existing, staged_output
 from robust_options.trainer import REQUIRED_METRICS, Trainer
 
 CONFIG_FILE = "config.json"
@@ -77,6 +78,37 @@ def _jsonable(record: Mapping[str, Any]) -> Any:
     return json.loads(json.dumps(record, default=str))
 
 
+def check_directory(
+    out: str | os.PathLike, record: Mapping[str, Any], *, resume: bool, overwrite: bool
+) -> None:
+    """Raises what :func:`prepare_directory` would refuse, writing nothing: a resume of a
+    directory that is not a run (``FileNotFoundError``), of another format or config
+    (``ValueError``, naming the differences), or a fresh run into a directory that holds
+    output without ``overwrite`` (``FileExistsError``)."""
+    out = os.fspath(out)
+    config_path = os.path.join(out, CONFIG_FILE)
+    if not resume:
+        refuse_existing(out, overwrite=overwrite, refusal=_refusal(out))
+        return
+    if not os.path.exists(config_path):
+        raise FileNotFoundError(f"cannot resume {out}: {config_path} does not exist")
+    with open(config_path) as f:
+        saved = json.load(f)
+    check_format(saved, out)
+    diffs = _differences(saved, {"format": FORMAT_VERSION, **_jsonable(record)})
+    if diffs:
+        raise ValueError(
+            f"cannot resume {out}: its config differs from the one given: {'; '.join(diffs)}"
+        )
+
+
+def _refusal(out: str) -> str:
+    return (
+        f"{out} already holds a run; pass --resume to continue it, "
+        "--overwrite to replace it, or choose another --out"
+    )
+
+
 def prepare_directory(
     out: str | os.PathLike,
     record: Mapping[str, Any],
@@ -88,31 +120,16 @@ def prepare_directory(
     """Creates a fresh run directory, or checks that ``out`` is the same run to resume.
 
     Never replaces an existing run unless ``overwrite`` is set; a resume whose
-    ``record`` (config) differs from the saved one is refused, naming the differences.
-    A fresh directory's ``config.json`` and ``write_files``' files are staged
-    (:func:`~robust_options.staged.staged_output`): should writing them fail, ``out``
-    keeps what it held.
+    ``record`` (config) differs from the saved one is refused, naming the differences
+    (:func:`check_directory`). A fresh directory's ``config.json`` and ``write_files``'
+    files are staged (:func:`~robust_options.staged.staged_output`): should writing them
+    fail, ``out`` keeps what it held.
     """
     out = os.fspath(out)
-    config_path = os.path.join(out, CONFIG_FILE)
+    check_directory(out, record, resume=resume, overwrite=overwrite)
     if resume:
-        if not os.path.exists(config_path):
-            raise FileNotFoundError(f"cannot resume: {config_path} does not exist")
-        with open(config_path) as f:
-            saved = json.load(f)
-        check_format(saved, out)
-        wanted = {"format": FORMAT_VERSION, **_jsonable(record)}
-        diffs = _differences(saved, wanted)
-        if diffs:
-            raise ValueError(
-                f"cannot resume {out}: its config differs from the one given: {'; '.join(diffs)}"
-            )
         return
-    refusal = (
-        f"{out} already holds a run; pass --resume to continue it, "
-        "--overwrite to replace it, or choose another --out"
-    )
-    with staged_output(out, overwrite=overwrite, refusal=refusal, prefix=".run-") as staging:
+    with staged_output(out, overwrite=overwrite, refusal=_refusal(out), prefix=".run-") as staging:
         with open(os.path.join(staging, CONFIG_FILE), "x") as f:
             json.dump({"format": FORMAT_VERSION, **_jsonable(record)}, f, indent=2)
         if write_files is not None:
@@ -189,7 +206,7 @@ def _check_metrics(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndar
 def _progress(chunk: int, total: int, columns: Mapping[str, np.ndarray], rate: float | None) -> str:
     parts = [f"[chunk {chunk}/{total}]"]
     for name, values in columns.items():
-        if name.startswith("env_steps") or name.startswith("episodes"):
+        if name.startswith(("env_steps", "episodes", "chunk_episodes")):
             parts.append(f"{name} {int(values.mean()):,}")
         else:  # in float64: a float32 spread of large finite values overflows to inf
             wide = np.asarray(values, np.float64)
@@ -237,6 +254,8 @@ def run(
     """
     out, log = os.fspath(out), log or sys.stdout
     prepare_directory(out, record, resume=resume, overwrite=overwrite, write_files=write_files)
+    for note in trainer.notes:
+        print(note, file=log, flush=True)
     init = jax.jit(jax.vmap(trainer.init))
     run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
     seeds = np.arange(num_seeds)

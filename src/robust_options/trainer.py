@@ -19,10 +19,32 @@ import jax
 from robust_options.envs.sets import UncertaintySet
 from robust_options.evaluate import Policy
 
-# Metrics every ``run_chunk`` reports (besides its own):
-#   env_steps       cumulative env steps (a vector over tasks for a multi-task agent);
-#   nonfinite_loss  bool: a loss (or TD error) in the chunk was NaN or inf;
-#   done            bool: the run's budget is spent (training stops once every seed is).
+# What each metric a ``run_chunk`` may report counts: one meaning per name in every
+# family, so that metrics.csv, the progress line and curves.png (the panels' titles) read
+# alike for every --algo. A per-task metric is a vector over :attr:`Trainer.tasks` (a
+# multi-task agent's ``env_steps``, say); a new metric is declared here first.
+METRICS: dict[str, str] = {
+    "env_steps": "env steps since the start (a task's parallel environments summed)",
+    "episodes": "episodes finished since the start",
+    "chunk_episodes": "episodes finished in the chunk",
+    "episode_return": "mean return of the last return_window episodes",
+    "chunk_return": "mean return of the episodes finished in the chunk",
+    "loss": "loss, mean over the chunk's updates",
+    "updates": "gradient updates since the start",
+    "epsilon": "exploration epsilon at the chunk's end",
+    "td_error_abs": "|TD error|, mean over the chunk",
+    "value": "value estimate, mean over the chunk",
+    "entropy": "policy entropy, mean over the chunk",
+    "rpvi_iterations": "RPVI iterations, mean over the chunk",
+    "rpvi_residual": "RPVI residual, max over the chunk",
+    "rpvi_contraction": "RPVI contraction, max over the chunk",
+    "rpvi_failures": "RPVI runs in the chunk that did not converge (a failure)",
+    "grad_norm": "policy gradient norm, mean over the chunk",
+    "nonfinite_loss": "a loss or TD error in the chunk was not finite (a failure)",
+    "first_nonfinite_step": "env step of the first non-finite loss, -1 if none (a failure)",
+    "done": "the run's budget is spent (training stops once every seed's is)",
+}
+# Metrics every ``run_chunk`` reports (besides its own).
 REQUIRED_METRICS = ("env_steps", "nonfinite_loss", "done")
 
 
@@ -33,7 +55,7 @@ class Trainer:
     Attributes:
       init: ``init(key) -> state`` for one seed; ``state`` is a pytree of arrays.
       run_chunk: ``run_chunk(state) -> (state, metrics)`` for one seed. ``metrics`` maps
-        names to scalars or to vectors over :attr:`tasks`; it holds
+        names of :data:`METRICS` to scalars or to vectors over :attr:`tasks`; it holds
         :data:`REQUIRED_METRICS`.
       num_chunks: how many chunks make the whole run.
       policy: ``policy(state, task_index) -> policy(key, obs) -> action`` for one seed:
@@ -41,6 +63,9 @@ class Trainer:
       uncertainty: the uncertainty set of each task it trains against, by task name, in
         the order of ``policy``'s task index; each set's ``nominal`` is the model acted in.
       progress: the metrics shown in the progress line (default: all but the flags).
+      notes: lines for the driver to print before training: what the family chose for
+        the user (the deep family's chunk length where ``chunk_steps`` does not divide
+        ``max_steps``).
     """
 
     init: Callable[[jax.Array], Any]
@@ -49,6 +74,7 @@ class Trainer:
     policy: Callable[[Any, int], Policy]
     uncertainty: Mapping[str, UncertaintySet]
     progress: tuple[str, ...] | None = None
+    notes: tuple[str, ...] = ()
 
     @property
     def tasks(self) -> tuple[str, ...]:

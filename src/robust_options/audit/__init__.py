@@ -16,7 +16,8 @@ One concern per module, in the order the data flows:
   episode keys, and a stage's mean returns (halved where returns vary, with ``tie_mass``);
 - :mod:`~robust_options.audit.protocol`: :func:`audit_run`, the search's shortlist raced on
   fresh validation episodes, the model found re-evaluated on fresh ones, and the results;
-- :mod:`~robust_options.audit.report`: the CSV rows, the JSON and the progress figure.
+- :mod:`~robust_options.audit.report`: the CSV rows, the JSON, ``audit.md`` (its table:
+  :mod:`~robust_options.audit.table`), the progress figure and where the worst models lie.
 
 The grid matters: the worst model of monotone physics (a longer pole, a heavier link) is
 often a corner, which a clipped search reaches only by chance, and often it lies on a face
@@ -53,7 +54,16 @@ from robust_options.audit.protocol import (
     audit_run,
     grid_points,
 )
-from robust_options.audit.report import progress_figure, rows, to_json, write, write_progress_figure
+from robust_options.audit.report import (
+    SUMMARY_FILE,
+    models_figure,
+    progress_figure,
+    rows,
+    summary,
+    to_json,
+    write,
+    write_progress_figure,
+)
 from robust_options.audit.scoring import (
     LANES,
     QUEUE_DEPTH,
@@ -67,6 +77,7 @@ from robust_options.audit.scoring import (
     stage_scorer,
     tied,
 )
+from robust_options.audit.table import caption, found_table, markdown
 
 __all__ = [
     "DEFAULT_BUDGET",
@@ -84,6 +95,7 @@ __all__ = [
     "STARTS",
     "STARTS_SPACING",
     "STEPS",
+    "SUMMARY_FILE",
     "TIE_MASS",
     "VALIDATION_EPISODES",
     "AuditKeys",
@@ -94,10 +106,14 @@ __all__ = [
     "audit_keys",
     "audit_run",
     "best_distinct",
+    "caption",
     "check_budget",
     "check_tie_mass",
     "default_devices",
+    "found_table",
     "grid_points",
+    "markdown",
+    "models_figure",
     "progress_figure",
     "queue_width",
     "return_floor",
@@ -105,6 +121,7 @@ __all__ = [
     "rows",
     "search",
     "stage_scorer",
+    "summary",
     "tied",
     "to_json",
     "unit_grid",

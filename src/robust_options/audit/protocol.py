@@ -53,6 +53,7 @@ from robust_options.audit.scoring import (
     returns_fn,
     stage_scorer,
 )
+from robust_options.audit.table import caption, found_table, markdown
 from robust_options.envs.boxes import Box
 from robust_options.evaluate import check_devices
 from robust_options.trainer import Built
@@ -91,6 +92,9 @@ class SeedAudit:
         worst model of the comparison grid (selected on the search's episodes).
       evaluations: models scored by the search (the budget).
       progress: ``(evaluations so far, best-so-far search return)`` after each batch.
+      searched: ``(evaluations, d)``, every model the search scored, in the box's fields
+        and units, in order.
+      searched_returns: ``(evaluations,)``, their mean returns on the search's episodes.
     """
 
     seed: int
@@ -105,6 +109,8 @@ class SeedAudit:
     grid_fresh_ci: tuple[float, float]
     evaluations: int
     progress: np.ndarray
+    searched: np.ndarray
+    searched_returns: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -292,6 +298,8 @@ def _seed_audits(
                 grid_fresh_ci=grid_ci,
                 evaluations=int(found.progress[-1][s, 0]),
                 progress=np.stack([p[s] for p in found.progress]),
+                searched=box.values_at_unit(found.unit[s]),
+                searched_returns=found.scores[s],
             )
         )
     return out
@@ -347,7 +355,9 @@ def audit_run(
     vary (:func:`~robust_options.audit.scoring.stage_scorer`). The same ``seed`` gives the
     same audit (:func:`audit_keys`), and so do other ``lanes`` (episodes side by side per
     seed; ``None``: all) and ``devices`` (default: all, at most ``lanes``): they lay the
-    same episodes out otherwise (:func:`~robust_options.evaluate.evaluate_grid`).
+    same episodes out otherwise (:func:`~robust_options.evaluate.evaluate_grid`). ``log``
+    gets a line per step, and last the answer as a table
+    (:func:`~robust_options.audit.table.found_table`).
     """
     sizes = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
              "shortlist": shortlist, "validation_episodes": validation_episodes,
@@ -374,7 +384,7 @@ def audit_run(
         _log_race(log, validation_return, stages, tie_mass is not None, shortlist,
                   (validation_episodes, final_episodes), raced)  # fmt: skip
     fresh = _fresh_returns(returns, state, candidates, chosen, keys.fresh, fresh_episodes)
-    return TaskAudit(
+    result = TaskAudit(
         task=task, box=box, grid_points=n,
         seeds=_seed_audits(box, found, listed, candidates, chosen, validation_return, fresh, seed),
         budget=budget, search_episodes=search_episodes, fresh_episodes=fresh_episodes,
@@ -382,3 +392,6 @@ def audit_run(
         final_episodes=final_episodes, tie_mass=tie_mass, stages=stages, lanes=lanes,
         devices=devices, key_seed=seed, wall_s=time.perf_counter() - tic,
     )  # fmt: skip
+    if log:
+        log(f"the model found per seed ({caption(result)}):\n" + markdown(found_table(result)))
+    return result

@@ -1,13 +1,16 @@
-"""The audit's outputs: a CSV row per seed, everything as JSON, a figure of the search.
+"""The audit's outputs: a CSV row per seed, everything as JSON, a table, two figures.
 
-:func:`write` puts all three into a directory for ``eval_sweep.py --attack``: ``audit.csv``
-(:func:`rows`), ``audit.json`` (:func:`to_json`) and ``audit_TASK.png`` per task
-(:func:`progress_figure`).
+:func:`write` puts them into a directory for ``eval_sweep.py --attack``: ``audit.csv``
+(:func:`rows`), ``audit.json`` (:func:`to_json`), ``audit.md`` (:func:`summary`: per
+task and agent, :func:`~robust_options.audit.table.found_table`), and per task
+``audit_TASK.png`` (:func:`progress_figure`, the search's progress) and
+``audit_TASK_models.png`` (:func:`models_figure`, where in the box the worst models lie).
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import textwrap
@@ -18,6 +21,9 @@ import numpy as np
 
 from robust_options import envs
 from robust_options.audit.protocol import TaskAudit
+from robust_options.audit.table import caption, found_table, markdown
+
+SUMMARY_FILE = "audit.md"
 
 
 def rows(agent: str, algo: str, audit: TaskAudit) -> list[dict[str, Any]]:
@@ -117,9 +123,8 @@ def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, 
     if audit.tie_mass is not None and audit.search_episodes > 1:
         scored = f"{(audit.search_episodes + 1) // 2}, where tied {scored}"
     ax.set_ylabel(f"worst mean return so far ({scored} episodes)")
-    ranges = ", ".join(f"{f} {lo:g}-{hi:g}" for f, (lo, hi) in audit.box.bounds.items())
     ax.set_title(
-        textwrap.fill(f"{task}: worst-model search over {ranges}", 80)
+        textwrap.fill(f"{task}: worst-model search over {_ranges(audit)}", 80)
         + f"\ndotted: the {audit.grid_points}^{audit.box.dims} grid's worst",
         fontsize=9,
     )
@@ -127,13 +132,110 @@ def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, 
     return fig
 
 
+def _ranges(audit: TaskAudit) -> str:
+    """``"length 0.5-5, masspole 0.05-0.5"``: the box's fields and bounds."""
+    return ", ".join(f"{f} {lo:g}-{hi:g}" for f, (lo, hi) in audit.box.bounds.items())
+
+
+def _padded(bounds: tuple[float, float]) -> tuple[float, float]:
+    """``bounds`` widened by 3% of their span at each end (a point on a face stays whole)."""
+    low, high = bounds
+    margin = 0.03 * (high - low)
+    return low - margin, high + margin
+
+
+def models_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, float]) -> Any:
+    """Where in the box the worst models lie, for one task: a row per agent, a panel per
+    pair of the box's fields, every model each seed's search scored a dot coloured by its
+    mean return on the search's episodes (the colours span the task's return range, and
+    the worst are drawn on top), each seed's model found a red star. A 1-D box: the
+    field against that return."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from robust_options.plots import field_label
+
+    first = next(iter(audits.values()))
+    spec, fields = envs.TASKS[first.task], first.box.fields
+    pairs = list(itertools.combinations(range(len(fields)), 2)) or [(0, None)]
+    scored = np.concatenate([s.searched_returns for a in audits.values() for s in a.seeds])
+    low, high = min(return_range[0], scored.min()), max(return_range[1], scored.max())
+    width = max(6.0, 3.3 * len(pairs) + 1.4)
+    fig, axes = plt.subplots(len(audits), len(pairs), squeeze=False, layout="constrained",
+                             figsize=(width, 3.0 * len(audits) + 1.0))  # fmt: skip
+    for row, (agent, audit) in zip(axes, audits.items(), strict=True):
+        points = np.concatenate([s.searched for s in audit.seeds])
+        returns = np.concatenate([s.searched_returns for s in audit.seeds])
+        order = np.argsort(-returns, kind="stable")
+        for ax, (i, j) in zip(row, pairs, strict=True):
+            y = returns[order] if j is None else points[order, j]
+            dots = ax.scatter(points[order, i], y, c=returns[order], s=9, cmap="viridis",
+                              vmin=low, vmax=high)  # fmt: skip
+            for s in audit.seeds:
+                at = (s.worst[fields[i]], s.search_return if j is None else s.worst[fields[j]])
+                ax.scatter(*at, marker="*", s=170, color="red", edgecolor="black",
+                           linewidth=0.6, zorder=3, clip_on=False)  # fmt: skip
+                ax.annotate(f"seed {s.seed}", at, fontsize=7, xytext=(4, 4),
+                            textcoords="offset points")  # fmt: skip
+            ax.set_xlim(*_padded(audit.box.bounds[fields[i]]))
+            ax.set_xlabel(field_label(spec, fields[i]), fontsize=8)
+            if j is None:
+                ax.set_ylim(*_padded((low, high)))
+                ax.set_ylabel(f"mean return ({audit.search_episodes} search episodes)", fontsize=8)
+            else:
+                ax.set_ylim(*_padded(audit.box.bounds[fields[j]]))
+                ax.set_ylabel(field_label(spec, fields[j]), fontsize=8)
+            ax.set_title(agent, fontsize=8)
+    bar = fig.colorbar(dots, ax=axes, label="mean return on the search's episodes")
+    bar.formatter.set_useOffset(False)
+    text = (
+        f"{first.task}: where the worst models lie in {_ranges(first)}. Dots: every model "
+        f"each seed's search scored ({first.budget} per seed); red stars: each seed's model "
+        "found"
+    )
+    fig.suptitle(textwrap.fill(text, int(14 * width)), fontsize=9)
+    return fig
+
+
+def summary(audits: Mapping[str, Mapping[str, TaskAudit]]) -> str:
+    """``audit.md``: per task its figures, and per agent the box, the protocol and
+    :func:`~robust_options.audit.table.found_table` as Markdown."""
+    lines = [
+        "# Audit: the worst model found in each box",
+        "",
+        "Per seed: the model the audit found (its coordinates), its mean return on fresh "
+        "episodes that no step of the search saw and their 95% percentile-bootstrap "
+        "interval, and the same for the worst model of the box's grid. audit.csv holds "
+        "these and every setting, audit.json each search's progress too.",
+    ]
+    for task, by_agent in audits.items():
+        lines += ["", f"## {task}", "",
+                  f"![where the searched models lie](audit_{task}_models.png)", "",
+                  f"![the search's progress](audit_{task}.png)"]  # fmt: skip
+        for agent, a in by_agent.items():
+            protocol = (
+                f"Box: {_ranges(a)}. Searched: {a.budget} models per seed on "
+                f"{a.search_episodes} episodes each; the {a.shortlist} best and the grid's "
+                f"worst re-scored on {a.validation_episodes} other episodes, the "
+                f"{a.finalists} worst of those on {a.final_episodes} more. {caption(a)}."
+            )
+            lines += ["", f"### {agent}", "", protocol, "", markdown(found_table(a))]
+    return "\n".join(lines) + "\n"
+
+
 def write_progress_figure(
     path: str | os.PathLike, audits: Mapping[str, TaskAudit], return_range: tuple[float, float]
 ) -> None:
     """Saves :func:`progress_figure` at ``path`` and closes it (a sweep draws many)."""
+    _save(progress_figure(audits, return_range), path)
+
+
+def _save(fig: Any, path: str | os.PathLike) -> None:
+    """Saves ``fig`` at ``path`` and closes it."""
     import matplotlib.pyplot as plt
 
-    fig = progress_figure(audits, return_range)
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -144,7 +246,8 @@ def write(
     algos: Mapping[str, str],
 ) -> None:
     """Writes ``audit.csv`` (a row per agent, task and seed), ``audit.json`` (the same with
-    each box and search progress) and ``audit_TASK.png`` per task into ``out``.
+    each box and search progress), ``audit.md`` (:func:`summary`) and per task
+    ``audit_TASK.png`` and ``audit_TASK_models.png`` into ``out``.
 
     Args:
       out: an existing directory.
@@ -165,7 +268,10 @@ def write(
             to_json(agent, algos[agent], a) for task in audits.values() for agent, a in task.items()
         ]
         json.dump({"audits": everything}, f, indent=2)
+    with open(os.path.join(out, SUMMARY_FILE), "w") as f:
+        f.write(summary(audits))
     for task, by_agent in audits.items():
         steps = max(int(a.box.nominal.max_steps_in_episode) for a in by_agent.values())
         return_range = envs.TASKS[task].return_range(steps)
         write_progress_figure(os.path.join(out, f"audit_{task}.png"), by_agent, return_range)
+        _save(models_figure(by_agent, return_range), os.path.join(out, f"audit_{task}_models.png"))

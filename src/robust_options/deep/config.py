@@ -12,6 +12,8 @@ Construction has no side effects: it imports no plugin and reads no file
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 from typing import Literal
 
 from robust_options import envs
@@ -42,7 +44,7 @@ class DQNConfig:
     algo: str = field("rodqn", "the agent: " + ", ".join(ALGORITHMS))
     plugins: tuple[str, ...] = field(
         (),
-        "modules that register tasks defined outside the package "
+        "modules (names or .py paths) that register tasks defined outside the package "
         "(robust_options.envs.register), imported before the config is built; saved "
         "with the run, so its sweeps find them",
     )
@@ -51,7 +53,11 @@ class DQNConfig:
         None, "episodes over all tasks, split equally (the paper: 3000); none: no cap"
     )
     max_steps: int = field(150_000, "cap on env steps per task: the length of a run")
-    chunk_steps: int = field(15_000, "env steps per task between checkpoints")
+    chunk_steps: int = field(
+        15_000,
+        "env steps per task between checkpoints; where it does not divide max_steps, the "
+        "longest chunk below it that does (a multiple of num_envs, at least a quarter of it)",
+    )
     num_models: int = field(5, "sampled models in each task's set (the paper: 5), plus nominal")
     uncertainty_seed: int = field(0, "seed of the sampled uncertainty sets")
     uncertainty_kind: Literal["sampled", "even"] | None = field(
@@ -145,14 +151,34 @@ class DQNConfig:
         return ALGORITHMS[self.algo]
 
     @property
+    def chunk_length(self) -> int:
+        """Env steps per task in each chunk (:func:`dividing_chunk`): ``chunk_steps`` where
+        it divides ``max_steps``."""
+        return dividing_chunk(self.max_steps, self.chunk_steps, self.num_envs)
+
+    @property
     def num_chunks(self) -> int:
-        """Chunks in a run (``max_steps / chunk_steps``; a checkpoint after each)."""
-        return self.max_steps // self.chunk_steps
+        """Chunks in a run (``max_steps / chunk_length``; a checkpoint after each)."""
+        return self.max_steps // self.chunk_length
 
     @property
     def scan_steps(self) -> int:
         """Scan steps in a chunk: each steps every task's ``num_envs`` environments once."""
-        return self.chunk_steps // self.num_envs
+        return self.chunk_length // self.num_envs
+
+    @property
+    def notes(self) -> tuple[str, ...]:
+        """What a driver tells the user before training: the chunk chosen where
+        ``chunk_steps`` does not divide ``max_steps``."""
+        if self.chunk_length == self.chunk_steps:
+            return ()
+        n = self.num_chunks
+        chunks = f"{n} chunks" if n > 1 else "one chunk"
+        return (
+            f"max_steps {self.max_steps} is not a multiple of chunk_steps {self.chunk_steps}: "
+            f"{chunks} of {self.chunk_length} env steps per task instead (the longest that "
+            "divides it)",
+        )
 
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
         """Each task's uncertainty set: its ``uncertainty`` spec if given (a box as its
@@ -173,6 +199,47 @@ class DQNConfig:
 
 
 TRACED: tuple[str, ...] = traced_fields(DQNConfig)
+# A chunk chosen to divide max_steps is at least 1 / SHORTEST_CHUNK of chunk_steps: a run
+# has at most that many times the chunks (and checkpoints) asked for.
+SHORTEST_CHUNK = 4
+
+
+def _divisors(n: int) -> list[int]:
+    """Every divisor of ``n >= 1``."""
+    small = [d for d in range(1, math.isqrt(n) + 1) if n % d == 0]
+    return small + [n // d for d in small]
+
+
+def dividing_chunk(max_steps: int, chunk_steps: int, num_envs: int) -> int:
+    """The env steps per task of each chunk of a run: ``chunk_steps`` where it divides
+    ``max_steps``, else the longest multiple of ``num_envs`` below it that does (``max_steps``
+    where ``chunk_steps`` exceeds it). Both counts are multiples of ``num_envs``.
+
+    Every chunk then has one length, so one compiled chunk runs them all (a shorter last
+    chunk would compile a second), and a resume, from the same config, finds the same
+    chunks; a run whose ``chunk_steps`` divides keeps its chunks.
+    """
+    most, whole = chunk_steps // num_envs, max_steps // num_envs  # in scan steps
+    if whole % most == 0 or whole <= most:
+        return min(chunk_steps, max_steps)
+    return max(d for d in _divisors(whole) if d <= most) * num_envs
+
+
+def _chunk_fits(max_steps: int, chunk_steps: int, num_envs: int) -> bool:
+    """:func:`dividing_chunk` is at least ``1 / SHORTEST_CHUNK`` of ``chunk_steps`` (or
+    the whole run)."""
+    shortest = min(chunk_steps, max_steps) / SHORTEST_CHUNK
+    return dividing_chunk(max_steps, chunk_steps, num_envs) >= shortest
+
+
+def _nearest_fits(max_steps: int, chunk_steps: int, num_envs: int) -> tuple[int, int]:
+    """The nearest ``max_steps`` below and above the given one whose chunks fit
+    (:func:`_chunk_fits`); the multiples of ``chunk_steps`` around it fit, so the search
+    ends by them."""
+    fits = lambda n: _chunk_fits(n, chunk_steps, num_envs)
+    below = next(n for n in range(max_steps, 0, -num_envs) if fits(n))
+    above = next(n for n in itertools.count(max_steps, num_envs) if fits(n))
+    return below, above
 
 
 def _check_choices(c: DQNConfig) -> None:
@@ -190,7 +257,7 @@ def _check_choices(c: DQNConfig) -> None:
         isinstance(plugins, tuple) and all(isinstance(p, str) for p in plugins),
         "plugins",
         plugins,
-        "a tuple of module names",
+        "a tuple of module names or .py file paths",
     )
 
 
@@ -230,7 +297,9 @@ def _check_uncertainty(c: DQNConfig) -> None:
                 "uncertainty",
                 spec,
                 f"a finite set: a box trains the targets {list(BOX_TARGETS)}, and "
-                f"{c.algo}'s target is {target!r}",
+                f"{c.algo}'s target is {target!r}; give {c.algo} a grid over the box "
+                f"instead (e.g. '{task}:FIELD=LOW:HIGH:5'), or train the box with an algo "
+                "whose target is one of those (rodqn, static-robust, static-robust-worst)",
             )
         seen.append(task)
 
@@ -257,18 +326,20 @@ def _check_numbers(c: DQNConfig) -> None:
 def _check_layout(c: DQNConfig) -> None:
     """Chunks, parallel environments and batches fit together."""
     n = len(c.tasks)
-    require(
-        c.max_steps % c.chunk_steps == 0,
-        "max_steps",
-        c.max_steps,
-        f"a multiple of chunk_steps ({c.chunk_steps})",
-    )
-    require(
-        c.chunk_steps % c.num_envs == 0,
-        "chunk_steps",
-        c.chunk_steps,
-        f"a multiple of num_envs ({c.num_envs}): a scan step is num_envs env steps",
-    )
+    for name in ("chunk_steps", "max_steps"):
+        require(
+            getattr(c, name) % c.num_envs == 0,
+            name,
+            getattr(c, name),
+            f"a multiple of num_envs ({c.num_envs}): a scan step is num_envs env steps",
+        )
+    if not _chunk_fits(c.max_steps, c.chunk_steps, c.num_envs):
+        below, above = _nearest_fits(c.max_steps, c.chunk_steps, c.num_envs)
+        raise ValueError(
+            f"max_steps must be a multiple of a chunk of chunk_steps / {SHORTEST_CHUNK} to "
+            f"chunk_steps ({c.chunk_steps}) env steps that is a multiple of num_envs "
+            f"({c.num_envs}), as {below} and {above} are, got {c.max_steps!r}"
+        )
     require(
         c.num_envs <= min(c.buffer_size, c.return_window),
         "num_envs",

@@ -7,7 +7,7 @@ another task plays. ``schedule="alternate"`` is the paper's alternating optimisa
 (:mod:`~robust_options.deep.schedule`).
 
 :meth:`DQN.init` builds a :class:`~robust_options.deep.state.RunnerState`,
-:meth:`DQN.run_chunk` is a ``lax.scan`` over ``chunk_steps`` env steps, and
+:meth:`DQN.run_chunk` is a ``lax.scan`` over ``chunk_length`` env steps, and
 :meth:`DQN.train` is ``init`` plus every chunk; all three jit and vmap over seeds (and
 configs: they take a traced :class:`~robust_options.deep.hyperparams.Hyperparams`), and a
 run stopped between chunks resumes exactly from its runner state.
@@ -144,7 +144,7 @@ class DQN:
         return runner, (loss, updated)
 
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
-        """``chunk_steps`` env steps per task; the chunk's metrics (:func:`chunk_metrics`)."""
+        """``chunk_length`` env steps per task; the chunk's metrics (:func:`chunk_metrics`)."""
         start = runner.step
         runner, (losses, updated) = jax.lax.scan(
             lambda r, _: self.step(r), runner, None, self.config.scan_steps
@@ -206,7 +206,8 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
 def chunk_metrics(
     dqn: DQN, runner: RunnerState, start: jax.Array, losses: jax.Array, updated: jax.Array
 ) -> dict[str, jax.Array]:
-    """A chunk's metrics (per-task entries have a task axis).
+    """A chunk's metrics (:data:`~robust_options.trainer.METRICS`; per-task entries have a
+    task axis).
 
     ``env_steps`` and ``episodes`` (cumulative, per task), ``episode_return`` (mean of the
     last ``return_window`` episodes per task; NaN before the first), ``loss`` (mean over

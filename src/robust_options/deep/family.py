@@ -23,6 +23,7 @@ def build(algo: str, overrides: dict[str, Any]) -> Built:
         policy=lambda state, task: dqn.agent.greedy_policy(state.params, task),
         uncertainty=dict(zip(config.tasks, sets, strict=True)),
         progress=PROGRESS,
+        notes=config.notes,
     )
     return Built(config, trainer)
 

@@ -177,10 +177,11 @@ def make_train(
         one it is evaluated and saved with) without using it.
       env: the environment (default CartPole).
 
-    Metrics per chunk: ``episode_return`` (mean over episodes that ended in the chunk,
-    NaN if none), ``episodes``, ``td_error_abs`` (mean ``|delta|``), ``value`` (mean
-    ``V(s)``), ``entropy`` (mean policy entropy over visited states), ``env_steps`` and
-    the flags ``nonfinite_loss`` and ``done``.
+    Metrics per chunk (:data:`~robust_options.trainer.METRICS`): ``chunk_return`` (mean
+    over the episodes that ended in the chunk, NaN if none), ``chunk_episodes``,
+    ``td_error_abs`` (mean ``|delta|``), ``value`` (mean ``V(s)``), ``entropy`` (mean
+    policy entropy over visited states), ``env_steps`` and the flags ``nonfinite_loss``
+    and ``done``.
     """
     env = envs.make("CartPole") if env is None else env
     check_set(env, uncertainty_set)

@@ -87,11 +87,16 @@ def act(
 
 
 def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
-    """Mean return and number of the episodes that ended within a batch of transitions."""
+    """Mean return (NaN if none) and number of the episodes that ended within a batch of
+    transitions: ``chunk_return`` and ``chunk_episodes`` for a chunk's
+    (:data:`~robust_options.trainer.METRICS`)."""
     done = transitions.done.astype(jnp.float32)
     episodes = done.sum()
     mean_return = (done * transitions.episode_return).sum() / jnp.maximum(episodes, 1.0)
-    return {"episode_return": jnp.where(episodes > 0, mean_return, jnp.nan), "episodes": episodes}
+    return {
+        "chunk_return": jnp.where(episodes > 0, mean_return, jnp.nan),
+        "chunk_episodes": episodes,
+    }
 
 
 def asap_policy(

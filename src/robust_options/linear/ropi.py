@@ -289,12 +289,13 @@ def make_train(
         trajectories are sampled in, and the non-robust backup's one model.
       env: the environment (default CartPole).
 
-    Metrics per chunk: ``episode_return`` (mean over episodes that ended in the chunk),
-    ``episodes``, ``td_error_abs`` (mean ``|r + gamma sigma(Phi w) - phi^T w|`` at the
-    fixed point), ``value`` (mean ``V(s)``), ``rpvi_iterations`` (mean),
-    ``rpvi_residual`` and ``rpvi_contraction`` (max), ``rpvi_failures`` (iterations
-    whose RPVI did not converge), ``grad_norm`` (mean norm of the robust policy
-    gradient), ``env_steps`` and the flags ``nonfinite_loss`` and ``done``.
+    Metrics per chunk (:data:`~robust_options.trainer.METRICS`): ``chunk_return`` (mean
+    over the episodes that ended in the chunk), ``chunk_episodes``, ``td_error_abs``
+    (mean ``|r + gamma sigma(Phi w) - phi^T w|`` at the fixed point), ``value`` (mean
+    ``V(s)``), ``rpvi_iterations`` (mean), ``rpvi_residual`` and ``rpvi_contraction``
+    (max), ``rpvi_failures`` (iterations whose RPVI did not converge), ``grad_norm``
+    (mean norm of the robust policy gradient), ``env_steps`` and the flags
+    ``nonfinite_loss`` and ``done``.
     """
     env = envs.make("CartPole") if env is None else env
     check_set(env, uncertainty_set)
@@ -380,11 +381,11 @@ def make_train(
 
     def run_chunk(state: RopiState) -> tuple[RopiState, dict[str, jax.Array]]:
         state, m = jax.lax.scan(iteration, state, length=config.chunk_iterations)
-        returns, episodes = m["episode_return"], m["episodes"]
+        returns, episodes = m["chunk_return"], m["chunk_episodes"]
         total = episodes.sum()
         metrics = {
-            "episode_return": jnp.nansum(returns * episodes) / jnp.where(total > 0, total, jnp.nan),
-            "episodes": total,
+            "chunk_return": jnp.nansum(returns * episodes) / jnp.where(total > 0, total, jnp.nan),
+            "chunk_episodes": total,
             "td_error_abs": m["td_error_abs"].mean(),
             "value": m["value"].mean(),
             "rpvi_iterations": m["rpvi_iterations"].mean(),
