@@ -29,6 +29,16 @@ os.environ.update(JAX_COMPILATION_CACHE_DIR=_CACHE, JAX_PERSISTENT_CACHE_MIN_COM
 jax.config.update("jax_compilation_cache_dir", _CACHE)  # jax read the variables on import
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
+# Tests compile hundreds of small programs and run each briefly, so XLA's optimisation
+# passes cost more than they save: the suite, and every script it starts, compiles with
+# ``jax_disable_most_optimizations`` (a third less time). Only float rounding may change;
+# the golden runs, recorded optimised, compile optimised (test_golden_runs.py), as does
+# everything with ``ROBUST_OPTIONS_TEST_OPTIMIZE=1``.
+OPTIMIZE_VARIABLE = "ROBUST_OPTIONS_TEST_OPTIMIZE"
+if os.environ.get(OPTIMIZE_VARIABLE) != "1":
+    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
+    jax.config.update("jax_disable_most_optimizations", True)
+
 # The tests marked ``two_devices`` (the work queue split over devices) need two CPU devices,
 # which would slow the rest: one of two CPU devices runs a single-device program slower
 # than a lone device does (BENCHMARKS.md, "Audit"). test_two_devices.py runs

@@ -119,8 +119,9 @@ def test_inner_min_is_within_1e3_of_a_dense_grids_min(name, dims, observed):
 @pytest.mark.parametrize(("name", "dims"), list(BOXES))
 def test_inner_min_is_never_above_its_starts_min(name, dims):
     found, _, _, _, on_starts, _ = searched(name, dims, False)
-    least = on_starts.min(axis=1)  # a batch of models: another graph, rounded alike to 1 ulp
-    assert np.all(found <= least + 1e-6 * np.abs(least))
+    least = on_starts.min(axis=1)  # a batch of models: another graph, rounded alike to
+    # about 1 ulp of the backup's terms (a reward of 1 and gamma V), not of their sum
+    assert np.all(found <= least + 1e-6 * np.maximum(np.abs(least), 1.0))
 
 
 @pytest.mark.parametrize(

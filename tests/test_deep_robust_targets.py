@@ -91,11 +91,11 @@ def test_cvar_target_is_brute_force_cvar_and_its_limits_are_min_and_mean(task):
     as_min = hp.replace(cvar_alpha=jnp.float32(1.0 / k))
     rodqn, soft = agent_of(config("rodqn")), agent_of(config("soft-robust"))
     np.testing.assert_allclose(
-        target(agent, params, task, batch, hp=as_min), target(rodqn, params, task, batch), 1e-6
+        target(agent, params, task, batch, hp=as_min), target(rodqn, params, task, batch), 1e-5
     )
     as_mean = hp.replace(cvar_alpha=jnp.float32(1.0))
     np.testing.assert_allclose(
-        target(agent, params, task, batch, hp=as_mean), target(soft, params, task, batch), 1e-6
+        target(agent, params, task, batch, hp=as_mean), target(soft, params, task, batch), 1e-5
     )
 
 

@@ -3,6 +3,7 @@ numbers recorded in ``tests/data/golden_runs.json`` (``python tests/golden_runs.
 bit on a machine like a recorded one, and to float32 rounding on another CPU, whose XLA may
 sum in another order (a refactor that changes behaviour moves these numbers by far more)."""
 
+import jax
 import numpy as np
 import pytest
 from golden_runs import AUDIT, MACHINE_KEY, RUNS, fingerprint, load_records, machine, records_like
@@ -23,6 +24,15 @@ def differences(got: dict, want: dict, **tolerance) -> list[str]:
     return [
         name for name in want if not close(as_array(got[name]), as_array(want[name]), **tolerance)
     ]
+
+
+@pytest.fixture(autouse=True)
+def optimised():
+    """Compiles as the records were: optimised (conftest.py turns optimisation off)."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
 
 
 @pytest.mark.parametrize("algo", [*RUNS, AUDIT])
