@@ -6,7 +6,9 @@ random actions drawn each step with ``jax.random.randint`` and one step key per
 environment from ``jax.random.split``. The params are an argument of the jitted function
 (never a closed-over constant that XLA could fold), shared by all environments or one
 model per environment (the per-env rows: a grid of pole lengths / link-1 masses, the
-shape of a robust backup or a domain-randomised batch). The rollout accumulates the
+shape of a robust backup or a domain-randomised batch), or, as most users of gymnax write
+it, closed over (the ``closed`` rows: constants XLA may fold; for Acrobot also with the
+paper's two torques, ``closed-2a``). The rollout accumulates the
 rewards and the first observation component and returns the final state, so XLA cannot
 eliminate any of the work. gymnasium's numpy ``CartPoleVectorEnv`` runs the same
 rollout as a Python loop with actions from numpy.
@@ -47,6 +49,7 @@ from robust_options import envs
 
 ENV_NAMES = ("CartPole", "Acrobot")
 GYMNAX_IDS = {"CartPole": "CartPole-v1", "Acrobot": "Acrobot-v1"}
+CLOSED_LABELS = {"CartPole": ("closed",), "Acrobot": ("closed", "closed-2a")}
 GYMNASIUM_PARAMS = {"CartPole": envs.cartpole.GYMNASIUM_V1, "Acrobot": envs.acrobot.GYMNASIUM_V1}
 MIN_SCAN_STEPS = 16  # scan length bounds, whatever the batch: long enough to time,
 MAX_SCAN_STEPS = 2**16  # short enough that batch 1 takes a fraction of a second
@@ -68,6 +71,7 @@ class JaxSubject:
     num_actions: int
     params: Any  # one model (shared) or a batch with a leading environment axis (per-env)
     per_env: bool
+    label: str = "shared"  # the params column: shared, per-env, closed or closed-2a
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,10 +102,13 @@ class Result:
 
 
 # ---- subjects ---------------------------------------------------------------------------
-def ours(env_name: str, batch: int, per_env: bool) -> JaxSubject:
-    """Our environment at gymnasium's settings; per-env: one model per environment."""
+def ours(env_name: str, batch: int, per_env: bool, label: str = "") -> JaxSubject:
+    """Our environment at gymnasium's settings; per-env: one model per environment;
+    ``closed-2a``: Acrobot with the paper's two torques."""
     env = envs.make(env_name)
     params = GYMNASIUM_PARAMS[env_name]
+    if label == "closed-2a":
+        params = params.replace(torques=jnp.array([-1.0, 1.0]))
     if per_env:
         task = envs.TASKS[env_name]  # the paper's uncertain field, over its range
         values = np.linspace(*task.range, batch)
@@ -111,14 +118,20 @@ def ours(env_name: str, batch: int, per_env: bool) -> JaxSubject:
         obs, state, reward, done, _ = env.step(key, state, action, params)
         return obs, state, reward, done
 
-    return JaxSubject(env_name, "ours", env.reset, step, env.num_actions(params), params, per_env)
+    label = label or ("per-env" if per_env else "shared")
+    num_actions = env.num_actions(params)
+    return JaxSubject(env_name, "ours", env.reset, step, num_actions, params, per_env, label)
 
 
-def gymnax_subject(env_name: str) -> JaxSubject:
-    """gymnax's environment with its default (gymnasium v1) params, shared."""
+def gymnax_subject(env_name: str, label: str = "shared") -> JaxSubject:
+    """gymnax's environment with its default (gymnasium v1) params, shared or closed
+    over; ``closed-2a``: Acrobot with two torques."""
     import gymnax
 
     env, params = gymnax.make(GYMNAX_IDS[env_name])
+    num_actions = env.num_actions
+    if label == "closed-2a":
+        params, num_actions = params.replace(available_torque=jnp.array([-1.0, 1.0])), 2
 
     def step(key: jax.Array, state: Any, action: jax.Array, params: Any) -> tuple:
         out = env.step(key, state, action, params)
@@ -127,7 +140,7 @@ def gymnax_subject(env_name: str) -> JaxSubject:
         done = out[3] | out[4] if len(out) == 6 else out[3]
         return out[0], out[1], out[2], done
 
-    return JaxSubject(env_name, "gymnax", env.reset, step, env.num_actions, params, False)
+    return JaxSubject(env_name, "gymnax", env.reset, step, num_actions, params, False, label)
 
 
 def gymnax_missing() -> str | None:
@@ -145,13 +158,16 @@ def make_rollout(
 ) -> Callable[[jax.Array, Any], tuple[Any, jax.Array, jax.Array]]:
     """``rollout(key, params) -> (final_state, reward_sum, obs0_sum)`` of random actions.
 
-    The same function for every JAX environment: only ``subject`` differs.
+    The same function for every JAX environment: only ``subject`` differs. A ``closed``
+    subject ignores the ``params`` argument and closes over its own.
     """
     params_axis = 0 if subject.per_env else None
     reset = jax.vmap(subject.reset, in_axes=(0, params_axis))
     step = jax.vmap(subject.step, in_axes=(0, 0, 0, params_axis))
+    closed = subject.label.startswith("closed")
 
     def rollout(key: jax.Array, params: Any) -> tuple[Any, jax.Array, jax.Array]:
+        params = subject.params if closed else params
         key, reset_key = jax.random.split(key)
         obs, state = reset(jax.random.split(reset_key, batch), params)
 
@@ -184,8 +200,7 @@ def prepare_jax(subject: JaxSubject, batch: int, scan_steps: int, unroll: int) -
     def run() -> None:
         jax.block_until_ready(compiled(key, subject.params))
 
-    params = "per-env" if subject.per_env else "shared"
-    return Prepared(subject.env, subject.impl, params, batch, scan_steps, compile_s, run)
+    return Prepared(subject.env, subject.impl, subject.label, batch, scan_steps, compile_s, run)
 
 
 # ---- gymnasium's numpy vector env ---------------------------------------------------------
@@ -248,11 +263,14 @@ def scan_steps_for(batch: int, total_steps: int) -> int:
 def prepare_group(
     env_name: str, batch: int, args: argparse.Namespace, with_gymnax: bool
 ) -> list[Prepared]:
-    """Every row of one (env, batch) cell: ours shared and per-env, gymnax, gymnasium."""
+    """Every row of one (env, batch) cell: ours shared, per-env and closed, gymnax shared
+    and closed, gymnasium; Acrobot also closed over with two torques."""
     n = scan_steps_for(batch, args.steps)
+    closed = CLOSED_LABELS[env_name]
     subjects = [ours(env_name, batch, False), ours(env_name, batch, True)]
+    subjects += [ours(env_name, batch, False, label) for label in closed]
     if with_gymnax:
-        subjects.append(gymnax_subject(env_name))
+        subjects += [gymnax_subject(env_name, label) for label in ("shared", *closed)]
     group = [prepare_jax(s, batch, n, args.unroll) for s in subjects]
     if env_name == "CartPole" and not args.no_gymnasium:
         group.append(prepare_gymnasium_vector(batch, min(n, MAX_PYTHON_STEPS)))
@@ -273,7 +291,7 @@ def run(args: argparse.Namespace, with_gymnax: bool) -> list[Result]:
 
 # ---- reporting ----------------------------------------------------------------------------
 HEADER = (
-    f"{'env':<9} {'impl':<17} {'params':<8} {'batch':>6} {'steps':>7} "
+    f"{'env':<9} {'impl':<17} {'params':<9} {'batch':>6} {'steps':>7} "
     f"{'compile s':>9} {'M steps/s':>10}  (min-max)"
 )
 
@@ -283,7 +301,7 @@ def format_row(r: Result) -> str:
     compile_s = "-" if r.compile_s is None else f"{r.compile_s:.2f}"
     spread = f"({min(r.steps_per_s_all) / 1e6:.3g}-{max(r.steps_per_s_all) / 1e6:.3g})"
     return (
-        f"{r.env:<9} {r.impl:<17} {r.params:<8} {r.batch:>6} {r.steps:>7} "
+        f"{r.env:<9} {r.impl:<17} {r.params:<9} {r.batch:>6} {r.steps:>7} "
         f"{compile_s:>9} {r.steps_per_s / 1e6:>10.3f}  {spread}"
     )
 
@@ -299,11 +317,17 @@ def ratios(results: Sequence[Result]) -> list[dict[str, Any]]:
         per_env = rate.get((env, "ours", "per-env", batch))
         gymnax = rate.get((env, "gymnax", "shared", batch))
         vector = rate.get((env, "gymnasium-vector", "shared", batch))
+        closed = {
+            label: quotient(rate, (env, "ours", label, batch), (env, "gymnax", label, batch))
+            for label in ("closed", "closed-2a")
+        }
         rows.append(
             {
                 "env": env,
                 "batch": batch,
                 "ours/gymnax": mine / gymnax if gymnax else None,
+                "closed ours/gymnax": closed["closed"],
+                "closed-2a ours/gymnax": closed["closed-2a"],
                 "ours/gymnasium-vector": mine / vector if vector else None,
                 "per-env cost": mine / per_env if per_env else None,
             }
@@ -311,9 +335,16 @@ def ratios(results: Sequence[Result]) -> list[dict[str, Any]]:
     return rows
 
 
+def quotient(rate: dict, mine: tuple, theirs: tuple) -> float | None:
+    """``rate[mine] / rate[theirs]``, or None where either row was not run."""
+    a, b = rate.get(mine), rate.get(theirs)
+    return a / b if a and b else None
+
+
 def format_ratios(rows: Sequence[dict[str, Any]]) -> str:
     """The ratios table (``-`` where a reference was not run)."""
-    names = ("ours/gymnax", "ours/gymnasium-vector", "per-env cost")
+    names = ("ours/gymnax", "closed ours/gymnax", "closed-2a ours/gymnax",
+             "ours/gymnasium-vector", "per-env cost")  # fmt: skip
     lines = [f"{'env':<9} {'batch':>6} " + " ".join(f"{n:>21}" for n in names)]
     for row in rows:
         cells = ("-" if row[n] is None else f"{row[n]:.2f}x" for n in names)

@@ -101,10 +101,24 @@ def _dsdt(s: jax.Array, torque: jax.Array, params: AcrobotParams) -> jax.Array:
     return jnp.stack([dtheta1, dtheta2, ddtheta1, ddtheta2])
 
 
+def floor_mod(y: jax.Array, period: float) -> jax.Array:
+    """``jnp.mod(y, period)`` for ``period > 0``, without XLA's remainder op.
+
+    On CPU XLA lowers the remainder to one scalar ``fmodf`` call per element, which does
+    not vectorise. Here the truncated remainder is ``y - trunc(y / period) * period``, with
+    the quotient lowered by one where the division rounded up to the next integer (it
+    never rounds down past one); then, as ``jnp.mod``, a negative remainder is shifted by
+    a period. Bit for bit ``jnp.mod``'s while ``|y| < 3 period`` (the product is exact),
+    within an ulp beyond.
+    """
+    rem = y - jnp.trunc(y / period) * period
+    rem = jnp.where((rem != 0) & ((rem < 0) != (y < 0)), rem + jnp.sign(y) * period, rem)
+    return jnp.where(rem < 0, rem + period, rem)
+
+
 def _wrap(x: jax.Array, low: float, high: float) -> jax.Array:
     """gymnasium's ``wrap``: shift by whole periods into ``[low, high]``."""
-    period = high - low
-    return jnp.where((x > high) | (x < low), low + jnp.mod(x - low, period), x)
+    return jnp.where((x > high) | (x < low), low + floor_mod(x - low, high - low), x)
 
 
 def transition(s: jax.Array, a: jax.Array, params: AcrobotParams) -> jax.Array:

@@ -218,3 +218,25 @@ def test_unrolled_threefry_block_is_bit_identical_to_jax():
     ref = jax.vmap(lambda d: threefry_2x32(d, jnp.arange(2, dtype=jnp.uint32)))
     np.testing.assert_array_equal(ours(data), ref(data))
     np.testing.assert_array_equal(jax.vmap(random_64_bits)(keys), ref(data))
+
+
+def test_acrobot_floor_mod_is_jnp_mod_bit_for_bit_within_three_periods():
+    # the wrap's remainder without XLA's remainder op (a scalar libm call on CPU)
+    period = np.float32(2 * np.pi)
+    near = np.float32([k * period for k in (-2, -1, 1, 2)])  # (0 and denormals: in range)
+    y = np.concatenate(
+        [
+            np.random.default_rng(0).uniform(-3 * period, 3 * period, 100_000),
+            np.nextafter(near, np.float32(np.inf)),
+            np.nextafter(near, -np.float32(np.inf)),
+            [-1e-3, 1e-3, 3 * period - 1e-5],
+        ]
+    ).astype(np.float32)
+    got = np.asarray(jax.jit(lambda y: envs.acrobot.floor_mod(y, period))(y))
+    want = np.asarray(jax.jit(lambda y: jnp.mod(y, period))(y))
+    np.testing.assert_array_equal(got, want)  # -0.0 == 0.0: a signed zero adds alike to low
+    far = np.random.default_rng(1).uniform(-1e3, 1e3, 100_000).astype(np.float32)
+    got = np.asarray(jax.jit(lambda y: envs.acrobot.floor_mod(y, period))(far))
+    want = np.asarray(jax.jit(lambda y: jnp.mod(y, period))(far))
+    assert np.all((got >= 0) & (got < period))
+    np.testing.assert_allclose(got, want, rtol=0, atol=float(np.spacing(period)))
