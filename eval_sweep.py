@@ -47,7 +47,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robust_options.config import BAD_INPUT
-from robust_options.evaluate import check_devices, request_cpu_devices
+from robust_options.devices import request_cpu_devices
+from robust_options.evaluate import check_devices
 from robust_options.staged import refuse_existing, staged_output
 
 # Importing robust_options.envs starts jax's backend (its params constants are arrays),

@@ -27,10 +27,17 @@ from typing import Any
 import jax
 import numpy as np
 
-from robust_options import algorithms, envs, runner
-from robust_options import config as cfg
-from robust_options.evaluate import evaluate_grid
-from robust_options.trainer import Built
+from robust_options.devices import request_cpu_devices
+
+# One CPU device per core, asked for before jax starts (importing robust_options.envs
+# starts it; where it has started, as in a test, nothing changes): the runner trains a
+# group of the seeds on each device, side by side.
+request_cpu_devices()
+
+from robust_options import algorithms, envs, runner  # noqa: E402
+from robust_options import config as cfg  # noqa: E402
+from robust_options.evaluate import evaluate_grid  # noqa: E402
+from robust_options.trainer import Built  # noqa: E402
 
 # The main job, what `python train.py` with no arguments runs: the robust agent that holds
 # across the paper's ranges (dr-worst: evenly spaced sets, bounded targets) on both tasks,

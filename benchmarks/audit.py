@@ -51,7 +51,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options.evaluate import check_devices, request_cpu_devices
+from robust_options.devices import request_cpu_devices
+from robust_options.evaluate import check_devices
 
 
 def cpu_devices_asked(argv: list[str]) -> int | None:

@@ -5,12 +5,14 @@ import json
 import os
 from pathlib import Path
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from robust_options import runner
+from robust_options.devices import seed_groups
 from robust_options.envs.sets import paper_set
 from robust_options.staged import refuse_existing, staged_output
 
@@ -218,3 +220,42 @@ def test_staged_output_replaces_saved_output_only_when_told_and_only_when_comple
     with staged_output(tmp_path / "empty", overwrite=False) as staging:  # an empty directory
         (Path(staging) / "x").write_text("")
     assert os.listdir(tmp_path / "empty") == ["x"]
+
+
+def test_seed_groups_are_contiguous_balanced_and_of_two_seeds_at_least():
+    assert seed_groups(5, 2) == (slice(0, 3), slice(3, 5))
+    assert seed_groups(3, 2) == (slice(0, 3),)  # no group of one seed: another program
+    for seeds in range(1, 8):
+        for devices in range(1, 5):
+            groups = seed_groups(seeds, devices)
+            sizes = [g.stop - g.start for g in groups]
+            assert len(groups) == max(1, min(seeds // 2, devices))
+            assert max(sizes) - min(sizes) <= 1
+            assert [i for g in groups for i in range(g.start, g.stop)] == list(range(seeds))
+    with pytest.raises(ValueError, match="got 0 and 2"):
+        seed_groups(0, 2)
+
+
+@pytest.mark.two_devices
+def test_seeds_split_over_two_devices_train_as_one_batch_and_resume(tmp_path):
+    from conftest import SMALL_DEEP
+
+    from robust_options.deep import family
+
+    trainer = family.build("dr", dict(SMALL_DEEP)).trainer
+    one, two = jax.devices()[:1], jax.devices()[:2]
+    run = lambda out, devices, **kw: runner.run(
+        trainer, tmp_path / out, seed=3, num_seeds=5, record=RECORD, devices=devices, **kw
+    )
+    alone, split = run("one", one), run("two", two)  # seeds 0-2 on one device, 3-4 on the other
+    assert read_csv(tmp_path / "one" / "metrics.csv") == read_csv(tmp_path / "two" / "metrics.csv")
+    chex.assert_trees_all_equal(alone, split)
+    assert split.step.devices() == {one[0]}  # gathered, in seed order
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(toy_trainer(), tmp_path / "b", seed=4, num_seeds=4, record=RECORD,
+                   devices=two, log=KillAfter(3))  # fmt: skip
+    resumed = runner.run(
+        toy_trainer(), tmp_path / "b", seed=4, num_seeds=4, record=RECORD, devices=two, resume=True
+    )
+    whole = runner.run(toy_trainer(), tmp_path / "a", seed=4, num_seeds=4, record=RECORD)
+    np.testing.assert_array_equal(resumed["x"], whole["x"])

@@ -10,7 +10,7 @@ from conftest import TWO_DEVICES_VARIABLE
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 # The modules holding ``two_devices`` tests (the child collects only these).
-MODULES = ("test_evaluate.py", "test_audit.py")
+MODULES = ("test_evaluate.py", "test_audit.py", "test_runner.py")
 
 
 def test_the_two_device_tests_pass_on_two_cpu_devices():
@@ -20,7 +20,7 @@ def test_the_two_device_tests_pass_on_two_cpu_devices():
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
     summary = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else ""
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
-    assert "skipped" not in summary and " 10 passed" in f" {summary}", summary
+    assert "skipped" not in summary and " 11 passed" in f" {summary}", summary
 
 
 def test_every_module_with_two_device_tests_is_run_by_the_child():

@@ -28,8 +28,6 @@ program on one of several CPU devices runs slower than on a lone device (BENCHMA
 
 from __future__ import annotations
 
-import contextlib
-import os
 from collections.abc import Callable
 from typing import Any
 
@@ -124,19 +122,6 @@ def evaluate_episodes(
     else:
         returns, lengths = _queued(env, policy, params_grid, episode_keys, lanes)
     return returns.reshape(settings, num_episodes), lengths.reshape(settings, num_episodes)
-
-
-def request_cpu_devices(count: int | None = None) -> None:
-    """Asks jax for ``count`` CPU devices (default: one per core this process may run on),
-    so that ``evaluate_grid(..., devices=)`` can split a queue over the cores.
-
-    Only jax's start reads it: call it before jax's first computation (importing
-    ``robust_options.envs`` is one); afterwards jax's devices stay as they are.
-    """
-    if count is None:
-        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    with contextlib.suppress(RuntimeError):  # raised once jax has started
-        jax.config.update("jax_num_cpu_devices", count or 1)
 
 
 def check_devices(devices: int) -> None:

@@ -24,13 +24,14 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TextIO
 
 import jax
 import numpy as np
 
 from robust_options.checkpoint import Checkpoints
+from robust_options.devices import SeedSplit
 from robust_options.staged import refuse_existing, staged_output
 from robust_options.trainer import REQUIRED_METRICS, Trainer
 
@@ -246,11 +247,14 @@ def run(
     overwrite: bool = False,
     write_files: Callable[[str], None] | None = None,
     log: TextIO | None = None,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Any:
     """Trains ``num_seeds`` seeds (vmapped) in chunks; returns the final batched state.
 
     Seed ``i`` (the ``seed`` column of ``metrics.csv``) starts from key ``i`` of
-    ``jax.random.split(jax.random.key(seed), num_seeds)``.
+    ``jax.random.split(jax.random.key(seed), num_seeds)``. The seeds are split over
+    ``devices`` (default: every device of jax's default backend), a group
+    of them per device, trained side by side; each seed's numbers are those of one batch.
     """
     out, log = os.fspath(out), log or sys.stdout
     prepare_directory(out, record, resume=resume, overwrite=overwrite, write_files=write_files)
@@ -259,19 +263,23 @@ def run(
     init = jax.jit(jax.vmap(trainer.init))
     run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
     seeds = np.arange(num_seeds)
-    state = init(jax.random.split(jax.random.key(seed), num_seeds))
+    split = SeedSplit.over(num_seeds, devices or jax.devices())
+    keys = split.split(jax.random.split(jax.random.key(seed), num_seeds))
+    parts = [init(k) for k in keys]
     checkpoints = Checkpoints(os.path.join(out, "checkpoints"))
     start = (checkpoints.latest() or 0) if resume else 0
     if start:
-        state = checkpoints.restore(start, state)
+        parts = split.split(checkpoints.restore(start, split.gather(parts)))
         print(f"resumed {out} after chunk {start}/{trainer.num_chunks}", file=log, flush=True)
+    state = split.gather(parts)
     metrics_path = os.path.join(out, METRICS_FILE)
     rows = _read_rows(metrics_path, start)
     try:
         for chunk in range(start + 1, trainer.num_chunks + 1):
             tic = time.perf_counter()
-            state, metrics = run_chunk(state)
-            metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}
+            parts, metrics = zip(*[run_chunk(part) for part in parts], strict=True)  # all at once
+            metrics = {k: np.asarray(v) for k, v in jax.device_get(split.gather(metrics)).items()}
+            state = split.gather(parts)
             _check_metrics(chunk, metrics, seeds)
             columns = _columns(metrics, trainer.tasks)
             previous = rows[-num_seeds:] if rows else []

@@ -63,7 +63,7 @@ def check_tie_mass(tie_mass: float | None) -> None:
 
 
 def default_devices(lanes: int | None) -> int:
-    """Every device jax has (on a CPU, :func:`~robust_options.evaluate.request_cpu_devices`
+    """Every device jax has (on a CPU, :func:`~robust_options.devices.request_cpu_devices`
     makes one per core), but no more than ``lanes``."""
     return min(jax.device_count(), lanes or jax.device_count())
 
