@@ -32,6 +32,7 @@ SCRIPTS = {
     "benchmarks/sweep_eval.py": ["--smoke"],
     "benchmarks/dqn_update.py": ["--smoke"],
     "benchmarks/training_throughput.py": ["--smoke"],
+    "benchmarks/seed_split.py": ["--smoke"],
     "benchmarks/vmapped_configs.py": ["--smoke"],
     "benchmarks/linear_cartpole.py": ["--smoke"],
     "benchmarks/linear_step.py": ["--smoke"],

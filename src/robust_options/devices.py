@@ -5,8 +5,10 @@ group of them (``vmap`` within the group) and dispatches every group's chunk bef
 for any: on CPU, with one XLA device per core (``train.py`` asks for them), the cores train
 side by side instead of one core running every seed's small matrix products in turn
 (BENCHMARKS.md measures it). Seed ``i`` computes what it would in one batch of all the
-seeds (tested bit for bit on two CPU devices, groups of two or more seeds): only the
-grouping changes.
+seeds, in groups of two or more, bit for bit for the agents measured (tested on two CPU
+devices), except those with the per-model target (``static-robust*``), whose sums round
+otherwise from their first few thousand updates on: a run is reproducible on machines with
+as many devices, and is resumed exactly on such a machine.
 """
 
 from __future__ import annotations
