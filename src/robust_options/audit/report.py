@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from robust_options import envs
-from robust_options.audit.protocol import TaskAudit
+from robust_options.audit.results import TaskAudit
 from robust_options.audit.table import caption, found_table, markdown
 
 SUMMARY_FILE = "audit.md"

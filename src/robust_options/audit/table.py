@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from robust_options import envs
 
 if TYPE_CHECKING:
-    from robust_options.audit.protocol import TaskAudit
+    from robust_options.audit.results import TaskAudit
 
 
 def coordinate(value: float) -> str:
