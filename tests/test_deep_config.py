@@ -13,6 +13,7 @@ from conftest import agent_of, small_two_models
 import train
 from robust_options import algorithms, deep
 from robust_options import config as cfg
+from robust_options.deep.config import chunk_notes
 from robust_options.envs import sets as model_sets
 
 
@@ -75,9 +76,9 @@ def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_d
     assert config.chunk_length == length and config.num_chunks * length == max_steps
     assert config.scan_steps * num_envs == length and config.chunk_steps == chunk_steps
     if length == chunk_steps:
-        assert config.notes == ()
+        assert chunk_notes(config) == ()
     else:
-        (note,) = config.notes
+        (note,) = chunk_notes(config)
         assert f"max_steps {max_steps} is not a multiple of chunk_steps {chunk_steps}" in note
         assert f"of {length} env steps per task instead" in note
     # What train.py builds, and what a resume rebuilds from the saved config.json.

@@ -10,6 +10,7 @@ from scipy import stats
 
 from robust_options import deep, envs
 from robust_options.deep import acting
+from robust_options.deep.config import chunk_notes
 from robust_options.deep.layout import task_slice
 from robust_options.deep.network import head_params
 from robust_options.envs import sets as model_sets
@@ -112,7 +113,7 @@ def test_the_oracle_acts_in_its_model_in_every_episode():
     # 150 does not divide max_steps: two chunks of 100 steps run instead.
     config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=150)
     trainer = deep.make_train(config, CARTPOLE_SET)
-    assert config.num_chunks == 2 and config.notes
+    assert config.num_chunks == 2 and chunk_notes(config)
     run_chunk = jax.jit(trainer.run_chunk)
     first, halfway = run_chunk(trainer.init(jax.random.key(0)))
     runner, metrics = run_chunk(first)

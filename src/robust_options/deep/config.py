@@ -166,20 +166,6 @@ class DQNConfig:
         """Scan steps in a chunk: each steps every task's ``num_envs`` environments once."""
         return self.chunk_length // self.num_envs
 
-    @property
-    def notes(self) -> tuple[str, ...]:
-        """What a driver tells the user before training: the chunk chosen where
-        ``chunk_steps`` does not divide ``max_steps``."""
-        if self.chunk_length == self.chunk_steps:
-            return ()
-        n = self.num_chunks
-        chunks = f"{n} chunks" if n > 1 else "one chunk"
-        return (
-            f"max_steps {self.max_steps} is not a multiple of chunk_steps {self.chunk_steps}: "
-            f"{chunks} of {self.chunk_length} env steps per task instead (the longest that "
-            "divides it)",
-        )
-
     def uncertainty_sets(self) -> tuple[UncertaintySet, ...]:
         """Each task's uncertainty set: its ``uncertainty`` spec if given (a box as its
         held points, :func:`~robust_options.envs.boxes.held_points`), else by
@@ -202,6 +188,19 @@ TRACED: tuple[str, ...] = traced_fields(DQNConfig)
 # A chunk chosen to divide max_steps is at least 1 / SHORTEST_CHUNK of chunk_steps: a run
 # has at most that many times the chunks (and checkpoints) asked for.
 SHORTEST_CHUNK = 4
+
+
+def chunk_notes(c: DQNConfig) -> tuple[str, ...]:
+    """What a driver tells the user before training: the chunk chosen where ``chunk_steps``
+    does not divide ``max_steps`` (:func:`dividing_chunk`)."""
+    if c.chunk_length == c.chunk_steps:
+        return ()
+    n = c.num_chunks
+    chunks = f"{n} chunks" if n > 1 else "one chunk"
+    return (
+        f"max_steps {c.max_steps} is not a multiple of chunk_steps {c.chunk_steps}: "
+        f"{chunks} of {c.chunk_length} env steps per task instead (the longest that divides it)",
+    )
 
 
 def _divisors(n: int) -> list[int]:

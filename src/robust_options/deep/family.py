@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from robust_options.deep import ALGORITHMS, DQNConfig, make_train
+from robust_options.deep.config import chunk_notes
 from robust_options.trainer import Built, Family, Trainer
 
 PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "epsilon")
@@ -23,7 +24,7 @@ def build(algo: str, overrides: dict[str, Any]) -> Built:
         policy=lambda state, task: dqn.agent.greedy_policy(state.params, task),
         uncertainty=dict(zip(config.tasks, sets, strict=True)),
         progress=PROGRESS,
-        notes=config.notes,
+        notes=chunk_notes(config),
     )
     return Built(config, trainer)
 
