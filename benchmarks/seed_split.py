@@ -38,11 +38,15 @@ def timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def compare(algo: str, seeds: int, chunk_steps: int, repeats: int) -> dict:
+# --smoke: a network and buffers small enough to compile in a second or two.
+SMOKE = dict(tasks=("CartPole",), hidden_size=16, buffer_size=200, batch_size=8, num_models=2)
+
+
+def compare(algo: str, seeds: int, chunk_steps: int, repeats: int, **small) -> dict:
     """One algorithm's chunk on one device and split over every device, interleaved."""
     config = deep.DQNConfig(
         algo=algo, max_steps=100 * chunk_steps, chunk_steps=chunk_steps,
-        learning_starts=min(1000, chunk_steps),
+        learning_starts=min(1000, chunk_steps), **small,
     )  # fmt: skip
     dqn = deep.make_train(config, config.uncertainty_sets())
     init, run_chunk = jax.jit(jax.vmap(dqn.init)), jax.jit(jax.vmap(dqn.run_chunk))
@@ -82,16 +86,17 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--smoke", action="store_true", help="one algorithm, tiny chunks")
+    parser.add_argument("--smoke", action="store_true", help="a small agent, 4 seeds, tiny chunks")
     args = parser.parse_args()
+    small = SMOKE if args.smoke else {}
     if args.smoke:
-        args.algos, args.chunk_steps, args.repeats = ["odqn"], 100, 1
+        args.algos, args.chunk_steps, args.repeats, args.seeds = ["odqn"], 100, 1, 4
     print(f"jax {jax.__version__}, {jax.device_count()} {jax.default_backend()} devices, "
           f"{args.seeds} seeds, chunks of {args.chunk_steps} env steps per task")  # fmt: skip
     print(f"{'algo':<20} {'groups':<8} {'one device s':>12} {'split s':>8} "
           f"{'speed-up':>8}  bit for bit")  # fmt: skip
     for algo in args.algos:
-        r = compare(algo, args.seeds, args.chunk_steps, args.repeats)
+        r = compare(algo, args.seeds, args.chunk_steps, args.repeats, **small)
         groups = "+".join(map(str, r["groups"]))
         print(f"{r['algo']:<20} {groups:<8} {r['one device']:>12.2f} {r['split']:>8.2f} "
               f"{r['speed-up']:>7.2f}x  {r['bit for bit']}", flush=True)  # fmt: skip

@@ -245,17 +245,17 @@ def test_seeds_split_over_two_devices_train_as_one_batch_and_resume(tmp_path):
     trainer = family.build("dr", dict(SMALL_DEEP)).trainer
     one, two = jax.devices()[:1], jax.devices()[:2]
     run = lambda out, devices, **kw: runner.run(
-        trainer, tmp_path / out, seed=3, num_seeds=5, record=RECORD, devices=devices, **kw
+        trainer, tmp_path / out, seed=3, num_seeds=4, record=RECORD, devices=devices, **kw
     )
-    alone, split = run("one", one), run("two", two)  # seeds 0-2 on one device, 3-4 on the other
+    alone, split = run("one", one), run("two", two)  # seeds 0-1 on one device, 2-3 on the other
     assert read_csv(tmp_path / "one" / "metrics.csv") == read_csv(tmp_path / "two" / "metrics.csv")
     chex.assert_trees_all_equal(alone, split)
     assert split.step.devices() == {one[0]}  # gathered, in seed order
     with pytest.raises(KeyboardInterrupt):
-        runner.run(toy_trainer(), tmp_path / "b", seed=4, num_seeds=4, record=RECORD,
+        runner.run(toy_trainer(), tmp_path / "b", seed=4, num_seeds=5, record=RECORD,
                    devices=two, log=KillAfter(3))  # fmt: skip
     resumed = runner.run(
-        toy_trainer(), tmp_path / "b", seed=4, num_seeds=4, record=RECORD, devices=two, resume=True
-    )
-    whole = runner.run(toy_trainer(), tmp_path / "a", seed=4, num_seeds=4, record=RECORD)
+        toy_trainer(), tmp_path / "b", seed=4, num_seeds=5, record=RECORD, devices=two, resume=True
+    )  # 3 + 2 seeds
+    whole = runner.run(toy_trainer(), tmp_path / "a", seed=4, num_seeds=5, record=RECORD)
     np.testing.assert_array_equal(resumed["x"], whole["x"])
