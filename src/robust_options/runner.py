@@ -278,7 +278,8 @@ def run(
         for chunk in range(start + 1, trainer.num_chunks + 1):
             tic = time.perf_counter()
             parts, metrics = zip(*[run_chunk(part) for part in parts], strict=True)  # all at once
-            metrics = {k: np.asarray(v) for k, v in jax.device_get(split.gather(metrics)).items()}
+            per_group = jax.device_get(list(metrics))  # each a leading seed axis
+            metrics = {k: np.concatenate([m[k] for m in per_group]) for k in per_group[0]}
             state = split.gather(parts)
             _check_metrics(chunk, metrics, seeds)
             columns = _columns(metrics, trainer.tasks)
