@@ -7,7 +7,8 @@
 
 Stages, each printed with its wall time: ``train.py`` for every agent (linear:
 misspecified, ASAP, robust ASAP, batch ROPI on CartPole; deep: DQN, Option-DQN, RO-DQN,
-domain randomisation, soft-robust on CartPole and Acrobot in one network), then
+domain randomisation, soft-robust on CartPole and Acrobot in one network, and the main job,
+``dr-worst``, on ``train.py``'s defaults), then
 ``eval_sweep.py`` over the linear runs and over the deep runs (the paper's grids, 100
 episodes per setting), then the learned option partitions of ASAP and robust ASAP
 (Figure 1b), then ``REPORT.md``, the tables the report quotes. Layout of ``--out``:
@@ -40,18 +41,22 @@ from typing import Any
 
 ROOT = os.path.dirname(os.path.abspath(__file__))
 LINEAR = ("misspecified", "asap", "robust-asap", "ropi")
-DEEP = ("dqn", "odqn", "rodqn", "dr", "soft-robust")
+DEEP = ("dqn", "odqn", "rodqn", "dr", "soft-robust", "dr-worst")
+MAIN = "dr-worst"  # the main job: trained as ``python train.py`` trains it, on its defaults
 PARTITION_AGENTS = ("asap", "robust-asap")
 
-# Budgets. Linear: train.py's defaults. Deep: 150k env steps per task, not the paper's
-# 3000 episodes (which do not fit the 2-core machine; see REPRODUCTION.md).
+# Budgets. Linear and the main job: train.py's defaults. The paper's deep agents: 150k env
+# steps per task, not the paper's 3000 episodes (which do not fit the 2-core machine; see
+# REPRODUCTION.md), in two environments per task with one update per two env steps.
 FULL = {
     "seeds": 5,
     "episodes": 100,
     "linear": [],
     "ropi": [],
-    "deep": ["--total-episodes", "none", "--max-steps", "150000", "--chunk-steps", "15000"],
-}
+    "deep": ["--total-episodes", "none", "--max-steps", "150000", "--chunk-steps", "15000",
+             "--num-envs", "2", "--train-every", "2"],
+    "main": [],
+}  # fmt: skip
 QUICK = {
     "seeds": 2,
     "episodes": 3,
@@ -60,6 +65,7 @@ QUICK = {
     "deep": ["--total-episodes", "none", "--max-steps", "400", "--chunk-steps", "200",
              "--learning-starts", "100", "--buffer-size", "400"],
 }  # fmt: skip
+QUICK["main"] = QUICK["deep"]
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -75,7 +81,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--deep-flags",
         default=None,
-        help=f"train.py budget flags of the deep agents (default: {shlex.join(FULL['deep'])!r})",
+        help="train.py budget flags of the paper's deep agents, not the main job "
+        f"(default: {shlex.join(FULL['deep'])!r})",
     )
     parser.add_argument("--resume", action="store_true", help="continue the reproduction in --out")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
@@ -98,7 +105,10 @@ def make_plan(args: argparse.Namespace) -> dict[str, Any]:
     train = {}
     deep = shlex.split(args.deep_flags) if args.deep_flags is not None else budget["deep"]
     for algo in algos:
-        flags = deep if algo in DEEP else budget["ropi" if algo == "ropi" else "linear"]
+        if algo == MAIN:
+            flags = budget["main"]
+        else:
+            flags = deep if algo in DEEP else budget["ropi" if algo == "ropi" else "linear"]
         train[algo] = ["--algo", algo, "--seeds", str(seeds), *flags,
                        "--eval-episodes", str(budget["episodes"])]  # fmt: skip
     return {"quick": args.quick, "algos": algos, "train": train, "episodes": budget["episodes"]}

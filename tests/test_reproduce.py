@@ -54,3 +54,15 @@ def test_resume_skips_finished_stages_and_continues_an_interrupted_run(quick, ca
     assert "--resume" in next(line for line in printed.splitlines() if "train.py" in line)
     assert (quick / "runs" / "asap" / "evaluation.json").exists()
     assert (quick / "figures" / "partition.png").exists()
+
+
+def test_the_main_job_trains_on_train_py_defaults_and_the_paper_agents_on_the_budget():
+    plan = reproduce.make_plan(reproduce.parse_args([]))
+    assert plan["algos"][-1] == "dr-worst"
+    assert plan["train"]["dr-worst"] == ["--algo", "dr-worst", "--seeds", "5",
+                                         "--eval-episodes", "100"]  # fmt: skip
+    for algo in ("dqn", "odqn", "rodqn", "dr", "soft-robust"):
+        flags = plan["train"][algo]
+        assert flags[flags.index("--num-envs") + 1] == flags[flags.index("--train-every") + 1]
+    quick = reproduce.make_plan(reproduce.parse_args(["--quick"]))
+    assert quick["train"]["dr-worst"][4:] == quick["train"]["dqn"][4:]  # tiny budgets too
