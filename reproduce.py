@@ -47,14 +47,14 @@ PARTITION_AGENTS = ("asap", "robust-asap")
 
 # Budgets. Linear and the main job: train.py's defaults. The paper's deep agents: 150k env
 # steps per task, not the paper's 3000 episodes (which do not fit the 2-core machine; see
-# REPRODUCTION.md), in two environments per task with one update per two env steps.
+# REPRODUCTION.md), one environment per task and an update every env step (half the
+# updates halve the time but not the returns: BENCHMARKS.md, "Update interval").
 FULL = {
     "seeds": 5,
     "episodes": 100,
     "linear": [],
     "ropi": [],
-    "deep": ["--total-episodes", "none", "--max-steps", "150000", "--chunk-steps", "15000",
-             "--num-envs", "2", "--train-every", "2"],
+    "deep": ["--total-episodes", "none", "--max-steps", "150000", "--chunk-steps", "15000"],
     "main": [],
 }  # fmt: skip
 QUICK = {

@@ -62,7 +62,6 @@ def test_the_main_job_trains_on_train_py_defaults_and_the_paper_agents_on_the_bu
     assert plan["train"]["dr-worst"] == ["--algo", "dr-worst", "--seeds", "5",
                                          "--eval-episodes", "100"]  # fmt: skip
     for algo in ("dqn", "odqn", "rodqn", "dr", "soft-robust"):
-        flags = plan["train"][algo]
-        assert flags[flags.index("--num-envs") + 1] == flags[flags.index("--train-every") + 1]
+        assert plan["train"][algo][4:8] == ["--total-episodes", "none", "--max-steps", "150000"]
     quick = reproduce.make_plan(reproduce.parse_args(["--quick"]))
     assert quick["train"]["dr-worst"][4:] == quick["train"]["dqn"][4:]  # tiny budgets too

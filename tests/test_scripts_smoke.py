@@ -33,6 +33,7 @@ SCRIPTS = {
     "benchmarks/dqn_update.py": ["--smoke"],
     "benchmarks/training_throughput.py": ["--smoke"],
     "benchmarks/seed_split.py": ["--smoke"],
+    "benchmarks/update_interval.py": ["--smoke"],
     "benchmarks/vmapped_configs.py": ["--smoke"],
     "benchmarks/linear_cartpole.py": ["--smoke"],
     "benchmarks/linear_step.py": ["--smoke"],
@@ -70,6 +71,7 @@ SLOW_SCRIPTS = {
     "benchmarks/linear_step.py",
     "benchmarks/paper_budget.py",  # the same tiny run as the experiments, trained again
     "benchmarks/sweep_eval.py",  # eval_sweep.py --smoke sweeps the same way
+    "benchmarks/update_interval.py",  # seed_split.py --smoke trains the same split chunks
 }
 HELPERS = {"experiments/deep_runs.py"}  # imported by the experiments, no command line
 # What a script prints when it leaves out rejax or flashbax (reported as a skip; gymnax's
