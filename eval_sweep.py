@@ -14,6 +14,10 @@ fraction solved, IQM over seeds with a 95% bootstrap interval), and figures (ret
 parameter for 1-D grids, heatmaps for 2-D grids). ``--reference`` (a table written by
 ``experiments/oracle.py``, e.g. ``docs/oracle.json``) adds each setting's reference
 return and the agent's fraction of it to ``sweep.csv`` and draws it on the figures.
+``--reference-run REF`` sweeps that run on the same grids and episodes and adds, per
+setting, its return, the best mean return among it and every agent swept
+(``best_return``) and the regret (``best_return`` minus the agent's; the summary's
+``max_regret`` is its largest mean over seeds): a weak reference cannot hide a gap.
 Everything is checked before anything runs, and the outputs appear together at the end:
 a failed sweep leaves nothing behind. A run imports its own plugins (where a plugin file
 is gone, from the run's copy); ``--plugins MODULE_OR_FILE ...`` imports more first.
@@ -97,6 +101,13 @@ def sweep_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--reference", default=None, help="a per-setting reference table (experiments/oracle.py)"
+    )
+    parser.add_argument(
+        "--reference-run",
+        default=None,
+        metavar="RUN",
+        help="a run swept on the same grids and episodes: each setting's regret, the best "
+        "mean return there among it and every agent swept, minus the agent's",
     )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
@@ -289,9 +300,11 @@ def write_csv(path: str, rows: list[dict]) -> None:
 def markdown_table(rows: list[dict]) -> str:
     columns = ["agent", "task", "nominal_return", "grid_mean", "worst_case", "cvar_10",
                "solved_fraction", "iqm", "iqm_95_ci", "seeds"]  # fmt: skip
+    columns += [c for c in ("max_regret", "worst_seed_regret") if any(c in r for r in rows)]
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        cells = {**r, "iqm_95_ci": f"[{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}]"}
+        cells = {"max_regret": "", "worst_seed_regret": "", **r,
+                 "iqm_95_ci": f"[{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}]"}  # fmt: skip
         lines.append(
             "| " + " | ".join(
                 f"{cells[c]:.3g}" if isinstance(cells[c], float) else str(cells[c]) for c in columns
@@ -404,13 +417,13 @@ def restore_runs(args: argparse.Namespace) -> dict[str, tuple]:
 
 def sweep_runs(
     args: argparse.Namespace, restored: dict[str, tuple], grids: list | None
-) -> tuple[list[dict], list[dict], dict[str, list[sweep.TaskSweep]]]:
+) -> tuple[list[dict], dict[str, list[sweep.TaskSweep]]]:
     """Every restored run on each grid (default: the paper's) of a task it learned:
-    ``(tidy rows, summary rows, agent -> sweeps)``."""
+    ``(summary rows, agent -> sweeps)``."""
     from robust_options import sweep
 
-    tidy, table, sweeps = [], [], {}
-    for agent, (built, state, record) in restored.items():
+    table, sweeps = [], {}
+    for agent, (built, state, _) in restored.items():
         task_grids = grids or [(t, sweep.paper_grid(t)) for t in built.trainer.tasks]
         sweeps[agent] = []
         for task, axes in task_grids:
@@ -421,10 +434,81 @@ def sweep_runs(
                 max_batch=args.max_batch,
             )  # fmt: skip
             sweeps[agent].append(s)
-            tidy += sweep.tidy_rows(agent, record["algo"], s)
             table.append({"agent": agent, "task": task, **sweep.summary(s, args.seed)})
             print(f"{agent} on {task}: {table[-1]['grid_mean']:.1f} mean over the grid", flush=True)
-    return tidy, table, sweeps
+    return table, sweeps
+
+
+def restore_reference_run(
+    args: argparse.Namespace, restored: dict[str, tuple], grids: list | None
+) -> tuple | None:
+    """``algorithms.restore(--reference-run)`` (``None`` without one), checked to have
+    learned every task that will be swept."""
+    from robust_options import algorithms
+
+    if args.reference_run is None:
+        return None
+    reference = algorithms.restore(args.reference_run)
+    learned = reference[0].trainer.tasks
+    for built, _, _ in restored.values():
+        swept = [t for t in built.trainer.tasks if grids is None or t in dict(grids)]
+        missing = [t for t in swept if t not in learned]
+        if missing:
+            raise ValueError(
+                f"--reference-run {args.reference_run} learned {list(learned)}, not {missing}"
+            )
+    return reference
+
+
+def regrets_against_run(
+    reference_run: tuple, sweeps: dict[str, list[sweep.TaskSweep]], args: argparse.Namespace
+) -> dict[str, sweep.Regret]:
+    """``task -> regret`` of every swept agent against the reference run (restored), itself
+    swept on each task's grid with the same episodes."""
+    from robust_options import sweep
+
+    built, state, _ = reference_run
+    by_task: dict[str, dict[str, sweep.TaskSweep]] = {}
+    for agent, task_sweeps in sweeps.items():
+        for s in task_sweeps:
+            by_task.setdefault(s.task, {})[agent] = s
+    regrets = {}
+    for task, agents in by_task.items():
+        axes = next(iter(agents.values())).axes
+        reference = sweep.evaluate_run(
+            built, state, task, axes, episodes=args.episodes, seed=args.seed,
+            max_batch=args.max_batch,
+        )  # fmt: skip
+        regrets[task] = sweep.regret(agents, reference)
+        worst = max(agents, key=lambda a: regrets[task].per_agent[a].mean(axis=0).max())
+        print(f"reference run on {task}: {reference.returns.mean():.1f} mean over the grid; "
+              f"largest regret {regrets[task].per_agent[worst].mean(axis=0).max():.1f} "
+              f"({worst})", flush=True)  # fmt: skip
+    return regrets
+
+
+def tidy(
+    restored: dict[str, tuple],
+    sweeps: dict[str, list[sweep.TaskSweep]],
+    regrets: dict[str, sweep.Regret],
+) -> list[dict]:
+    """Every agent's rows per (seed, setting), with the regret columns where a reference
+    run was swept on the task."""
+    from robust_options import sweep
+
+    rows = []
+    for agent, (_, _, record) in restored.items():
+        for s in sweeps[agent]:
+            r, extra = regrets.get(s.task), None
+            if r is not None:
+                shape = r.per_agent[agent].shape
+                extra = {
+                    "reference_run_return": np.broadcast_to(r.reference, shape),
+                    "best_return": np.broadcast_to(r.best, shape),
+                    "regret": r.per_agent[agent],
+                }
+            rows += sweep.tidy_rows(agent, record["algo"], s, extra)
+    return rows
 
 
 def run(args: argparse.Namespace) -> int:
@@ -438,16 +522,22 @@ def run(args: argparse.Namespace) -> int:
         reference = read_reference(args.reference) if args.reference else None
         restored = restore_runs(args)
         grids = [sweep.parse_grid(g) for g in args.grid] if args.grid else None
+        reference_run = restore_reference_run(args, restored, grids)
         tic = time.perf_counter()
-        tidy, table, sweeps = sweep_runs(args, restored, grids)
+        table, sweeps = sweep_runs(args, restored, grids)
+        regrets = regrets_against_run(reference_run, sweeps, args) if reference_run else {}
     except (ValueError, FileNotFoundError, FileExistsError) as err:
         print(f"error: {err}", file=sys.stderr)
         return BAD_INPUT
-    if not tidy:
+    for row in table:
+        if row["task"] in regrets:
+            row.update(sweep.regret_summary(regrets[row["task"]].per_agent[row["agent"]]))
+    rows = tidy(restored, sweeps, regrets)
+    if not rows:
         print("error: no run learned a task of the grids given", file=sys.stderr)
         return BAD_INPUT
     with staged_output(args.out, overwrite=args.overwrite, prefix=".sweep-") as staging:
-        write_csv(os.path.join(staging, "sweep.csv"), with_reference(tidy, reference or {}))
+        write_csv(os.path.join(staging, "sweep.csv"), with_reference(rows, reference or {}))
         write_csv(os.path.join(staging, "summary.csv"), table)
         with open(os.path.join(staging, "summary.md"), "w") as f:
             f.write(markdown_table(table))

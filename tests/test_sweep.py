@@ -184,6 +184,64 @@ def test_a_reference_table_adds_each_settings_reference_and_fraction(tiny_run, t
         eval_sweep.read_reference(str(path))
 
 
+def length_sweep(returns, values=(0.5, 1.0)):
+    """A CartPole sweep of ``returns`` (seeds, settings, episodes) over lengths ``values``."""
+    returns = np.asarray(returns, np.float64)
+    settings = {"length": np.asarray(values, np.float64)}
+    return sweep.TaskSweep("CartPole", settings, settings, returns, returns[:, 0])
+
+
+def test_regret_is_the_best_mean_among_the_reference_and_the_agents_minus_each_seed():
+    reference = length_sweep([[[150, 150], [100, 120]]])  # means 150, 110
+    strong = length_sweep([[[200, 200], [90, 90]], [[180, 180], [70, 70]]])  # means 190, 80
+    weak = length_sweep([[[100, 100], [40, 60]]])  # means 100, 50
+    got = sweep.regret({"strong": strong, "weak": weak}, reference)
+    np.testing.assert_array_equal(got.reference, [150, 110])
+    np.testing.assert_array_equal(got.best, [190, 110])  # an agent beats the reference at 0.5
+    np.testing.assert_array_equal(got.per_agent["strong"], [[-10, 20], [10, 40]])
+    np.testing.assert_array_equal(got.per_agent["weak"], [[90, 60]])
+    assert sweep.regret_summary(got.per_agent["strong"]) == {
+        "max_regret": 30.0, "worst_seed_regret": 40.0}  # fmt: skip
+    with pytest.raises(ValueError, match="weak's sweep of CartPole is not on the reference"):
+        sweep.regret({"weak": length_sweep([[[1, 1], [1, 1]]], (0.5, 2.0))}, reference)
+
+
+def test_a_reference_run_adds_its_return_the_best_return_and_the_regret(tiny_run, tmp_path):
+    out = tmp_path / "sweep"
+    argv = [str(tiny_run), "--episodes", "3", "--out", str(out), "--reference-run", str(tiny_run),
+            "--grid", "CartPole:length=0.5:5:4"]  # fmt: skip
+    assert eval_sweep.main(argv) == 0
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    for length in {r["length"] for r in rows}:
+        mine = [r for r in rows if r["length"] == length]
+        seed_means = [float(r["mean_return"]) for r in mine]
+        for r in mine:  # itself as the reference, on the same episodes: regret vs its mean
+            assert float(r["reference_run_return"]) == pytest.approx(np.mean(seed_means))
+            assert float(r["best_return"]) == float(r["reference_run_return"])
+            assert float(r["regret"]) == pytest.approx(
+                float(r["best_return"]) - float(r["mean_return"])
+            )
+    summary = (out / "summary.md").read_text()
+    assert "max_regret" in summary.splitlines()[0]
+    with open(out / "summary.csv", newline="") as f:
+        (row,) = csv.DictReader(f)
+    assert float(row["worst_seed_regret"]) >= float(row["max_regret"]) >= 0
+
+
+def test_a_reference_run_must_have_learned_the_swept_tasks(tiny_run, tmp_path, capsys):
+    out = tmp_path / "never"
+    reference = tmp_path / "acrobot"
+    flags = ("--algo dqn --tasks Acrobot --seeds 2 --total-episodes none --max-steps 100 "
+             "--chunk-steps 100 --learning-starts 50 --buffer-size 100 --batch-size 8 "
+             "--hidden-size 8 --eval-episodes 0")  # fmt: skip
+    assert train.main([*flags.split(), "--out", str(reference)]) == 0
+    argv = [str(tiny_run), "--episodes", "2", "--out", str(out), "--reference-run", str(reference)]
+    assert eval_sweep.main(argv) == 2
+    assert "learned ['Acrobot'], not ['CartPole']" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -130,9 +130,61 @@ def summary(sweep: TaskSweep, seed: int = 0) -> dict[str, float]:
     }
 
 
-def tidy_rows(agent: str, algo: str, sweep: TaskSweep) -> list[dict[str, Any]]:
-    """One CSV row per (seed, setting): the agent, the setting's values, return statistics."""
+@dataclasses.dataclass(frozen=True)
+class Regret:
+    """The swept agents' regret on one task's grid, against a reference run.
+
+    Attributes:
+      reference: ``(settings,)`` the reference run's mean return (over its seeds and the
+        episodes every agent shares).
+      best: ``(settings,)`` the highest mean return at each setting among the reference and
+        every agent.
+      per_agent: agent -> ``(seeds, settings)``, ``best`` minus the seed's mean return.
+    """
+
+    reference: np.ndarray
+    best: np.ndarray
+    per_agent: Mapping[str, np.ndarray]
+
+
+def regret(sweeps: Mapping[str, TaskSweep], reference: TaskSweep) -> Regret:
+    """Each agent's regret at every setting of one task's grid: the best mean return there
+    among the reference run and every agent swept with it (so a weak reference cannot hide
+    a gap), minus each seed's mean return (negative where a seed beats the best mean).
+
+    Every sweep must be on the reference's settings and episodes (the same key: common
+    random numbers), which ``evaluate_run`` gives runs swept with the same arguments.
+    """
+    for agent, s in sweeps.items():
+        same_grid = s.task == reference.task and list(s.settings) == list(reference.settings)
+        same_grid = same_grid and all(
+            np.array_equal(s.settings[f], reference.settings[f]) for f in s.settings
+        )
+        if not same_grid or s.returns.shape[1:] != reference.returns.shape[1:]:
+            raise ValueError(
+                f"{agent}'s sweep of {s.task} is not on the reference's grid and episodes"
+            )
+    ref = reference.returns.mean(axis=(0, 2))
+    best = np.max([ref, *(s.returns.mean(axis=(0, 2)) for s in sweeps.values())], axis=0)
+    return Regret(ref, best, {a: best - s.returns.mean(axis=2) for a, s in sweeps.items()})
+
+
+def regret_summary(per_seed: np.ndarray) -> dict[str, float]:
+    """The largest regret over a grid, ``(seeds, settings)`` in: of the mean over seeds,
+    and of any one seed."""
+    return {
+        "max_regret": float(per_seed.mean(axis=0).max()),
+        "worst_seed_regret": float(per_seed.max()),
+    }
+
+
+def tidy_rows(
+    agent: str, algo: str, sweep: TaskSweep, extra: Mapping[str, np.ndarray] | None = None
+) -> list[dict[str, Any]]:
+    """One CSV row per (seed, setting): the agent, the setting's values, return statistics,
+    and one column per ``extra`` array (``(seeds, settings)``, e.g. the regret)."""
     rows = []
+    extra = extra or {}
     fields = list(sweep.settings)
     for seed in range(sweep.returns.shape[0]):
         for i in range(sweep.returns.shape[1]):
@@ -149,6 +201,7 @@ def tidy_rows(agent: str, algo: str, sweep: TaskSweep) -> list[dict[str, Any]]:
                     "min_return": float(r.min()),
                     "max_return": float(r.max()),
                     "episodes": int(r.size),
+                    **{name: float(values[seed, i]) for name, values in extra.items()},
                 }
             )
     return rows
