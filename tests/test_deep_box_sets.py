@@ -155,7 +155,7 @@ def test_a_short_box_run_trains_saves_and_reloads_its_box(algo, tmp_path):
     [
         (dict(algo="odqn", uncertainty=(BOX,)), "uncertainty"),
         (dict(algo="soft-robust", uncertainty=(BOX,)), "uncertainty"),
-        (dict(algo="dr", uncertainty=(BOX,)), "uncertainty"),
+        (dict(algo="odqn-adversary", uncertainty=(BOX,)), "uncertainty"),
         (dict(algo="rodqn", uncertainty=("CartPole:length=0~5",)), "length"),
         (dict(algo="rodqn", uncertainty=("CartPole:length=5~1",)), "length"),
         (dict(algo="rodqn", uncertainty=("CartPole:lenght=1~2",)), "lenght"),

@@ -28,7 +28,11 @@ SEARCH = ["--space", "learning_rate=1e-3"]
         (train.main, ["--algo", "asap", "--seeds", "0"], "--seeds must be >= 1, got 0"),
         (train.main, ["--algo", "dqn", "--max-steps", "0"], "max_steps"),
         (train.main, ["--plugins", "no_such_plugin_xyz"], "'no_such_plugin_xyz'"),
-        (train.main, ["--uncertainty", "CartPole:length=0.5~5"], "CartPole:length=0.5~5"),
+        (
+            train.main,
+            ["--algo", "odqn", "--uncertainty", "CartPole:length=0.5~5"],
+            "CartPole:length=0.5~5",
+        ),
         (train.main, ["--uncertainty", "CartPole:length=5:0.5:10"], "length=5:0.5:10"),
         (eval_sweep.main, ["{out}/no-such-run"], "no-such-run"),
         (eval_sweep.main, ["{out}/no-such-run", "--episodes", "0"], "--episodes must be >= 1"),

@@ -11,7 +11,7 @@ dqn           no (1 head)   nominal           nominal (the misspecified agent)
 odqn          yes           nominal           nominal
 rodqn         yes           robust (min)      nominal (the paper's RO-DQN)
 soft-robust   yes           mean over models  nominal
-dr            yes           nominal           drawn from the set each episode
+dr            yes           nominal           drawn from the set (or box) each episode
 dr-worst      yes           nominal           often the set's worst recent model
 oracle        yes           nominal           one fixed model of the set
 ============  ============  ================  ===========================

@@ -3,8 +3,9 @@
 Each task steps ``num_envs`` environments per scan step, in the model of its uncertainty
 set that the config's nature picks (:class:`~robust_options.deep.switches.Switches`): the
 nominal one, one drawn at every reset (uniformly, or the worst recent one), a fixed one,
-or the one a per-step adversary picks. Each step's transitions go to the task's replay
-buffer with the physical state, so a robust target can step every model from it.
+or the one a per-step adversary picks. Over a box the uniform draws come from the box
+itself, not its held points (:func:`draw_units`). Each step's transitions go to the task's
+replay buffer with the physical state, so a robust target can step every model from it.
 """
 
 from __future__ import annotations
@@ -21,18 +22,45 @@ from robust_options.deep.hyperparams import Hyperparams
 from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
 from robust_options.deep.replay import Transition
 from robust_options.deep.state import RunnerState
+from robust_options.envs.boxes import Box, box_of
+
+# The model index of an environment acting at its box draw (``RunnerState.model_unit``),
+# not at a held point: its episodes are credited to no held point (a one-hot of -1 is 0).
+AT_DRAW = -1
 
 
-def acting_params(agent: Agent, task: int, model: jax.Array) -> tuple[Any, int | None]:
+def drawn_box(agent: Agent, task: int) -> Box | None:
+    """The box ``task``'s uniform draws come from: its set's box under the ``"uniform"``
+    and ``"worst"`` natures; ``None`` for a finite set or a nature that draws no model."""
+    if agent.config.switches.nature not in ("uniform", "worst"):
+        return None
+    return box_of(agent.uncertainty[task])
+
+
+def draw_width(agent: Agent) -> int:
+    """Columns of ``RunnerState.model_unit``: the most fields a drawn box varies (0: none)."""
+    boxes = [drawn_box(agent, k) for k in range(agent.num_tasks)]
+    return max((b.dims for b in boxes if b is not None), default=0)
+
+
+def acting_params(
+    agent: Agent, task: int, model: jax.Array, unit: jax.Array | None = None
+) -> tuple[Any, int | None]:
     """The models ``task``'s environments act in, and their ``vmap`` axis.
 
-    ``model`` holds one index per environment. The nominal nature (and the per-step one,
-    which swaps models inside the step): the one unbatched nominal model (axis ``None``);
-    the others: model ``model[j]`` of the set for environment ``j``.
+    ``model`` holds one index per environment, ``unit`` (over a drawn box,
+    :func:`drawn_box`) its box draw's unit coordinates. The nominal nature (and the
+    per-step one, which swaps models inside the step): the one unbatched nominal model
+    (axis ``None``); the others: model ``model[j]`` of the set for environment ``j``, or
+    the box's model at ``unit[j]`` where ``model[j]`` is :data:`AT_DRAW`.
     """
     if not agent.config.switches.randomised:
         return agent.nominal(task), None
-    return jax.tree.map(lambda x: x[model], agent.uncertainty[task].params), 0
+    held = jax.tree.map(lambda x: x[model], agent.uncertainty[task].params)
+    made = drawn_box(agent, task)
+    if made is None:
+        return held, 0
+    return _where_rows(model != AT_DRAW, held, made.at_unit(unit[:, : made.dims])), 0
 
 
 def draw_models(
@@ -45,7 +73,9 @@ def draw_models(
     """The model index each environment acts in next, task-major, by the config's nature.
 
     ``model_return`` and ``model_episodes`` (``(num_tasks, max set size)``, from
-    :func:`record_returns`) are what the ``"worst"`` nature knows of each model.
+    :func:`record_returns`) are what the ``"worst"`` nature knows of each held model. Over
+    a drawn box (:func:`drawn_box`) a uniform draw is :data:`AT_DRAW`, the point
+    :func:`draw_units` draws from the same ``key``.
     """
     nature, n = agent.config.switches.nature, agent.config.num_envs
     size = agent.num_tasks * n
@@ -57,8 +87,11 @@ def draw_models(
     for k, u in enumerate(agent.uncertainty):
         task_key = jax.random.fold_in(key, k)
         m = len(u)
-        uniform = lambda env_key, m=m: jax.random.randint(env_key, (), 0, m)
-        draw = jax.vmap(uniform)(split_keys(task_key, n))
+        if drawn_box(agent, k) is not None:
+            draw = jnp.full((n,), AT_DRAW, jnp.int32)  # at its unit draw, uniform in the box
+        else:
+            uniform = lambda env_key, m=m: jax.random.randint(env_key, (), 0, m)
+            draw = jax.vmap(uniform)(split_keys(task_key, n))
         if nature == "worst":
             worst_key, pick_key = jax.random.split(jax.random.fold_in(task_key, 1))
             worst = worst_model(model_return[k, :m], model_episodes[k, :m], worst_key)
@@ -66,6 +99,27 @@ def draw_models(
             draw = jnp.where(picked, worst, draw)
         draws.append(draw)
     return jnp.concatenate(draws)
+
+
+def draw_units(agent: Agent, key: jax.Array) -> jax.Array | None:
+    """Each environment's next box draw, ``(num_tasks * num_envs, draw_width)`` unit
+    coordinates uniform in ``[0, 1]^d`` for a task with a drawn box (zeros past its ``d``
+    and for the other tasks); ``None`` where no task draws from a box.
+
+    Drawn at every reset beside :func:`draw_models` (same ``key``, keys of their own), and
+    acted at where that gives :data:`AT_DRAW`.
+    """
+    width, n = draw_width(agent), agent.config.num_envs
+    if width == 0:
+        return None
+    units = []
+    for k in range(agent.num_tasks):
+        made = drawn_box(agent, k)
+        dims = 0 if made is None else made.dims
+        unit_key = jax.random.fold_in(jax.random.fold_in(key, k), 2)
+        drawn = jax.random.uniform(unit_key, (n, dims))
+        units.append(jnp.pad(drawn, ((0, 0), (0, width - dims))))
+    return jnp.concatenate(units)
 
 
 def worst_model(mean_return: jax.Array, episodes: jax.Array, key: jax.Array) -> jax.Array:
@@ -100,12 +154,15 @@ def record_returns(
     return mean_return + rate * (batch_mean - mean_return), episodes
 
 
-def reset(agent: Agent, key: jax.Array, model: jax.Array) -> envs.EnvState:
-    """A freshly reset state of every environment of every task (task-major rows)."""
-    n = agent.config.num_envs
+def reset(
+    agent: Agent, key: jax.Array, model: jax.Array, unit: jax.Array | None = None
+) -> envs.EnvState:
+    """A freshly reset state of every environment of every task (task-major rows), in
+    the models ``model`` and ``unit`` pick (:func:`acting_params`)."""
+    n, unit = agent.config.num_envs, by_task(unit, agent.num_tasks)
     states = []
     for k, env in enumerate(agent.envs):
-        models, axis = acting_params(agent, k, model[k * n : (k + 1) * n])
+        models, axis = acting_params(agent, k, model[k * n : (k + 1) * n], task_slice(unit, k))
         keys = split_keys(jax.random.fold_in(key, k), n)
         states.append(jax.vmap(env.reset, in_axes=(0, axis))(keys, models)[1])
     return rows(stack(states))
@@ -169,15 +226,17 @@ def collect(agent: Agent, runner: RunnerState, key: jax.Array, active: jax.Array
 
     Stores every environment's transition; env steps and episodes count over the
     environments. Episodes finished in the same step enter the recent-return window in
-    environment order.
+    environment order, and the per-model returns of the held model they acted in (an
+    episode at a box draw, :data:`AT_DRAW`, is credited to none).
     """
     act_key, env_key, model_key = jax.random.split(key, 3)
     c, num_tasks = agent.config, agent.num_tasks
     eps = agent.epsilon(runner.step * c.num_envs, runner.hyperparams)
     env_state, model = by_task(runner.env_state, num_tasks), by_task(runner.model, num_tasks)
+    unit = by_task(runner.model_unit, num_tasks)
     outcomes = []
     for k in range(num_tasks):
-        models, axis = acting_params(agent, k, model[k])
+        models, axis = acting_params(agent, k, model[k], task_slice(unit, k))
         keys = [split_keys(jax.random.fold_in(x, k), c.num_envs) for x in (act_key, env_key)]
         step = jax.vmap(
             lambda *a, k=k: env_step(agent, k, *a), in_axes=(None, None, 0, axis, 0, 0, None)
@@ -200,6 +259,7 @@ def collect(agent: Agent, runner: RunnerState, key: jax.Array, active: jax.Array
         buffer=replay.extend(runner.buffer, items, active),
         env_state=_where_rows(jnp.repeat(active, c.num_envs), rows(new_state), runner.env_state),
         model=jnp.where(rows(finished), drawn, runner.model),
+        model_unit=_where_rows(rows(finished), draw_units(agent, model_key), runner.model_unit),
         model_return=model_return,
         model_episodes=model_episodes,
         running_return=rows(jnp.where(finished, 0.0, running)),

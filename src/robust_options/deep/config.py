@@ -69,8 +69,9 @@ class DQNConfig:
     uncertainty: tuple[str, ...] = field(
         (),
         "a task's own set, replacing its uncertainty_kind set: " + specs.GRAMMAR + " (a box, "
-        "a continuous set, trains the targets min and per-model: rodqn, static-robust*; a "
-        "FILE.json is copied into the config)",
+        "a continuous set, trains rodqn, static-robust* and the agents acting in its models, "
+        "dr*, oracle: uniform draws from the box, worst and fixed models at its held "
+        "points; a FILE.json is copied into the config)",
     )
     box_samples: int = field(
         4,
@@ -280,7 +281,8 @@ def _check_tasks(c: DQNConfig) -> None:
 
 def _check_uncertainty(c: DQNConfig) -> None:
     """Each ``uncertainty`` spec is inline (no file left to read), builds a valid set, and
-    names a task of the run once; a box only for the targets that train on one."""
+    names a task of the run once; a box only for the targets that train on one and the
+    agents that act in its models."""
     given = c.uncertainty
     require(isinstance(given, tuple), "uncertainty", given, "a tuple of set specs")
     require(all(isinstance(s, str) for s in given), "uncertainty", given, "strings")
@@ -290,15 +292,15 @@ def _check_uncertainty(c: DQNConfig) -> None:
         require(task in c.tasks, "uncertainty", spec, f"a set of one of {c.tasks}")
         require(task not in seen, "uncertainty", spec, f"the only set given for {task}")
         if is_box:
-            target = c.switches.target
+            target, acts = c.switches.target, c.switches.randomised
             require(
-                target in BOX_TARGETS,
+                target in BOX_TARGETS or (target == "nominal" and acts),
                 "uncertainty",
                 spec,
-                f"a finite set: a box trains the targets {list(BOX_TARGETS)}, and "
-                f"{c.algo}'s target is {target!r}; give {c.algo} a grid over the box "
-                f"instead (e.g. '{task}:FIELD=LOW:HIGH:5'), or train the box with an algo "
-                "whose target is one of those (rodqn, static-robust, static-robust-worst)",
+                f"a finite set: a box trains the targets {list(BOX_TARGETS)} or acts in its "
+                f"models (dr, dr-worst, oracle), and {c.algo}'s target is {target!r}; give "
+                f"{c.algo} a grid over the box instead (e.g. '{task}:FIELD=LOW:HIGH:5'), or "
+                "train the box with an algo that takes one (rodqn, static-robust*, dr*)",
             )
         seen.append(task)
 

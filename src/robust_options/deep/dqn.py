@@ -176,7 +176,8 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
     model_return = jnp.zeros((agent.num_tasks, num_models), jnp.float32)
     model_episodes = jnp.zeros((agent.num_tasks, num_models), jnp.int32)
     model = acting.draw_models(agent, model_key, model_return, model_episodes, hp)
-    env_state = acting.reset(agent, reset_key, model)
+    model_unit = acting.draw_units(agent, model_key)
+    env_state = acting.reset(agent, reset_key, model, model_unit)
     s = env_state.physics[0]
     example = Transition(
         state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
@@ -189,6 +190,7 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
         buffer=replay.init(example, agent.num_tasks, c.buffer_size),
         env_state=env_state,
         model=model,
+        model_unit=model_unit,
         model_return=model_return,
         model_episodes=model_episodes,
         acting_task=jnp.int32(0),

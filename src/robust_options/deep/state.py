@@ -32,6 +32,9 @@ class RunnerState:
     buffer: replay.ReplayBuffer
     env_state: envs.EnvState  # leaves (num_tasks * num_envs, ...)
     model: jax.Array  # (num_tasks * num_envs,) index of the set's model acted in
+    # (num_tasks * num_envs, widest drawn box) unit coordinates of the box draw acted in
+    # where model is acting.AT_DRAW; None where no task draws from a box
+    model_unit: jax.Array | None
     model_return: jax.Array  # (num_tasks, max set size) recent mean return per model
     model_episodes: jax.Array  # (num_tasks, max set size) finished episodes per model
     acting_task: jax.Array  # () the task whose turn it is (``schedule="alternate"``)

@@ -42,7 +42,10 @@ class Switches:
         else a uniform draw (an episode-static adversary, after EPOpt, Rajeswaran et al.
         2017); ``"fixed"`` model ``acting_model`` in every episode (the per-setting
         oracle); ``"per-step"`` at every step the model minimising the agent's own backup
-        (the robust min's choice, in the loop: an (s,a)-rectangular adversary).
+        (the robust min's choice, in the loop: an (s,a)-rectangular adversary). Over a
+        box the uniform draws are uniform in the box itself, each environment's held in
+        the runner state; the worst and fixed models are among its held points, and only
+        episodes acted at a held point count toward their recent returns.
       model_input: the Q-network also takes the model's normalised params ``omega`` and
         acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
       defaults: config fields this algorithm sets when they are not given (``None``).
