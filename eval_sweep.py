@@ -223,6 +223,9 @@ def check_audit_flags(parser: argparse.ArgumentParser, args: argparse.Namespace)
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
+    if args.attack and args.reference_run:
+        parser.error("--attack searches for the lowest return; by regret (--reference-run) "
+                     "it does not search yet: sweep with --reference-run instead")  # fmt: skip
     for name, default in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
