@@ -80,19 +80,25 @@ def compare(algo: str, seeds: int, chunk_steps: int, repeats: int, **small) -> d
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(deep.ALGORITHMS))
+def chunk_args(description: str, algos: tuple[str, ...]) -> tuple[argparse.Namespace, dict]:
+    """The flags of a benchmark of 5-seed training chunks, and the config fields of its
+    agent (``--smoke``: a small one, odqn, 4 seeds, tiny chunks); prints what it runs."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--algos", nargs="+", default=list(algos), choices=list(deep.ALGORITHMS))
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--smoke", action="store_true", help="a small agent, 4 seeds, tiny chunks")
     args = parser.parse_args()
-    small = SMOKE if args.smoke else {}
     if args.smoke:
         args.algos, args.chunk_steps, args.repeats, args.seeds = ["odqn"], 100, 1, 4
     print(f"jax {jax.__version__}, {jax.device_count()} {jax.default_backend()} devices, "
           f"{args.seeds} seeds, chunks of {args.chunk_steps} env steps per task")  # fmt: skip
+    return args, SMOKE if args.smoke else {}
+
+
+def main() -> None:
+    args, small = chunk_args(__doc__.split("\n\n")[0], ALGOS)
     print(f"{'algo':<20} {'groups':<8} {'one device s':>12} {'split s':>8} "
           f"{'speed-up':>8}  bit for bit")  # fmt: skip
     for algo in args.algos:

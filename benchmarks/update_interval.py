@@ -17,21 +17,17 @@ and their ratio are printed. Compilation and the first chunk (before
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
-from robust_options.devices import SeedSplit, request_cpu_devices
+import jax
+from seed_split import chunk_args  # one CPU device per core, before jax starts its backend
 
-request_cpu_devices()  # before jax starts: one CPU device per core
-
-import jax  # noqa: E402
-
-from robust_options import deep  # noqa: E402
+from robust_options import deep
+from robust_options.devices import SeedSplit
 
 ALGOS = ("dqn", "odqn", "rodqn", "dr", "soft-robust")
 LAYOUTS = {"1 env, every step": (1, 1), "2 envs, every 2 steps": (2, 2)}
-SMOKE = dict(tasks=("CartPole",), hidden_size=16, buffer_size=200, batch_size=8, num_models=2)
 
 
 def split_chunk(algo: str, num_envs: int, train_every: int, seeds: int, chunk_steps: int,
@@ -56,18 +52,7 @@ def split_chunk(algo: str, num_envs: int, train_every: int, seeds: int, chunk_st
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=list(deep.ALGORITHMS))
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per task")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--smoke", action="store_true", help="a small agent, tiny chunks")
-    args = parser.parse_args()
-    small = SMOKE if args.smoke else {}
-    if args.smoke:
-        args.algos, args.chunk_steps, args.repeats, args.seeds = ["odqn"], 100, 1, 4
-    print(f"jax {jax.__version__}, {jax.device_count()} {jax.default_backend()} devices, "
-          f"{args.seeds} seeds, chunks of {args.chunk_steps} env steps per task")  # fmt: skip
+    args, small = chunk_args(__doc__.split("\n\n")[0], ALGOS)
     names = list(LAYOUTS)
     print(f"{'algo':<12} " + " ".join(f"{n + ', steps/s':>30}" for n in names) + "  ratio")
     for algo in args.algos:
