@@ -28,6 +28,7 @@ program on one of several CPU devices runs slower than on a lone device (BENCHMA
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -36,7 +37,27 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-Policy = Callable[[jax.Array, jax.Array], jax.Array]  # (key, obs) -> action
+
+@dataclasses.dataclass(frozen=True)
+class Privileged:
+    """A policy that is told the model it acts in: ``act(key, obs, params) -> action``.
+
+    Privileged information (UP-OSI's universal policy, Yu et al. 2017; TC-RMDP's "Oracle",
+    Zouitine et al. 2024): a reference for regret, not a deployable agent. Evaluation
+    hands it each episode's ``params``; a plain policy sees ``(key, obs)`` only.
+    """
+
+    act: Callable[[jax.Array, jax.Array, Any], jax.Array]
+
+
+Policy = Callable[[jax.Array, jax.Array], jax.Array] | Privileged  # (key, obs) -> action
+
+
+def action_of(policy: Policy, key: jax.Array, obs: jax.Array, params: Any) -> jax.Array:
+    """``policy``'s action at ``obs`` in model ``params`` (seen only by a :class:`Privileged`)."""
+    if isinstance(policy, Privileged):
+        return policy.act(key, obs, params)
+    return policy(key, obs)
 
 
 def episode_return(
@@ -51,7 +72,7 @@ def episode_return(
 
     def one_step(carry):
         obs, state, ret, _ = carry
-        action = policy(jax.random.fold_in(policy_key, state.time), obs)
+        action = action_of(policy, jax.random.fold_in(policy_key, state.time), obs, params)
         obs, state, reward, terminated, truncated = env.step_env(state, action, params)
         return obs, state, ret + reward, terminated | truncated
 
@@ -75,7 +96,8 @@ def evaluate_grid(
 
     Args:
       env: the environment.
-      policy: ``policy(key, obs) -> action`` (greedy policies ignore ``key``).
+      policy: ``policy(key, obs) -> action`` (greedy policies ignore ``key``), or a
+        :class:`Privileged` one, handed each setting's params too.
       params_grid: batched params, leading axis = settings (``UncertaintySet.params``).
       key: drives initial states and policy noise, shared by every setting (CRN).
       num_episodes: episodes per setting.
@@ -202,8 +224,9 @@ def _queued(
         return env.reset(keys_of(item)[0], params_of(item))
 
     def step(item: jax.Array, obs: jax.Array, state: Any) -> tuple:
-        action = policy(jax.random.fold_in(keys_of(item)[1], state.time), obs)
-        return env.step_env(state, action, params_of(item))
+        params = params_of(item)
+        action = action_of(policy, jax.random.fold_in(keys_of(item)[1], state.time), obs, params)
+        return env.step_env(state, action, params)
 
     def not_finished(carry: tuple) -> jax.Array:
         return jnp.any(carry[0] < valid)

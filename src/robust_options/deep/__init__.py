@@ -18,7 +18,8 @@ oracle        yes           nominal           one fixed model of the set
 
 and the further robust variants (CVaR, contamination and double-estimator targets, the
 episode-static ``static-robust``, ``static-robust-dr`` and ``static-robust-worst``,
-``odqn-adversary``) listed in
+``odqn-adversary``, and ``universal``, the privileged reference of regret, told the model
+it acts in) listed in
 :data:`~robust_options.deep.switches.ALGORITHMS`.
 
 The modules, in reading order:

@@ -183,7 +183,7 @@ def env_step(
     (auto-reset), reward and done. Against a per-step adversary the step is taken in the
     model :func:`adversarial_model` picks."""
     obs = agent.observe(task, state.physics, params)
-    action = agent.act(q_params, task, obs, act_key, eps)
+    action = agent.act(q_params, task, obs, act_key, eps, params)
     if agent.config.switches.nature == "per-step":
         params = adversarial_model(agent, task, q_params, state.physics, action, gamma)
     _, new_state, reward, done, info = agent.envs[task].step(env_key, state, action, params)

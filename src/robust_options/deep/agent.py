@@ -22,7 +22,7 @@ from robust_options.deep.config import DQNConfig
 from robust_options.deep.hyperparams import Hyperparams
 from robust_options.deep.network import QNetwork, pad_observation
 from robust_options.envs.sets import UncertaintySet
-from robust_options.evaluate import Policy
+from robust_options.evaluate import Policy, Privileged
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,14 +96,21 @@ class Agent:
             columns.append((value - lo) / (hi - lo) if hi > lo else jnp.zeros_like(value))
         return pad_observation(jnp.stack(columns, axis=-1), self.omega_size)
 
-    def policy_q(self, params: Any, task: int, obs: jax.Array) -> jax.Array:
-        """The Q-values the agent acts on: its head's, or ``min_omega Q(s, a, omega)``.
+    def policy_q(self, params: Any, task: int, obs: jax.Array, model: Any = None) -> jax.Array:
+        """The Q-values the agent acts on: its head's, ``min_omega Q(s, a, omega)``, or
+        ``Q(s, a, omega(model))``.
 
         The episode-static agent evaluates every model of the set and takes the worst: a
-        greedy policy that is best against the worst fixed model the set holds.
+        greedy policy that is best against the worst fixed model the set holds. The
+        privileged one is told ``model``, the params it acts in (batched like ``obs``).
         """
         if not self.config.switches.model_input:
             return self.q_values(params, task, obs)
+        if self.config.switches.privileged:
+            if model is None:
+                raise ValueError(f"{self.config.algo} acts on the model it is in: give model")
+            omega = jnp.broadcast_to(self.omega(task, model), (*obs.shape[:-1], self.omega_size))
+            return self.q_values(params, task, jnp.concatenate([obs, omega], axis=-1))
         omega = self.omega(task, self.uncertainty[task].params)  # (K, F)
         shape = (*obs.shape[:-1], omega.shape[0])
         x = jnp.concatenate(
@@ -120,22 +127,32 @@ class Agent:
         frac = jnp.clip(step / hp.exploration_steps, 0.0, 1.0)
         return hp.epsilon_start + frac * (hp.epsilon_end - hp.epsilon_start)
 
-    def act(self, params: Any, task: int, obs: jax.Array, key: jax.Array, eps: jax.Array) -> Any:
-        """Epsilon-greedy action of ``task``'s head for padded observation ``obs``."""
+    def act(
+        self,
+        params: Any,
+        task: int,
+        obs: jax.Array,
+        key: jax.Array,
+        eps: jax.Array,
+        model: Any = None,
+    ) -> Any:
+        """Epsilon-greedy action of ``task``'s head for padded observation ``obs`` in model
+        ``model`` (seen by a privileged agent only)."""
         explore_key, action_key = jax.random.split(key)
-        greedy = jnp.argmax(self.policy_q(params, task, obs))
+        greedy = jnp.argmax(self.policy_q(params, task, obs, model))
         random = jax.random.randint(action_key, (), 0, self.network.num_actions)
         return jnp.where(jax.random.uniform(explore_key) < eps, random, greedy)
 
     def greedy_policy(self, params: Any, task: int) -> Policy:
-        """``policy(key, obs) -> action``: greedy in ``task``'s head, for evaluation.
+        """``policy(key, obs) -> action``: greedy in ``task``'s head, for evaluation; for a
+        privileged agent a :class:`~robust_options.evaluate.Privileged` one, told the model.
 
         ``obs`` is the task's own observation (unpadded), as ``evaluate_grid`` gives it.
         """
 
-        def policy(key: jax.Array, obs: jax.Array) -> jax.Array:
+        def act(key: jax.Array, obs: jax.Array, model: Any = None) -> jax.Array:
             del key
-            q = self.policy_q(params, task, pad_observation(obs, self.input_size))
+            q = self.policy_q(params, task, pad_observation(obs, self.input_size), model)
             return jnp.argmax(q, axis=-1)
 
-        return policy
+        return Privileged(act) if self.config.switches.privileged else act

@@ -48,6 +48,9 @@ class Switches:
         episodes acted at a held point count toward their recent returns.
       model_input: the Q-network also takes the model's normalised params ``omega`` and
         acts greedily on ``min_omega Q(s, a, omega)`` over the set (episode-static).
+      privileged: with ``model_input``, it acts on ``Q(s, a, omega)`` at the ``omega`` of
+        the model it acts in, told that model in training and evaluation (privileged
+        information: the universal reference of regret, not a deployable agent).
       defaults: config fields this algorithm sets when they are not given (``None``).
     """
 
@@ -55,11 +58,15 @@ class Switches:
     target: Target
     nature: Nature = "nominal"
     model_input: bool = False
+    privileged: bool = False
     defaults: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         require(self.target in TARGETS, "target", self.target, f"one of {list(TARGETS)}")
         require(self.nature in NATURES, "nature", self.nature, f"one of {list(NATURES)}")
+        if self.privileged:
+            require(self.model_input, "privileged", True, "given with model_input")
+            require(self.nature != "per-step", "nature", self.nature, "fixed per episode")
 
     @property
     def randomised(self) -> bool:
@@ -94,6 +101,14 @@ ALGORITHMS: dict[str, Switches] = {
         nature="worst",
         model_input=True,
         defaults=_WORST_DEFAULTS,
+    ),
+    # The universal reference: Q(s, a, omega) over the set, acting at the true omega.
+    "universal": Switches(
+        option_heads=True,
+        target="per-model",
+        nature="uniform",
+        model_input=True,
+        privileged=True,
     ),
 }
 

@@ -1,0 +1,98 @@
+"""The universal reference: ``Q(s, a, omega)`` over the set, acting at the true ``omega``
+of the model it is in (privileged information), in training and in evaluation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import agent_of, random_batch, scaled_params, small_deep
+
+from robust_options import envs
+from robust_options.deep import acting, update
+from robust_options.envs import sets as model_sets
+from robust_options.evaluate import Privileged, evaluate_grid
+
+BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
+
+
+def widened(params, extra):
+    """Option-DQN's ``params`` with ``extra`` rows (the omega inputs) under the first kernel."""
+    trunk = params["params"]["trunk_0"]
+    kernel = jnp.concatenate([trunk["kernel"], extra])
+    return {"params": {**params["params"], "trunk_0": {**trunk, "kernel": kernel}}}
+
+
+def test_a_universal_agent_on_a_one_point_set_takes_option_dqns_update():
+    one = [model_sets.from_values(envs.CartPoleParams(), length=[0.5])]
+    universal = agent_of(small_deep(algo="universal", gamma=0.9), one)
+    odqn = agent_of(small_deep(algo="odqn", gamma=0.9), one)
+    assert universal.agent.omega_size == 1  # the one value scales to omega = 0
+    extra = jax.random.normal(jax.random.key(5), (1, 32))
+    params, target = scaled_params(odqn, 0), scaled_params(odqn, 1)
+    batch = jax.tree.map(lambda x: x[None], random_batch(odqn, jax.random.key(3), 16))
+    hp = odqn.config.hyperparams()
+
+    def updated(run, params, target):
+        opt_state = update.make_optimizer(run.config, hp).init(params)
+        step = lambda: update.update(run.agent, params, target, opt_state, batch, hp, key)
+        return jax.jit(step)()
+
+    key = jax.random.key(7)
+    expected, _, expected_loss = updated(odqn, params, target)
+    got, _, loss = updated(universal, widened(params, extra), widened(target, 3 * extra))
+    # the per-model target steps the one model again: float32 rounding apart
+    np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
+    kernel = got["params"]["trunk_0"]["kernel"]
+    np.testing.assert_array_equal(kernel[4:], extra)  # omega = 0: no gradient reaches them
+    jax.tree.map(
+        lambda a, b: np.testing.assert_allclose(a, b, rtol=0, atol=1e-6),
+        widened(expected, extra),
+        got,
+    )
+
+
+def steering(obs, length):
+    """A CartPole rule whose push depends on the pole length it is told."""
+    return (obs[3] > 0.3 * (length - 2.0)).astype(jnp.int32)
+
+
+@pytest.mark.parametrize("lanes", [None, 3])
+def test_a_privileged_policy_is_evaluated_in_each_settings_own_params(lanes):
+    env = envs.make("CartPole")
+    grid = model_sets.from_values(envs.CartPoleParams(), length=[0.5, 2.0, 5.0]).params
+    rule = steering
+    privileged = Privileged(lambda key, obs, params: rule(obs, params.length))
+    key = jax.random.key(0)
+    returns, _ = evaluate_grid(env, privileged, grid, key, 6, lanes=lanes)
+    for i, length in enumerate([0.5, 2.0, 5.0]):
+        one = jax.tree.map(lambda x, i=i: x[i : i + 1], grid)
+        told = lambda key, obs, length=length: rule(obs, length)
+        np.testing.assert_array_equal(returns[i], evaluate_grid(env, told, one, key, 6)[0][0])
+    wrong = lambda key, obs: rule(obs, 0.5)  # told the nominal length everywhere
+    assert np.ptp(returns) > 100
+    assert not np.array_equal(returns, evaluate_grid(env, wrong, grid, key, 6, lanes=lanes)[0])
+
+
+def test_the_universal_agent_acts_greedily_at_its_own_environments_omega():
+    greedy = dict(epsilon_start=0.0, epsilon_end=0.0)
+    run = agent_of(small_deep(algo="universal", uncertainty=(BOX,), num_envs=10, **greedy))
+    agent = run.agent
+    runner = jax.jit(run.init)(jax.random.key(0)).replace(params=scaled_params(run, 2))
+    after = jax.jit(lambda r, k: acting.collect(agent, r, k, jnp.ones((1,), bool)))(
+        runner, jax.random.key(1)
+    )
+    models, _ = acting.acting_params(agent, 0, runner.model, runner.model_unit)
+    obs = agent.observe(0, runner.env_state.physics, models)
+    q_told = agent.q_values(runner.params, 0, jnp.concatenate([obs, agent.omega(0, models)], -1))
+    actions = after.buffer.data.action[0, :10]
+    np.testing.assert_array_equal(actions, jnp.argmax(q_told, -1))
+    nominal = jnp.broadcast_to(agent.omega(0, agent.nominal(0)), (10, agent.omega_size))
+    q_nominal = agent.q_values(runner.params, 0, jnp.concatenate([obs, nominal], -1))
+    assert np.any(actions != jnp.argmax(q_nominal, -1))  # the omega it is told matters
+
+
+def test_a_privileged_agent_asked_without_its_model_says_so():
+    run = agent_of(small_deep(algo="universal", uncertainty=(BOX,)))
+    agent, params = run.agent, jax.jit(run.init)(jax.random.key(0)).params
+    with pytest.raises(ValueError, match="universal acts on the model it is in"):
+        agent.policy_q(params, 0, jnp.zeros((agent.input_size,)))
