@@ -10,14 +10,20 @@ bound. The acting model is a traced hyperparameter (``acting_model`` of
     python experiments/oracle.py --seeds 3 --out docs/oracle.json   # the committed table
     python experiments/oracle.py --settings 9 --seeds 2              # the heavy end only
     python experiments/oracle.py --smoke                             # tiny budgets, seconds
+    python experiments/oracle.py --box Acrobot:link_mass_1=1~5,link_moi=0.5~2 --seeds 2 \
+        --out oracle-box.json     # that task alone, at the box's centre and its 2^d corners
 
 Writes a JSON table (per task: the grid, the return per setting and seed, and their mean
-and standard deviation), read by ``eval_sweep.py --reference``.
+and standard deviation), read by ``eval_sweep.py --reference``; with ``--box``, the
+points (``fields``, ``points``) in place of the grid (``--point`` adds others, e.g. an
+audit's model of largest regret). ``experiments/reference_check.py`` scores a reference
+run at a table's settings against it.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -27,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import deep, envs
+from robust_options.envs import specs
 from robust_options.envs.sets import UncertaintySet, from_values
 from robust_options.evaluate import evaluate_grid
 
@@ -44,6 +51,26 @@ def grid_sets(tasks: tuple[str, ...]) -> tuple[UncertaintySet, ...]:
         from_values(envs.make(t).default_params, **{envs.TASKS[t].field: envs.TASKS[t].grid})
         for t in tasks
     )
+
+
+def box_points(spec: str, extra: list[str]) -> tuple[str, UncertaintySet]:
+    """A box's task and, as a set, its centre, its ``2^d`` corners, then the ``extra``
+    points (``"field=value,..."``, every field of the box, each inside it)."""
+    task, made = specs.box_from_spec(spec)
+    unit = [np.full(made.dims, 0.5), *itertools.product([0.0, 1.0], repeat=made.dims)]
+    values = [made.values_at_unit(np.asarray(unit))]
+    for point in extra:
+        given = dict(part.split("=", 1) for part in point.split(","))
+        if sorted(given) != sorted(made.fields):
+            raise SystemExit(f"error: --point {point!r} must give each of {list(made.fields)}")
+        value = np.array([float(given[f]) for f in made.fields])
+        if np.any(made.to_unit(value) < 0) or np.any(made.to_unit(value) > 1):
+            raise SystemExit(f"error: --point {point!r} lies outside the box {spec!r}")
+        values.append(value[None])
+    values = np.concatenate(values)
+    provenance = {"kind": "oracle-points", "box": spec}
+    return task, UncertaintySet(made.nominal, dict(zip(made.fields, values.T, strict=True)),
+                                provenance)  # fmt: skip
 
 
 def parse_settings(text: str | None, size: int) -> list[int]:
@@ -68,6 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="greedy episodes per setting")
     parser.add_argument("--out", default="oracle.json", help="the JSON table written")
     parser.add_argument("--smoke", action="store_true", help="tiny budgets, 1 seed, 2 episodes")
+    parser.add_argument(
+        "--box", default=None, help="a task's box: oracles at its centre and corners instead"
+    )
+    parser.add_argument(
+        "--point", action="append", default=[], help="with --box, another point: 'f=v,...'"
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.episodes < 1:
         raise SystemExit(
@@ -75,12 +108,17 @@ def main(argv: list[str] | None = None) -> int:
         )
     if os.path.exists(args.out):
         raise SystemExit(f"error: {args.out} exists; remove it or give another --out")
+    if args.point and not args.box:
+        raise SystemExit("error: --point adds a point to a --box; give the box")
     fields = {"algo": "oracle", "max_steps": args.max_steps, "chunk_steps": args.max_steps // 10}
     if args.smoke:
         fields.update(SMOKE)
         args.seeds, args.episodes = 1, 2
+    if args.box:
+        task, points = box_points(args.box, args.point)
+        fields["tasks"], sets = (task,), (points,)
     config = deep.DQNConfig(**fields)
-    sets = grid_sets(config.tasks)
+    sets = sets if args.box else grid_sets(config.tasks)
     settings = parse_settings(args.settings, len(sets[0]))
     trainer = deep.make_train(config, sets)
     runs = [(i, s) for i in settings for s in range(args.seeds)]
@@ -114,19 +152,22 @@ def main(argv: list[str] | None = None) -> int:
         index = jnp.array([i for i, _ in runs])
         got = np.asarray(jax.jit(jax.vmap(score))(runner, index), np.float64)
         got = got.reshape(len(settings), args.seeds)
+        if args.box:
+            names = list(sets[k].values)
+            points = [[float(sets[k].values[f][i]) for f in names] for i in settings]
+            where = {"box": args.box, "fields": names, "points": points}
+            labels = [",".join(f"{v:.4g}" for v in p) for p in where["points"]]
+        else:
+            where = {"field": spec.field, "values": [spec.grid[i] for i in settings]}
+            labels = [f"{spec.grid[i]:g}" for i in settings]
         table["tasks"][task] = {
-            "field": spec.field,
-            "values": [spec.grid[i] for i in settings],
+            **where,
             "per_seed": got.round(2).tolist(),
             "mean": got.mean(1).round(2).tolist(),
             "std": got.std(1).round(2).tolist(),
         }
-        print(
-            f"{task}: "
-            + ", ".join(
-                f"{spec.grid[i]:g} {m:.1f}" for i, m in zip(settings, got.mean(1), strict=True)
-            )
-        )
+        shown = ", ".join(f"{label} {m:.1f}" for label, m in zip(labels, got.mean(1), strict=True))
+        print(f"{task}: {shown}")
     with open(args.out, "w") as f:
         json.dump(table, f, indent=2)
     print(f"done in {time.perf_counter() - start:.0f} s; wrote {args.out}")
