@@ -69,7 +69,7 @@ class DQNConfig:
     uncertainty: tuple[str, ...] = field(
         (),
         "a task's own set, replacing its uncertainty_kind set: " + specs.GRAMMAR + " (a box, "
-        "a continuous set, trains rodqn, static-robust* and the agents acting in its models, "
+        "a continuous set, trains rodqn, static-robust*, universal and the agents acting in its models, "
         "dr*, oracle: uniform draws from the box, worst and fixed models at its held "
         "points; a FILE.json is copied into the config)",
     )
@@ -300,7 +300,7 @@ def _check_uncertainty(c: DQNConfig) -> None:
                 f"a finite set: a box trains the targets {list(BOX_TARGETS)} or acts in its "
                 f"models (dr, dr-worst, oracle), and {c.algo}'s target is {target!r}; give "
                 f"{c.algo} a grid over the box instead (e.g. '{task}:FIELD=LOW:HIGH:5'), or "
-                "train the box with an algo that takes one (rodqn, static-robust*, dr*)",
+                "train the box with an algo that takes one (rodqn, static-robust*, universal, dr*)",
             )
         seen.append(task)
 
