@@ -69,9 +69,9 @@ class DQNConfig:
     uncertainty: tuple[str, ...] = field(
         (),
         "a task's own set, replacing its uncertainty_kind set: " + specs.GRAMMAR + " (a box, "
-        "a continuous set, trains rodqn, static-robust*, universal and the agents acting in its models, "
-        "dr*, oracle: uniform draws from the box, worst and fixed models at its held "
-        "points; a FILE.json is copied into the config)",
+        "a continuous set, trains rodqn, static-robust*, universal and the agents acting "
+        "in its models, dr*, oracle: uniform draws from the box, worst and fixed models at "
+        "its held points; a FILE.json is copied into the config)",
     )
     box_samples: int = field(
         4,
