@@ -193,7 +193,8 @@ def test_a_checkpoint_written_before_the_box_draws_existed_still_restores(tmp_pa
     trainer = agent_of(small_deep(algo="dr", hidden_size=16))
     state = jax.jit(trainer.init)(jax.random.key(0))
     fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-    assert fields.pop("model_unit") is None
+    for added in ("model_unit", "found_unit", "found_count"):  # box draws, the adversary
+        assert fields.pop(added) is None
     old = Checkpoints(tmp_path / "old")  # a finite run's state as orbax wrote it before
     old.save(1, fields)
     restored = old.restore(1, jax.eval_shape(trainer.init, jax.random.key(0)))

@@ -93,12 +93,36 @@ def draw_models(
             uniform = lambda env_key, m=m: jax.random.randint(env_key, (), 0, m)
             draw = jax.vmap(uniform)(split_keys(task_key, n))
         if nature == "worst":
-            worst_key, pick_key = jax.random.split(jax.random.fold_in(task_key, 1))
+            worst_key, _ = jax.random.split(jax.random.fold_in(task_key, 1))
             worst = worst_model(model_return[k, :m], model_episodes[k, :m], worst_key)
-            picked = jax.random.uniform(pick_key, (n,)) < hp.worst_model_rate
-            draw = jnp.where(picked, worst, draw)
+            draw = jnp.where(worst_share(key, k, n, hp.worst_model_rate), worst, draw)
         draws.append(draw)
     return jnp.concatenate(draws)
+
+
+def worst_share(key: jax.Array, task: int, n: int, rate: jax.Array) -> jax.Array:
+    """Which of ``task``'s ``n`` environments the ``"worst"`` nature sends to its worst
+    models at this draw (:func:`draw_models`' ``key``), each with probability ``rate``."""
+    _, pick_key = jax.random.split(jax.random.fold_in(jax.random.fold_in(key, task), 1))
+    return jax.random.uniform(pick_key, (n,)) < rate
+
+
+def found_draws(
+    agent: Agent, key: jax.Array, model: jax.Array, unit: jax.Array, runner: RunnerState
+) -> tuple[jax.Array, jax.Array]:
+    """:func:`draw_models`' and :func:`draw_units`' draws (same ``key``) with the worst
+    share (:func:`worst_share`) of each task whose adversary has found models
+    (:mod:`~robust_options.deep.adversary`) acting at one of them, drawn uniformly
+    (:data:`AT_DRAW`, at its unit coordinates); the others as drawn."""
+    n, rate = agent.config.num_envs, runner.hyperparams.worst_model_rate
+    picked, chosen = [], []
+    for k in range(agent.num_tasks):
+        count = runner.found_count[k]
+        picked.append(worst_share(key, k, n, rate) & (count > 0))
+        row_key = jax.random.fold_in(jax.random.fold_in(key, k), 5)
+        chosen.append(runner.found_unit[k, jax.random.randint(row_key, (n,), 0, count.clip(1))])
+    picked = jnp.concatenate(picked)
+    return jnp.where(picked, AT_DRAW, model), _where_rows(picked, jnp.concatenate(chosen), unit)
 
 
 def draw_units(agent: Agent, key: jax.Array) -> jax.Array | None:
@@ -255,11 +279,14 @@ def collect(agent: Agent, runner: RunnerState, key: jax.Array, active: jax.Array
         runner.model_return, runner.model_episodes, model, ret, finished, c.return_window
     )
     drawn = draw_models(agent, model_key, model_return, model_episodes, runner.hyperparams)
+    units = draw_units(agent, model_key)
+    if runner.found_unit is not None:  # the in-training adversary's worst share
+        drawn, units = found_draws(agent, model_key, drawn, units, runner)
     return runner.replace(
         buffer=replay.extend(runner.buffer, items, active),
         env_state=_where_rows(jnp.repeat(active, c.num_envs), rows(new_state), runner.env_state),
         model=jnp.where(rows(finished), drawn, runner.model),
-        model_unit=_where_rows(rows(finished), draw_units(agent, model_key), runner.model_unit),
+        model_unit=_where_rows(rows(finished), units, runner.model_unit),
         model_return=model_return,
         model_episodes=model_episodes,
         running_return=rows(jnp.where(finished, 0.0, running)),

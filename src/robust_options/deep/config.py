@@ -73,11 +73,7 @@ class DQNConfig:
         "in its models, dr*, oracle: uniform draws from the box, worst and fixed models at "
         "its held points; a FILE.json is copied into the config)",
     )
-    box_samples: int = field(
-        4,
-        "a box's seeded uniform points, beside its vertices and centre: the points the "
-        "agent acts on and the robust min's search starts from",
-    )
+    box_samples: int = field(4, "a box's seeded points held beside its vertices and centre")
     box_steps: int = field(16, "projected-gradient steps of the robust min over a box")
     nominal_reward_termination: bool = field(
         False, "robust target with the observed reward and termination, not each model's"
@@ -126,6 +122,13 @@ class DQNConfig:
         "(the others in a uniformly drawn one)",
         traced=True,
     )
+    adversary_found: int = field(
+        0,
+        "worst nature over a box: models an in-training search adds to a growing set before "
+        "each chunk, which the worst share acts in (IWOCS); 0: the worst held point instead",
+    )
+    adversary_candidates: int = field(32, "models the in-training search scores per task")
+    adversary_episodes: int = field(8, "greedy episodes each candidate is scored on")
     acting_model: int = field(
         0, "oracle: index of the set's model every episode acts in (0: nominal)", traced=True
     )
@@ -135,15 +138,12 @@ class DQNConfig:
     return_window: int = field(20, "episodes averaged in the episode_return metric")
 
     def __post_init__(self) -> None:
-        require(self.algo in ALGORITHMS, "algo", self.algo, f"one of {sorted(ALGORITHMS)}")
-        chosen = dict(GENERAL_DEFAULTS) | dict(ALGORITHMS[self.algo].defaults)
-        for name, value in chosen.items():  # None: the algorithm's value, saved as such
-            if getattr(self, name) is None:
-                object.__setattr__(self, name, value)
+        _fill_algorithm_defaults(self)
         _check_choices(self)
         _check_tasks(self)
         _check_uncertainty(self)
         _check_numbers(self)
+        _check_adversary(self)
         _check_layout(self)
 
     @property
@@ -242,6 +242,15 @@ def _nearest_fits(max_steps: int, chunk_steps: int, num_envs: int) -> tuple[int,
     return below, above
 
 
+def _fill_algorithm_defaults(c: DQNConfig) -> None:
+    """A known ``algo``, and its values of the fields left ``None`` (saved as such)."""
+    require(c.algo in ALGORITHMS, "algo", c.algo, f"one of {sorted(ALGORITHMS)}")
+    chosen = dict(GENERAL_DEFAULTS) | dict(ALGORITHMS[c.algo].defaults)
+    for name, value in chosen.items():
+        if getattr(c, name) is None:
+            object.__setattr__(c, name, value)
+
+
 def _check_choices(c: DQNConfig) -> None:
     """The fields that take one of a few values, or a bool."""
     for name, kinds in (("schedule", ("lockstep", "alternate")),
@@ -305,12 +314,35 @@ def _check_uncertainty(c: DQNConfig) -> None:
         seen.append(task)
 
 
+def _check_adversary(c: DQNConfig) -> None:
+    """An in-training adversary searches a box that the worst nature draws from."""
+    found = c.adversary_found
+    require(is_int(found) and found >= 0, "adversary_found", found, "an integer >= 0")
+    if found == 0:
+        return
+    require(
+        found <= c.adversary_candidates,
+        "adversary_found",
+        found,
+        f"at most adversary_candidates ({c.adversary_candidates})",
+    )
+    boxed = any(specs.config_spec(spec)[2] for spec in c.uncertainty)
+    require(
+        c.switches.nature == "worst" and boxed,
+        "adversary_found",
+        found,
+        f"0 for {c.algo} without a box: the adversary searches a box that the worst nature "
+        "draws from (dr-worst, static-robust-worst with --uncertainty TASK:field=lo~hi)",
+    )
+
+
 def _check_numbers(c: DQNConfig) -> None:
     """Counts are positive integers; rates and probabilities lie in their ranges."""
     require_positive_int(c, "max_steps", "chunk_steps", "num_models", "hidden_size")
     require_positive_int(c, "buffer_size", "learning_starts", "train_every")
     require_positive_int(c, "target_update_every", "num_envs", "updates_per_step")
     require_positive_int(c, "exploration_steps", "return_window", "batch_size", "box_steps")
+    require_positive_int(c, "adversary_candidates", "adversary_episodes")
     samples, index = c.box_samples, c.acting_model
     require(is_int(samples) and samples >= 0, "box_samples", samples, "an integer >= 0")
     require(is_int(index) and index >= 0, "acting_model", index, "an integer >= 0")

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options.deep import acting, replay, schedule
+from robust_options.deep import acting, adversary, replay, schedule
 from robust_options.deep.agent import Agent
 from robust_options.deep.config import DQNConfig
 from robust_options.deep.hyperparams import Hyperparams
@@ -145,6 +145,9 @@ class DQN:
 
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
         """``chunk_length`` env steps per task; the chunk's metrics (:func:`chunk_metrics`)."""
+        if adversary.enabled(self.agent):
+            boxes = [acting.drawn_box(self.agent, k) for k in range(self.agent.num_tasks)]
+            runner = adversary.extend(self.agent, runner, boxes)
         start = runner.step
         runner, (losses, updated) = jax.lax.scan(
             lambda r, _: self.step(r), runner, None, self.config.scan_steps
@@ -183,6 +186,7 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
         state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
     )
     zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
+    found = (agent.num_tasks, adversary.capacity(agent), acting.draw_width(agent))
     return RunnerState(
         params=params,
         target_params=params,
@@ -191,6 +195,8 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
         env_state=env_state,
         model=model,
         model_unit=model_unit,
+        found_unit=jnp.zeros(found, jnp.float32) if adversary.enabled(agent) else None,
+        found_count=zeros if adversary.enabled(agent) else None,
         model_return=model_return,
         model_episodes=model_episodes,
         acting_task=jnp.int32(0),

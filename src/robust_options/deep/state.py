@@ -35,6 +35,10 @@ class RunnerState:
     # (num_tasks * num_envs, widest drawn box) unit coordinates of the box draw acted in
     # where model is acting.AT_DRAW; None where no task draws from a box
     model_unit: jax.Array | None
+    # (num_tasks, capacity, widest drawn box) the in-training adversary's found models, in
+    # unit coordinates, and (num_tasks,) how many each task holds; None without one
+    found_unit: jax.Array | None
+    found_count: jax.Array | None
     model_return: jax.Array  # (num_tasks, max set size) recent mean return per model
     model_episodes: jax.Array  # (num_tasks, max set size) finished episodes per model
     acting_task: jax.Array  # () the task whose turn it is (``schedule="alternate"``)
