@@ -5,6 +5,7 @@
     python eval_sweep.py runs/rodqn --grid Acrobot:link_mass_1=1:5.5:10,link_mass_2=1/2/3
     python eval_sweep.py --smoke     # trains a tiny run in a temporary directory, sweeps it
     python eval_sweep.py runs/rodqn --attack CartPole:length=0.5~5,masspole=0.05~0.5 --budget 640
+    python eval_sweep.py runs/odqn --attack CartPole:length=0.5~5 --reference-run runs/universal
 
 Default grids are the paper's (each task's ``envs.TASKS[task].grid``): pole half-lengths
 0.5-5.0 m for CartPole, link-1 masses 1.0-5.5 kg for Acrobot, 10 points each. Writes into
@@ -31,8 +32,13 @@ stage's episodes where its returns vary; up to ``--lanes`` episodes stepped
 side by side per seed, split over ``--devices`` devices: on a CPU one per core), and
 writes into ``--out`` ``audit.csv`` (per agent, task and seed: the model found, its mean return on
 ``--episodes`` fresh episodes with a 95% interval, the box's per-axis grid's worst beside
-it), ``audit.json`` (the same, the box and each search's progress) and a figure of the
-searches' progress per task (:mod:`robust_options.audit`).
+it), ``audit.json`` (the same, the box and each search's progress), ``audit.md`` (the
+table) and per task figures of the searches' progress and of where the models they scored
+lie (:mod:`robust_options.audit`). With ``--reference-run REF`` it searches each seed's
+model of largest regret instead: REF's mean return over its seeds minus the seed's, on
+common episodes, every stage as above (no ``--halve``); the files name REF and give, for
+the model found, the seed's and REF's returns on the fresh episodes and the regret with a
+95% interval of the paired per-episode difference.
 """
 
 from __future__ import annotations
@@ -107,7 +113,9 @@ def sweep_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="RUN",
         help="a run swept on the same grids and episodes: each setting's regret, the best "
-        "mean return there among it and every agent swept, minus the agent's",
+        "mean return there among it and every agent swept, minus the agent's; with --attack, "
+        "the audit searches for each seed's largest regret, this run's mean return over its "
+        "seeds minus the seed's",
     )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument(
@@ -147,7 +155,8 @@ def add_audit_flags(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=None,
         help="TASK:field=lo~hi[,field=lo~hi...]: audit instead of sweeping, searching the box "
-        "for each seed's worst model (repeatable; the old lo:hi still reads, deprecated)",
+        "for each seed's worst model (with --reference-run, its model of largest regret; "
+        "repeatable; the old lo:hi still reads, deprecated)",
     )
     group.add_argument(
         "--budget",
@@ -181,7 +190,7 @@ def add_audit_flags(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="score a model on half of a stage's episodes where its returns vary, on all where "
         "they are tied (faster where returns vary; default: every model on every episode; see "
-        "robust_options.audit)",
+        "robust_options.audit; not with --reference-run)",
     )
     group.add_argument(
         "--lanes",
@@ -223,9 +232,10 @@ def check_audit_flags(parser: argparse.ArgumentParser, args: argparse.Namespace)
         )
     if args.attack and (args.grid or args.reference):
         parser.error("--attack audits boxes; it takes no --grid or --reference")
-    if args.attack and args.reference_run:
-        parser.error("--attack searches for the lowest return; by regret (--reference-run) "
-                     "it does not search yet: sweep with --reference-run instead")  # fmt: skip
+    if args.attack and args.reference_run and args.halve:
+        parser.error("--halve ties returns at the task's floor, which a regret has not: "
+                     "an audit by regret (--reference-run) scores every model on every "
+                     "episode")  # fmt: skip
     for name, default in defaults.items():
         if getattr(args, name) is None:
             setattr(args, name, default)
@@ -446,7 +456,8 @@ def restore_reference_run(
     args: argparse.Namespace, restored: dict[str, tuple], grids: list | None
 ) -> tuple | None:
     """``algorithms.restore(--reference-run)`` (``None`` without one), checked to have
-    learned every task that will be swept."""
+    learned every task that will be swept or audited (``grids``: ``(task, grid or box)``
+    pairs, ``None``: every task the runs learned)."""
     from robust_options import algorithms
 
     if args.reference_run is None:
@@ -551,11 +562,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def audit_reference(
+    args: argparse.Namespace, restored: dict[str, tuple], specs: list
+) -> audit.Reference | None:
+    """The ``--reference-run`` an audit measures regret against (``None`` without one),
+    checked to have learned every task of the ``specs`` boxes that a run learned."""
+    from robust_options import audit
+
+    reference = restore_reference_run(args, restored, specs)
+    if reference is None:
+        return None
+    built, state, record = reference
+    return audit.Reference(built, state, args.reference_run, record["algo"])
+
+
 def attack(args: argparse.Namespace) -> int:
-    """Audits every seed of the runs of ``args`` on each ``--attack`` box; the exit status.
+    """Audits every seed of the runs of ``args`` on each ``--attack`` box (by regret against
+    a ``--reference-run``); the exit status.
 
     Every box is checked around each run's own nominal model, and every run restored
-    (saved policies present), before any search runs.
+    (saved policies present, the reference's tasks checked), before any search runs.
     """
     from robust_options import audit
     from robust_options.envs.specs import attack_box
@@ -564,6 +590,7 @@ def attack(args: argparse.Namespace) -> int:
         refuse_existing(args.out, overwrite=args.overwrite)
         restored = restore_runs(args)
         specs = [attack_box(spec) for spec in args.attack]  # after the plugins
+        reference = audit_reference(args, restored, specs)
         jobs = [
             (agent, task, dataclasses.replace(b, nominal=built.trainer.uncertainty[task].nominal))
             for agent, (built, _, _) in restored.items()
@@ -584,7 +611,7 @@ def attack(args: argparse.Namespace) -> int:
             built, state, task, b, budget=args.budget, search_episodes=args.search_episodes,
             validation_episodes=args.validation_episodes, final_episodes=args.final_episodes,
             fresh_episodes=args.episodes, lanes=args.lanes, devices=args.devices,
-            tie_mass=audit.TIE_MASS if args.halve else None, seed=args.seed,
+            tie_mass=audit.TIE_MASS if args.halve else None, seed=args.seed, reference=reference,
             log=lambda line, at=f"{agent} on {task}": print(f"{at}: {line}", flush=True),
         )  # fmt: skip
     algos = {agent: record["algo"] for agent, (_, _, record) in restored.items()}

@@ -533,7 +533,6 @@ def test_bad_boxes_fail_clearly_and_write_nothing(tiny_run, tmp_path, capsys, at
         (["--lanes", "0"], "--lanes must be >= 1"),
         (["--devices", "0"], "--devices: devices must be an integer in [1, "),
         (["--devices", "99"], "--devices: devices must be an integer in [1, "),
-        (["--reference-run", "runs/any"], "by regret (--reference-run) it does not search yet"),
     ],
 )
 def test_bad_budgets_fail_before_any_work(tiny_run, tmp_path, capsys, extra, message):

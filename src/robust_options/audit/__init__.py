@@ -8,12 +8,18 @@ worst (nature fixes the model for the whole episode):
 
     p* = argmin_{p in box} J(pi, p),   J(pi, p) = mean return of pi's episodes in model p.
 
+Given a reference run (:class:`~robust_options.audit.scoring.Reference`), it searches for
+the largest regret instead, ``argmax_p J(ref, p) - J(pi, p)`` with ``J(ref, p)`` the
+reference's mean over its seeds on the same episodes: the same protocol, minimising the
+per-episode difference of returns.
+
 One concern per module, in the order the data flows:
 
 - :mod:`~robust_options.audit.box_search`: the search in the box's unit cube (the comparison
   grid, random draws half on the faces, then CMA-ES), in exactly a budget of models;
 - :mod:`~robust_options.audit.scoring`: every seed's returns in its own models on common
-  episode keys, and a stage's mean returns (halved where returns vary, with ``tie_mass``);
+  episode keys (or minus a reference's), and a stage's mean scores (halved where returns
+  vary, with ``tie_mass``);
 - :mod:`~robust_options.audit.protocol`: :func:`audit_run`, the search's shortlist raced on
   fresh validation episodes, the model found re-evaluated on fresh ones, and the results;
 - :mod:`~robust_options.audit.report`: the CSV rows, the JSON, ``audit.md`` (its table:
@@ -59,25 +65,30 @@ from robust_options.audit.report import (
     models_figure,
     progress_figure,
     rows,
+    shown,
     summary,
     to_json,
     write,
     write_progress_figure,
 )
+from robust_options.audit.results import ReferenceRun, SeedRegret
 from robust_options.audit.scoring import (
     LANES,
     QUEUE_DEPTH,
     TIE_MASS,
+    Reference,
     StageCount,
     check_tie_mass,
     default_devices,
     queue_width,
+    reference_returns_fn,
+    regret_scores,
     return_floor,
     returns_fn,
     stage_scorer,
     tied,
 )
-from robust_options.audit.table import caption, found_table, markdown
+from robust_options.audit.table import caption, found_table, markdown, regret_table
 
 __all__ = [
     "DEFAULT_BUDGET",
@@ -99,8 +110,11 @@ __all__ = [
     "TIE_MASS",
     "VALIDATION_EPISODES",
     "AuditKeys",
+    "Reference",
+    "ReferenceRun",
     "SearchResult",
     "SeedAudit",
+    "SeedRegret",
     "StageCount",
     "TaskAudit",
     "audit_keys",
@@ -116,10 +130,14 @@ __all__ = [
     "models_figure",
     "progress_figure",
     "queue_width",
+    "reference_returns_fn",
+    "regret_scores",
+    "regret_table",
     "return_floor",
     "returns_fn",
     "rows",
     "search",
+    "shown",
     "stage_scorer",
     "summary",
     "tied",

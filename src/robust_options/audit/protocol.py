@@ -19,10 +19,18 @@ therefore chooses in two more steps, each on episodes no earlier step saw
 Beside it, the worst model of the box's per-axis grid (as benchmarks grid it; the
 search's first models, so scored on its episodes) is re-evaluated on the same fresh
 episodes.
+
+With a :class:`~robust_options.audit.scoring.Reference` run, the audit searches for each
+seed's model of largest regret instead: every stage, budget and key as above, on the
+scores of :func:`~robust_options.audit.scoring.regret_scores` (the seed's return minus
+the reference's mean over its seeds, episode by episode), and the model found is reported
+with the seed's fresh return, the reference's on the same fresh episodes and the regret
+(:class:`~robust_options.audit.results.SeedRegret`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
@@ -41,14 +49,17 @@ from robust_options.audit.box_search import (
     search,
     unit_grid,
 )
-from robust_options.audit.results import SeedAudit, TaskAudit
+from robust_options.audit.results import ReferenceRun, SeedAudit, SeedRegret, TaskAudit
 from robust_options.audit.scoring import (
     LANES,
+    Reference,
     Returns,
     Scorer,
     StageCount,
     check_tie_mass,
     default_devices,
+    reference_returns_fn,
+    regret_scores,
     return_floor,
     returns_fn,
     stage_scorer,
@@ -123,6 +134,22 @@ def _checked_devices(
         raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
     check_tie_mass(tie_mass)
     return devices
+
+
+def _check_reference(reference: Reference | None, task: str, tie_mass: float | None) -> None:
+    """An audit by regret needs a reference that learned ``task``, and scores every model
+    on every episode: halving (``tie_mass``) ties returns on the task's floor, which a
+    difference of returns has not."""
+    if reference is None:
+        return
+    learned = list(reference.built.trainer.tasks)
+    if task not in learned:
+        raise ValueError(f"the reference run {reference.run} learned {learned}, not {task!r}")
+    if tie_mass is not None:
+        raise ValueError(
+            f"an audit by regret scores every model on every episode; got tie_mass={tie_mass!r} "
+            f"with the reference run {reference.run} (give tie_mass=None)"
+        )
 
 
 def _search_from_grid(
@@ -241,6 +268,23 @@ def _seed_audits(
     return out
 
 
+def _seed_regrets(fresh: np.ndarray, reference_fresh: np.ndarray, seed: int) -> list[SeedRegret]:
+    """Each seed's regret on the fresh episodes: ``fresh`` and ``reference_fresh`` are
+    ``(seeds, 2, episodes)``, the seed's and the reference's returns (the chosen model's,
+    then the grid's worst's), paired by episode; ``seed`` is the bootstrap's."""
+    out = []
+    for mine, theirs in zip(fresh.astype(np.float64), reference_fresh.astype(np.float64),
+                            strict=True):  # fmt: skip
+        regret, ci = _mean_and_ci(theirs[0] - mine[0], seed)
+        grid_regret, grid_ci = _mean_and_ci(theirs[1] - mine[1], seed)
+        out.append(SeedRegret(
+            reference_fresh_return=float(theirs[0].mean()), fresh_regret=regret,
+            fresh_regret_ci=ci, grid_reference_fresh_return=float(theirs[1].mean()),
+            grid_fresh_regret=grid_regret, grid_fresh_regret_ci=grid_ci,
+        ))  # fmt: skip
+    return out
+
+
 def _log_race(
     log: Callable[[str], None],
     validation_return: np.ndarray,
@@ -280,6 +324,7 @@ def audit_run(
     starts: int = STARTS,
     lanes: int | None = LANES,
     devices: int | None = None,
+    reference: Reference | None = None,
     log: Callable[[str], None] | None = None,
 ) -> TaskAudit:
     """Audits every seed of a saved run on ``task`` over ``box``: the module doc's steps.
@@ -291,19 +336,28 @@ def audit_run(
     vary (:func:`~robust_options.audit.scoring.stage_scorer`). The same ``seed`` gives the
     same audit (:func:`audit_keys`), and so do other ``lanes`` (episodes side by side per
     seed; ``None``: all) and ``devices`` (default: all, at most ``lanes``): they lay the
-    same episodes out otherwise (:func:`~robust_options.evaluate.evaluate_grid`). ``log``
-    gets a line per step, and last the answer as a table
+    same episodes out otherwise (:func:`~robust_options.evaluate.evaluate_grid`). With a
+    ``reference`` run (which must have learned ``task``; no ``tie_mass``), every stage
+    minimises the seed's return minus the reference's instead, searching for the largest
+    regret (the module doc). ``log`` gets a line per step, and last the answer as a table
     (:func:`~robust_options.audit.table.found_table`).
     """
     sizes = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
              "shortlist": shortlist, "validation_episodes": validation_episodes,
              "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
     devices = _checked_devices(built, task, budget, lanes, devices, tie_mass, sizes)
+    _check_reference(reference, task, tie_mass)
     tic = time.perf_counter()
     num_seeds, keys = jax.tree.leaves(state)[0].shape[0], audit_keys(seed)
-    returns = returns_fn(built, task, box, lanes, devices)
+    returns = scores = returns_fn(built, task, box, lanes, devices)
+    if reference is not None:
+        theirs = reference_returns_fn(reference.built, task, box, lanes, devices)
+        scores = regret_scores(returns, theirs, reference.state)
+        if log:
+            log(f"by regret against {reference.run}: each score is the seed's return minus "
+                "the reference's, the lowest the largest regret")  # fmt: skip
     stages: dict[str, StageCount] = {}
-    score = stage_scorer(returns, state, return_floor(task, box), tie_mass, stages)
+    score = stage_scorer(scores, state, return_floor(task, box), tie_mass, stages)
     n = grid_points(box, budget)
     found, grid_worst = _search_from_grid(
         lambda values: score("search", values, keys.search, search_episodes)[0], box,
@@ -320,13 +374,23 @@ def audit_run(
         _log_race(log, validation_return, stages, tie_mass is not None, shortlist,
                   (validation_episodes, final_episodes), raced)  # fmt: skip
     fresh = _fresh_returns(returns, state, candidates, chosen, keys.fresh, fresh_episodes)
+    seeds = _seed_audits(box, found, listed, candidates, chosen, validation_return, fresh, seed)
+    described = None
+    if reference is not None:
+        theirs_fresh = _fresh_returns(theirs, reference.state, candidates, chosen, keys.fresh,
+                                      fresh_episodes)  # fmt: skip
+        seeds = [
+            dataclasses.replace(a, regret=r)
+            for a, r in zip(seeds, _seed_regrets(fresh, theirs_fresh, seed), strict=True)
+        ]
+        described = ReferenceRun(reference.run, reference.algo,
+                                 jax.tree.leaves(reference.state)[0].shape[0])  # fmt: skip
     result = TaskAudit(
-        task=task, box=box, grid_points=n,
-        seeds=_seed_audits(box, found, listed, candidates, chosen, validation_return, fresh, seed),
+        task=task, box=box, grid_points=n, seeds=seeds,
         budget=budget, search_episodes=search_episodes, fresh_episodes=fresh_episodes,
         shortlist=shortlist, validation_episodes=validation_episodes, finalists=raced,
         final_episodes=final_episodes, tie_mass=tie_mass, stages=stages, lanes=lanes,
-        devices=devices, key_seed=seed, wall_s=time.perf_counter() - tic,
+        devices=devices, key_seed=seed, wall_s=time.perf_counter() - tic, reference=described,
     )  # fmt: skip
     if log:
         log(f"the model found per seed ({caption(result)}):\n" + markdown(found_table(result)))

@@ -12,6 +12,38 @@ from robust_options.envs.boxes import Box
 
 
 @dataclasses.dataclass(frozen=True)
+class SeedRegret:
+    """An audit by regret's answer for one seed, on the fresh episodes of its
+    :class:`SeedAudit` (the agent's fresh returns are there).
+
+    Attributes:
+      reference_fresh_return: the reference run's mean return (over its seeds and the
+        fresh episodes) at the model found.
+      fresh_regret, fresh_regret_ci: the reference's fresh mean minus the seed's, and a
+        95% percentile-bootstrap interval of the paired per-episode difference.
+      grid_reference_fresh_return, grid_fresh_regret, grid_fresh_regret_ci: the same for
+        the comparison grid's model of largest regret (on the search's episodes).
+    """
+
+    reference_fresh_return: float
+    fresh_regret: float
+    fresh_regret_ci: tuple[float, float]
+    grid_reference_fresh_return: float
+    grid_fresh_regret: float
+    grid_fresh_regret_ci: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceRun:
+    """The run an audit by regret measured against, as reported: its directory, its
+    algorithm and its number of seeds."""
+
+    run: str
+    algo: str
+    seeds: int
+
+
+@dataclasses.dataclass(frozen=True)
 class SeedAudit:
     """The audit of one seed's policy.
 
@@ -32,6 +64,14 @@ class SeedAudit:
       searched: ``(evaluations, d)``, every model the search scored, in the box's fields
         and units, in order.
       searched_returns: ``(evaluations,)``, their mean returns on the search's episodes.
+      regret: an audit by regret's answer (:class:`SeedRegret`); ``None`` otherwise.
+
+    In an audit by regret (:attr:`TaskAudit.reference`), ``worst`` and ``grid_worst`` are
+    the models of largest regret, and the scores of the search and validation
+    (``search_return``, ``validation_return``, ``grid_search_return``, ``progress``'s
+    second column, ``searched_returns``) are means of the seed's return minus the
+    reference's: minus the regret. ``fresh_return`` and ``grid_fresh_return`` stay the
+    seed's own returns.
     """
 
     seed: int
@@ -48,13 +88,15 @@ class SeedAudit:
     progress: np.ndarray
     searched: np.ndarray
     searched_returns: np.ndarray
+    regret: SeedRegret | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class TaskAudit:
     """Every seed of one run audited on one task's box: its seeds' audits, the protocol
     (``tie_mass``: see :func:`~robust_options.audit.scoring.stage_scorer`) and what each
-    stage scored (``stages``: ``"search"``, ``"validation"``, ``"final"``)."""
+    stage scored (``stages``: ``"search"``, ``"validation"``, ``"final"``); ``reference``:
+    the run an audit by regret measured against (``None``: an audit of returns)."""
 
     task: str
     box: Box
@@ -73,3 +115,4 @@ class TaskAudit:
     devices: int
     key_seed: int
     wall_s: float
+    reference: ReferenceRun | None = None

@@ -11,6 +11,11 @@ only where those returns are nearly all one value above the task's floor (:func:
 where a policy's rare failures decide the mean and half the episodes may hold none of
 them. It is faster where returns vary, but on flat stretches of a 1-D range it picks a
 model a little better than a dense grid's worst more often (BENCHMARKS.md, "Audit").
+
+An audit by regret scores each episode as the agent seed's return minus a
+:class:`Reference` run's mean return over its seeds in the same model and episode
+(:func:`regret_scores`, :func:`reference_returns_fn`): minimised, as returns are, those
+scores give the model of the largest regret, with every stage and key of the audit kept.
 """
 
 from __future__ import annotations
@@ -78,6 +83,35 @@ def queue_width(episodes: int, lanes: int | None) -> int | None:
     return min(lanes, 1 << max(0, (episodes // QUEUE_DEPTH).bit_length() - 1))
 
 
+def _seed_returns(
+    built: Built, task: str, box: Box, lanes: int | None, devices: int
+) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
+    """``f(seed_state, values, episode_keys) -> returns``: one seed's ``(models, episodes)``
+    returns in the ``(models, d)`` models of ``values`` (:func:`returns_fn`'s, unjitted)."""
+    index = built.trainer.tasks.index(task)
+    env = envs.make(task)
+
+    def one_seed(seed_state: Any, values: jax.Array, episode_keys: jax.Array) -> jax.Array:
+        policy = built.trainer.policy(seed_state, index)
+        params = box.params_at(values)
+        width = queue_width(values.shape[0] * episode_keys.shape[0], lanes)
+        returns, _ = evaluate_episodes(
+            env, policy, params, episode_keys, lanes=width, devices=devices
+        )
+        return returns
+
+    return one_seed
+
+
+def _jitted(f: Returns, devices: int) -> Returns:
+    """``f`` jitted, its arguments put on every one of ``devices`` devices first."""
+    f = jax.jit(f)
+    if devices == 1:
+        return f
+    sharding = replicated(devices)
+    return lambda state, values, keys: f(*jax.device_put((state, values, keys), sharding))
+
+
 def returns_fn(
     built: Built,
     task: str,
@@ -95,23 +129,54 @@ def returns_fn(
     stepped side by side at most (``None``: all of them; :func:`queue_width`), split over
     ``devices`` devices.
     """
-    index = built.trainer.tasks.index(task)
-    env = envs.make(task)
+    one_seed = _seed_returns(built, task, box, lanes, devices)
+    return _jitted(jax.vmap(one_seed, in_axes=(0, 0, None)), devices)
 
-    def one_seed(seed_state: Any, values: jax.Array, episode_keys: jax.Array) -> jax.Array:
-        policy = built.trainer.policy(seed_state, index)
-        params = box.params_at(values)
-        width = queue_width(values.shape[0] * episode_keys.shape[0], lanes)
-        returns, _ = evaluate_episodes(
-            env, policy, params, episode_keys, lanes=width, devices=devices
-        )
-        return returns
 
-    f = jax.jit(jax.vmap(one_seed, in_axes=(0, 0, None)))
-    if devices == 1:
-        return f
-    sharding = replicated(devices)
-    return lambda state, values, keys: f(*jax.device_put((state, values, keys), sharding))
+def reference_returns_fn(
+    built: Built,
+    task: str,
+    box: Box,
+    lanes: int | None = LANES,
+    devices: int = 1,
+) -> Returns:
+    """``f(reference_state, values, episode_keys) -> returns``: a reference run's mean
+    return over its seeds in every agent seed's models, episode by episode.
+
+    ``reference_state`` holds the reference's seeds (its own leading axis, of any length),
+    ``values`` and ``episode_keys`` are :func:`returns_fn`'s (the agent's seeds' models),
+    and the returns are ``(seeds, models, episodes)``, as the agent's: every reference seed
+    runs every agent seed's models on the same episodes, laid out as the agent's, and
+    ``[s, m, e]`` is their mean at ``values[s, m]`` in episode ``e``. A policy told the
+    model (:class:`~robust_options.evaluate.Privileged`) is handed each model's params.
+    """
+    one_seed = _seed_returns(built, task, box, lanes, devices)
+    every = jax.vmap(jax.vmap(one_seed, in_axes=(None, 0, None)), in_axes=(0, None, None))
+    return _jitted(lambda state, values, keys: every(state, values, keys).mean(axis=0), devices)
+
+
+class Reference(NamedTuple):
+    """A run an audit measures each seed's regret against: restored (``built``, ``state``
+    of every seed) and, as reported, its directory ``run`` and algorithm ``algo``."""
+
+    built: Built
+    state: Any
+    run: str
+    algo: str
+
+
+def regret_scores(agent: Returns, reference: Returns, reference_state: Any) -> Returns:
+    """``f(state, values, episode_keys)``: :func:`returns_fn`'s ``agent`` returns minus
+    :func:`reference_returns_fn`'s ``reference`` ones (on ``reference_state``), per seed,
+    model and episode. Their mean over a stage's episodes is minus the seed's regret
+    there (the reference's mean return minus the seed's), so the audit's minimisation,
+    run on these scores, searches for the largest regret."""
+
+    def scores(state: Any, values: jax.Array, episode_keys: jax.Array) -> np.ndarray:
+        mine = np.asarray(agent(state, values, episode_keys))
+        return mine - np.asarray(reference(reference_state, values, episode_keys))
+
+    return scores
 
 
 def return_floor(task: str, box: Box) -> float:

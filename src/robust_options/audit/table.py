@@ -2,7 +2,8 @@
 
 :func:`found_table` is the last thing :func:`~robust_options.audit.protocol.audit_run` logs
 and what ``audit.md`` holds (:func:`~robust_options.audit.report.write`): the columns of
-``audit.csv`` that answer the audit, with units, one row per seed, the grid's worst beside.
+``audit.csv`` that answer the audit, with units, one row per seed, the grid's worst beside
+(in an audit by regret, the regret: :func:`regret_table`).
 """
 
 from __future__ import annotations
@@ -34,9 +35,12 @@ def interval(ci: tuple[float, float]) -> str:
 def found_table(audit: TaskAudit) -> list[list[str]]:
     """A header and one row per seed: the seed, the model found (a column per field of the
     box, with its unit), its mean return on the fresh episodes and their 95% interval, and
-    the same two for the comparison grid's worst model (:func:`caption` says so)."""
+    the same two for the comparison grid's worst model (:func:`caption` says so); in an
+    audit by regret, :func:`regret_table`."""
     from robust_options.plots import field_label  # matplotlib, only when a table is made
 
+    if audit.reference is not None:
+        return regret_table(audit)
     spec = envs.TASKS[audit.task]
     header = ["seed", *(field_label(spec, f) for f in audit.box.fields), "fresh return",
               "95% interval", "grid's worst", "its interval"]  # fmt: skip
@@ -49,8 +53,44 @@ def found_table(audit: TaskAudit) -> list[list[str]]:
     return [header, *rows]
 
 
+def regret_table(audit: TaskAudit) -> list[list[str]]:
+    """:func:`found_table` of an audit by regret: per seed the model of largest regret
+    found, the seed's and the reference's mean returns on the same fresh episodes, the
+    regret (the reference's minus the seed's) and its 95% interval, and the same regret
+    for the comparison grid's model of largest regret."""
+    from robust_options.plots import field_label  # matplotlib, only when a table is made
+
+    spec = envs.TASKS[audit.task]
+    header = ["seed", *(field_label(spec, f) for f in audit.box.fields), "fresh return",
+              "reference's", "regret", "95% interval", "grid's regret", "its interval"]  # fmt: skip
+    rows = [
+        [str(s.seed), *(coordinate(s.worst[f]) for f in audit.box.fields),
+         mean_return(s.fresh_return), mean_return(s.regret.reference_fresh_return),
+         mean_return(s.regret.fresh_regret), interval(s.regret.fresh_regret_ci),
+         mean_return(s.regret.grid_fresh_regret), interval(s.regret.grid_fresh_regret_ci)]
+        for s in audit.seeds
+    ]  # fmt: skip
+    return [header, *rows]
+
+
+def reference_name(audit: TaskAudit) -> str:
+    """An audit by regret's reference as the outputs name it: ``"RUN (ALGO, N seeds)"``."""
+    ref = audit.reference
+    return f"{ref.run} ({ref.algo}, {ref.seeds} seed{'' if ref.seeds == 1 else 's'})"
+
+
 def caption(audit: TaskAudit) -> str:
     """What :func:`found_table`'s returns are, in one line."""
+    if audit.reference is not None:
+        return (
+            f"by regret against {reference_name(audit)}: fresh return, the "
+            f"seed's mean over {audit.fresh_episodes} fresh episodes at the model of largest "
+            "regret found; reference's, the reference's mean over its seeds on the same "
+            "episodes; regret, the reference's minus the seed's, with the 95% interval of "
+            "the paired per-episode difference; grid's regret, that of the "
+            f"{audit.grid_points}^{audit.box.dims} grid's model of largest regret, on the "
+            "same episodes"
+        )
     return (
         f"fresh return: the mean over {audit.fresh_episodes} fresh episodes, with its 95% "
         f"interval; grid's worst: the worst model of the {audit.grid_points}^{audit.box.dims} "
