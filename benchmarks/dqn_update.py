@@ -45,8 +45,9 @@ ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust", "
 # ``-box``: trained against a box over the paper's range of each task's field (a continuous
 # set): RO-DQN's min searched by projected gradient, the episode-static agent's omega drawn
 # from the box. Reported, with no limit: the search costs (vertices + centre + box_samples)
-# x (box_steps + 1) gradient passes through the dynamics and the target network.
-BOX_VARIANTS = ("rodqn-box", "static-robust-box")
+# x (box_steps + 1) gradient passes through the dynamics and the target network. The
+# universal reference's update is the episode-static one's (it differs in how it acts).
+BOX_VARIANTS = ("rodqn-box", "static-robust-box", "universal-box")
 BOXES = ("CartPole:length=0.5~5.0", "Acrobot:link_mass_1=1.0~5.0")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
