@@ -128,7 +128,7 @@ def test_algorithms_are_switches_of_one_code_path():
         "dr-worst": "nominal",
         "oracle": "nominal",
         "static-robust-worst": "per-model",
-        "universal": "per-model",
+        "universal": "nominal",
     }
     natures = {a: s.nature for a, s in deep.ALGORITHMS.items() if s.nature != "nominal"}
     assert natures == {

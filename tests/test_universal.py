@@ -9,6 +9,7 @@ from conftest import agent_of, random_batch, scaled_params, small_deep
 
 from robust_options import envs
 from robust_options.deep import acting, update
+from robust_options.deep.replay import ToldTransition
 from robust_options.envs import sets as model_sets
 from robust_options.evaluate import Privileged, evaluate_grid
 
@@ -29,19 +30,18 @@ def test_a_universal_agent_on_a_one_point_set_takes_option_dqns_update():
     assert universal.agent.omega_size == 1  # the one value scales to omega = 0
     extra = jax.random.normal(jax.random.key(5), (1, 32))
     params, target = scaled_params(odqn, 0), scaled_params(odqn, 1)
-    batch = jax.tree.map(lambda x: x[None], random_batch(odqn, jax.random.key(3), 16))
+    plain = jax.tree.map(lambda x: x[None], random_batch(odqn, jax.random.key(3), 16))
+    told = ToldTransition(**vars(plain), omega=jnp.zeros((1, 16, 1)))  # acted at omega = 0
     hp = odqn.config.hyperparams()
 
-    def updated(run, params, target):
+    def updated(run, params, target, batch):
         opt_state = update.make_optimizer(run.config, hp).init(params)
-        step = lambda: update.update(run.agent, params, target, opt_state, batch, hp, key)
+        step = lambda: update.update(run.agent, params, target, opt_state, batch, hp)
         return jax.jit(step)()
 
-    key = jax.random.key(7)
-    expected, _, expected_loss = updated(odqn, params, target)
-    got, _, loss = updated(universal, widened(params, extra), widened(target, 3 * extra))
-    # the per-model target steps the one model again: float32 rounding apart
-    np.testing.assert_allclose(loss, expected_loss, rtol=1e-5)
+    expected, _, expected_loss = updated(odqn, params, target, plain)
+    got, _, loss = updated(universal, widened(params, extra), widened(target, 3 * extra), told)
+    np.testing.assert_allclose(loss, expected_loss, rtol=1e-6)
     kernel = got["params"]["trunk_0"]["kernel"]
     np.testing.assert_array_equal(kernel[4:], extra)  # omega = 0: no gradient reaches them
     jax.tree.map(
@@ -86,6 +86,8 @@ def test_the_universal_agent_acts_greedily_at_its_own_environments_omega():
     q_told = agent.q_values(runner.params, 0, jnp.concatenate([obs, agent.omega(0, models)], -1))
     actions = after.buffer.data.action[0, :10]
     np.testing.assert_array_equal(actions, jnp.argmax(q_told, -1))
+    stored = after.buffer.data.omega[0, :10]  # each transition told its own omega
+    np.testing.assert_allclose(stored, agent.omega(0, models), rtol=1e-6)
     nominal = jnp.broadcast_to(agent.omega(0, agent.nominal(0)), (10, agent.omega_size))
     q_nominal = agent.q_values(runner.params, 0, jnp.concatenate([obs, nominal], -1))
     assert np.any(actions != jnp.argmax(q_nominal, -1))  # the omega it is told matters

@@ -20,7 +20,7 @@ from robust_options.deep import replay
 from robust_options.deep.agent import Agent
 from robust_options.deep.hyperparams import Hyperparams
 from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
-from robust_options.deep.replay import Transition
+from robust_options.deep.replay import ToldTransition, Transition
 from robust_options.deep.state import RunnerState
 from robust_options.envs.boxes import Box, box_of
 
@@ -218,6 +218,8 @@ def env_step(
         terminated=info["terminated"],
         next_state=info["final_state"].physics,
     )
+    if agent.config.switches.privileged:
+        item = ToldTransition(**vars(item), omega=agent.omega(task, params))
     return item, new_state, reward, done
 
 

@@ -27,7 +27,7 @@ from robust_options.deep.config import DQNConfig
 from robust_options.deep.hyperparams import Hyperparams
 from robust_options.deep.layout import crossed, split_keys
 from robust_options.deep.network import QNetwork
-from robust_options.deep.replay import Transition
+from robust_options.deep.replay import ToldTransition, Transition
 from robust_options.deep.state import RunnerState
 from robust_options.deep.update import make_optimizer, update
 
@@ -185,6 +185,8 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
     example = Transition(
         state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
     )
+    if c.switches.privileged:
+        example = ToldTransition(**vars(example), omega=jnp.zeros((agent.omega_size,)))
     zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
     found = (agent.num_tasks, adversary.capacity(agent), acting.draw_width(agent))
     return RunnerState(

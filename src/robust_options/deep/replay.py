@@ -39,6 +39,14 @@ class Transition:
 
 
 @struct.dataclass
+class ToldTransition(Transition):
+    """A :class:`Transition` of a privileged agent, with the ``omega`` of the model it was
+    acted in (the agent is told it; its target bootstraps at that ``omega``)."""
+
+    omega: jax.Array
+
+
+@struct.dataclass
 class ReplayBuffer:
     """Ring buffers for ``num_tasks`` tasks.
 

@@ -102,10 +102,11 @@ ALGORITHMS: dict[str, Switches] = {
         model_input=True,
         defaults=_WORST_DEFAULTS,
     ),
-    # The universal reference: Q(s, a, omega) over the set, acting at the true omega.
+    # The universal reference: Q(s, a, omega) over the set, acting at the true omega and
+    # bootstrapping its own transitions at it (DQN on the state and the model's omega).
     "universal": Switches(
         option_heads=True,
-        target="per-model",
+        target="nominal",
         nature="uniform",
         model_input=True,
         privileged=True,

@@ -96,6 +96,8 @@ def next_outcomes(agent: Agent, task: int, batch: Transition, drawn: jax.Array |
     kind, c = agent.config.switches.target, agent.config
     if kind == "nominal":
         obs = agent.observe(task, batch.next_state, agent.nominal(task))
+        if c.switches.privileged:  # at the omega it acted in (a ToldTransition's)
+            obs = jnp.concatenate([obs, batch.omega], axis=-1)
         return obs, batch.reward, batch.terminated
     env, models = agent.envs[task], agent.uncertainty[task].params
     observed = (batch.reward, batch.terminated) if c.nominal_reward_termination else None

@@ -51,10 +51,13 @@ def make_optimizer(config: DQNConfig, hp: Hyperparams) -> optax.GradientTransfor
 
 
 def loss_inputs(agent: Agent, task: int, batch: Transition, drawn: jax.Array | None) -> jax.Array:
-    """The network inputs of the replayed states (with ``omega`` of the drawn models)."""
+    """The network inputs of the replayed states (with ``omega`` of the drawn models, or
+    of the model a privileged agent acted in)."""
     obs = agent.observe(task, batch.state, agent.nominal(task))
     if not agent.config.switches.model_input:
         return obs
+    if agent.config.switches.privileged:
+        return jnp.concatenate([obs, batch.omega], axis=-1)
     chosen = targets.drawn_params(agent, task, drawn)
     return jnp.concatenate([obs, agent.omega(task, chosen)], axis=-1)
 
