@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import optax
 
 from robust_options import deep
+from robust_options.deep.replay import ToldTransition
 from robust_options.deep.update import update as deep_update
 
 ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
@@ -63,7 +64,13 @@ def random_batch(agent: deep.Agent, key: jax.Array, per_task: int) -> deep.Trans
         s_next = jax.vmap(lambda s, a, p=nominal, e=env: e.transition(s, a, p))(s, a)
         terminated = jax.vmap(lambda x, p=nominal, e=env: e.is_terminal(x, p))(s_next)
         reward = jax.vmap(lambda x, d, p=nominal, e=env: e.reward(x, d, p))(s_next, terminated)
-        items.append(deep.Transition(s, a, reward, terminated, s_next))
+        item = deep.Transition(s, a, reward, terminated, s_next)
+        if agent.config.switches.privileged:  # told the (drawn) model each was acted in
+            omega = jax.random.uniform(
+                jax.random.fold_in(key, 200 + k), (per_task, agent.omega_size)
+            )
+            item = ToldTransition(**vars(item), omega=omega)
+        items.append(item)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *items)
 
 
