@@ -20,6 +20,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
+import tempfile
 
 import jax
 import numpy as np
@@ -64,12 +66,39 @@ def check(built, state, tasks: tuple, table: dict) -> list[dict]:
     return rows
 
 
+# --smoke: a tiny universal CartPole run over this box, checked at two of its points.
+SMOKE_BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
+SMOKE_FLAGS = ("--algo universal --tasks CartPole --max-steps 200 --chunk-steps 200 "
+               "--buffer-size 128 --batch-size 8 --learning-starts 50 --hidden-size 16 "
+               "--seeds 2 --eval-episodes 0")  # fmt: skip
+
+
+def smoke_inputs(directory: str) -> list[str]:
+    """The arguments of a check of a tiny run against a two-point table in ``directory``."""
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    import train  # the top-level script, beside experiments/
+
+    run, table = os.path.join(directory, "run"), os.path.join(directory, "oracle.json")
+    if train.main([*SMOKE_FLAGS.split(), "--uncertainty", SMOKE_BOX, "--out", run]) != 0:
+        raise SystemExit("error: the smoke run did not train")
+    points = {"fields": ["length", "masspole"], "points": [[2.75, 0.275], [5.0, 0.5]]}
+    with open(table, "w") as f:
+        json.dump({"episodes": 2, "tasks": {"CartPole": {**points, "mean": [50, 120]}}}, f)
+    return [run, table]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("run", help="the reference run directory")
-    parser.add_argument("tables", nargs="+", help="oracle tables (experiments/oracle.py)")
+    parser.add_argument("run", nargs="?", help="the reference run directory")
+    parser.add_argument("tables", nargs="*", help="oracle tables (experiments/oracle.py)")
     parser.add_argument("--out", default=None, help="a JSON file of the rows (not overwritten)")
+    parser.add_argument("--smoke", action="store_true", help="a tiny run and table, seconds")
     args = parser.parse_args(argv)
+    if args.smoke:
+        with tempfile.TemporaryDirectory() as directory:
+            return main(smoke_inputs(directory))
+    if args.run is None or not args.tables:
+        parser.error("give a reference run and at least one oracle table (or --smoke)")
     if args.out and os.path.exists(args.out):
         raise SystemExit(f"error: {args.out} exists; remove it or give another --out")
     built, state, _ = algorithms.restore(args.run)

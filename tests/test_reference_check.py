@@ -6,13 +6,12 @@ import jax
 import numpy as np
 import pytest
 
-import train
 from experiments import oracle, reference_check
 from robust_options import algorithms, envs
 from robust_options.envs.sets import from_values
 from robust_options.evaluate import evaluate_grid
 
-BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
+BOX = reference_check.SMOKE_BOX
 
 
 def test_the_oracle_points_are_the_centre_the_corners_and_those_given():
@@ -30,17 +29,9 @@ def test_the_oracle_points_are_the_centre_the_corners_and_those_given():
 
 
 def test_the_fraction_is_the_reference_over_the_oracle_above_the_floor(tmp_path):
-    run = tmp_path / "universal"
-    flags = (f"--algo universal --tasks CartPole --uncertainty {BOX} --max-steps 200 "
-             "--chunk-steps 200 --buffer-size 128 --batch-size 8 --learning-starts 50 "
-             "--hidden-size 16 --seeds 2 --eval-episodes 0")  # fmt: skip
-    assert train.main([*flags.split(), "--out", str(run)]) == 0
-    points = [[2.75, 0.275], [5.0, 0.5]]
-    table = {"episodes": 3, "tasks": {"CartPole": {"fields": ["length", "masspole"],
-             "points": points, "mean": [50.0, 120.0]}}}  # fmt: skip
-    (tmp_path / "oracle.json").write_text(json.dumps(table))
+    run, table = reference_check.smoke_inputs(str(tmp_path))  # a tiny universal run
     out = tmp_path / "check.json"
-    argv = [str(run), str(tmp_path / "oracle.json"), "--out", str(out)]
+    argv = [run, table, "--out", str(out)]
     assert reference_check.main(argv) == 0
     rows = json.loads(out.read_text())["rows"]
     built, state, _ = algorithms.restore(run)
@@ -48,8 +39,8 @@ def test_the_fraction_is_the_reference_over_the_oracle_above_the_floor(tmp_path)
     grid = from_values(env.default_params, length=[2.75, 5.0], masspole=[0.275, 0.5]).params
     for seed in range(2):
         policy = built.trainer.policy(jax.tree.map(lambda x, s=seed: x[s], state), 0)
-        got = np.asarray(evaluate_grid(env, policy, grid, jax.random.key(0), 3)[0]).mean(1)
-        for i, oracle_mean in enumerate([50.0, 120.0]):
+        got = np.asarray(evaluate_grid(env, policy, grid, jax.random.key(0), 2)[0]).mean(1)
+        for i, oracle_mean in enumerate([50.0, 120.0]):  # CartPole's floor is 0
             assert rows[i]["reference"][seed] == pytest.approx(got[i], abs=0.01)
             assert rows[i]["fraction"][seed] == pytest.approx(got[i] / oracle_mean, abs=1e-3)
     with pytest.raises(SystemExit, match="exists"):

@@ -40,6 +40,7 @@ SCRIPTS = {
     "experiments/adversary_rollouts.py": ["--smoke"],
     "experiments/oracle.py": ["--smoke", "--out", "{tmp}/oracle.json"],
     "experiments/q_diagnostics.py": ["--smoke"],
+    "experiments/reference_check.py": ["--smoke"],
     "experiments/rodqn_sets.py": ["--smoke"],
     "eval_sweep.py": ["--smoke"],
     "hparam_search.py": [
@@ -72,6 +73,7 @@ SLOW_SCRIPTS = {
     "benchmarks/paper_budget.py",  # the same tiny run as the experiments, trained again
     "benchmarks/sweep_eval.py",  # eval_sweep.py --smoke sweeps the same way
     "benchmarks/update_interval.py",  # seed_split.py --smoke trains the same split chunks
+    "experiments/reference_check.py",  # tests/test_reference_check.py runs its command line
 }
 HELPERS = {"experiments/deep_runs.py"}  # imported by the experiments, no command line
 # What a script prints when it leaves out rejax or flashbax (reported as a skip; gymnax's
