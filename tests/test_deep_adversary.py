@@ -53,10 +53,10 @@ def test_the_search_adds_the_candidates_of_lowest_greedy_return():
     unit_key, episode_key = jax.random.split(key)
     candidates = adversary.candidate_units(unit_key, 16, 2)
     policy = agent.greedy_policy(runner.params, 0)
-    each = [
-        evaluate_grid(agent.envs[0], policy, made.at_unit(u[None]), episode_key, 3)[0].mean()
-        for u in candidates
-    ]
+    alone = jax.jit(
+        lambda u: evaluate_grid(agent.envs[0], policy, made.at_unit(u[None]), episode_key, 3)[0]
+    )
+    each = [alone(u).mean() for u in candidates]
     worst = np.argsort(np.asarray(each), kind="stable")[:3]
     np.testing.assert_allclose(means, np.asarray(each)[worst])
     np.testing.assert_array_equal(found, candidates[worst])
