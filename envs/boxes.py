@@ -181,6 +181,22 @@ class Box:
         return f"Box({type(self.nominal).__name__}, {shown})"
 
 
+def face_biased_units(key: jax.Array, n: int, dims: int) -> jax.Array:
+    """``(n, dims)`` points of the unit cube ``[0, 1]^d``: each coordinate uniform or, with
+    probability 1/2, snapped to its nearer end (never every one: not a vertex).
+
+    Half the mass on the box's faces and edges: the worst model of monotone physics often
+    sits on them (a heavy cart, a weak push) in an interior band of another field, a
+    region of a tiny share of the box's volume, which uniform draws seldom land in. In 1-D
+    every draw is uniform. The audit explores with these, and so does the in-training
+    adversary."""
+    uniform_key, snap_key = jax.random.split(key)
+    unit = jax.random.uniform(uniform_key, (n, dims))
+    snap = jax.random.bernoulli(snap_key, 0.5, (n, dims))
+    snap &= ~snap.all(axis=1, keepdims=True)
+    return jnp.where(snap, jnp.round(unit), unit)
+
+
 def _host_values(made: Box, u: Any) -> np.ndarray:
     """:meth:`Box.from_unit` in float64 numpy, unrounded."""
     return made.lows + np.clip(np.asarray(u, np.float64), 0.0, 1.0) * (made.highs - made.lows)

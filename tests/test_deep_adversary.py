@@ -13,6 +13,7 @@ from conftest import agent_of, small_deep
 import train
 from robust_options import algorithms
 from robust_options.deep import acting, adversary
+from robust_options.envs.boxes import face_biased_units
 from robust_options.evaluate import evaluate_grid
 
 BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
@@ -51,7 +52,7 @@ def test_the_search_adds_the_candidates_of_lowest_greedy_return():
     found, means = adversary.worst_candidates(agent, runner.params, 0, made, key)
     # brute force: every candidate on its own, on the same episodes
     unit_key, episode_key = jax.random.split(key)
-    candidates = adversary.candidate_units(unit_key, 16, 2)
+    candidates = face_biased_units(unit_key, 16, 2)
     policy = agent.greedy_policy(runner.params, 0)
     alone = jax.jit(
         lambda u: evaluate_grid(agent.envs[0], policy, made.at_unit(u[None]), episode_key, 3)[0]

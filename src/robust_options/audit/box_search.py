@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options.envs.boxes import Box
+from robust_options.envs.boxes import Box, face_biased_units
 
 POPULATION = 8  # candidates per CMA-ES instance and generation: CMA-ES's 4 + 3 ln d in 4-D
 STARTS = 4  # CMA-ES instances per seed, from different explored points
@@ -87,22 +87,10 @@ def _cma(num_dims: int, population: int) -> tuple[Callable, Callable, Callable]:
 
 @functools.cache
 def _draws(batch: int, d: int) -> Callable[[jax.Array, int], jax.Array]:
-    """``draw(keys, b)``: per key, ``batch`` points of ``[0, 1]^d``, each coordinate
-    uniform or, with probability 1/2, snapped to its nearer end (jitted, cached).
-
-    Half the mass on the box's faces and edges: the worst model of monotone physics often
-    sits on them (a heavy cart, a weak push) in an interior band of another field, a
-    region of a tiny share of the box's volume, which uniform draws seldom land in. A
-    point whose every coordinate would snap (a vertex: the grid's) stays uniform, so in
-    1-D every draw is uniform."""
-
-    def one(key: jax.Array, b: int) -> jax.Array:
-        uniform_key, snap_key = jax.random.split(jax.random.fold_in(key, b))
-        unit = jax.random.uniform(uniform_key, (batch, d))
-        snap = jax.random.bernoulli(snap_key, 0.5, (batch, d))
-        snap &= ~snap.all(axis=1, keepdims=True)
-        return jnp.where(snap, jnp.round(unit), unit)
-
+    """``draw(keys, b)``: per key, ``batch`` points of ``[0, 1]^d`` from
+    :func:`~robust_options.envs.boxes.face_biased_units` of ``fold_in(key, b)`` (half
+    their mass on the faces; jitted, cached)."""
+    one = lambda key, b: face_biased_units(jax.random.fold_in(key, b), batch, d)
     return jax.jit(jax.vmap(one, (0, None)))
 
 

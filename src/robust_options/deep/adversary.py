@@ -4,7 +4,7 @@ IWOCS (Zouitine et al., 2024) solves a robust MDP as a sequence of static worst-
 problems: find the model in which the current policy does worst, add it to the set the
 policy trains against, repeat. Here, before every chunk but the first, each task whose
 models are drawn from a box scores ``adversary_candidates`` models of the box
-(:func:`candidate_units`: half their mass on its faces, as the audit's exploration) on
+(:func:`~robust_options.envs.boxes.face_biased_units`, as the audit explores) on
 ``adversary_episodes`` greedy episodes of the current policy, common to every candidate,
 and adds the ``adversary_found`` of lowest mean return to the task's found set. The
 ``"worst"`` nature's share of the episodes (``worst_model_rate``, traced) then acts in a
@@ -21,10 +21,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from robust_options.deep.acting import draw_width, drawn_box
 from robust_options.deep.agent import Agent
 from robust_options.deep.layout import split_keys
 from robust_options.deep.state import RunnerState
-from robust_options.envs.boxes import Box
+from robust_options.envs.boxes import Box, face_biased_units
 from robust_options.evaluate import evaluate_episodes
 
 
@@ -39,17 +40,6 @@ def capacity(agent: Agent) -> int:
     return max(agent.config.num_chunks - 1, 1) * agent.config.adversary_found
 
 
-def candidate_units(key: jax.Array, n: int, dims: int) -> jax.Array:
-    """``(n, dims)`` points of ``[0, 1]^d``, each coordinate uniform or, with probability
-    1/2, snapped to its nearer end (never all of them: not a vertex), as the audit's
-    exploration draws them: a monotone model's worst case often lies on a face."""
-    uniform_key, snap_key = jax.random.split(key)
-    unit = jax.random.uniform(uniform_key, (n, dims))
-    snap = jax.random.bernoulli(snap_key, 0.5, (n, dims))
-    snap &= ~snap.all(axis=1, keepdims=True)
-    return jnp.where(snap, jnp.round(unit), unit)
-
-
 def worst_candidates(
     agent: Agent, params: Any, task: int, made: Box, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -57,7 +47,7 @@ def worst_candidates(
     their means: ``(found, d)`` unit coordinates and ``(found,)``."""
     c = agent.config
     unit_key, episode_key = jax.random.split(key)
-    unit = candidate_units(unit_key, c.adversary_candidates, made.dims)
+    unit = face_biased_units(unit_key, c.adversary_candidates, made.dims)
     policy = agent.greedy_policy(params, task)
     episodes = split_keys(episode_key, c.adversary_episodes)
     returns, _ = evaluate_episodes(agent.envs[task], policy, made.at_unit(unit), episodes)
@@ -66,14 +56,25 @@ def worst_candidates(
     return unit[worst], means[worst]
 
 
-def extend(agent: Agent, runner: RunnerState, boxes: list[Box | None]) -> RunnerState:
+def empty_set(agent: Agent) -> tuple[jax.Array | None, jax.Array | None]:
+    """A fresh run's ``RunnerState.found_unit`` and ``found_count``: room for
+    :func:`capacity` models per task, none found; ``None`` without an adversary."""
+    if not enabled(agent):
+        return None, None
+    shape = (agent.num_tasks, capacity(agent), draw_width(agent))
+    return jnp.zeros(shape, jnp.float32), jnp.zeros((agent.num_tasks,), jnp.int32)
+
+
+def extend(agent: Agent, runner: RunnerState) -> RunnerState:
     """``runner`` with each boxed task's worst candidates against its current greedy
     policy appended to its found set (:func:`worst_candidates`), once past the first
     chunk and while the set has room."""
     c = agent.config
     key = jax.random.fold_in(jax.random.wrap_key_data(runner.key), 7)
     found_unit, found_count = runner.found_unit, runner.found_count
-    room = (runner.step > 0) & (found_count + c.adversary_found <= found_unit.shape[1])
+    boxes = [drawn_box(agent, k) for k in range(agent.num_tasks)]
+    boxed = jnp.array([made is not None for made in boxes])
+    room = boxed & (runner.step > 0) & (found_count + c.adversary_found <= found_unit.shape[1])
     for k, made in enumerate(boxes):
         if made is None:
             continue
@@ -83,5 +84,4 @@ def extend(agent: Agent, runner: RunnerState, boxes: list[Box | None]) -> Runner
         rows = start + jnp.arange(c.adversary_found)
         found_unit = found_unit.at[k, rows].set(unit, mode="drop")
     found_count = jnp.where(room, found_count + c.adversary_found, found_count)
-    present = jnp.array([made is not None for made in boxes])
-    return runner.replace(found_unit=found_unit, found_count=jnp.where(present, found_count, 0))
+    return runner.replace(found_unit=found_unit, found_count=found_count)

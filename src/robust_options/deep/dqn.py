@@ -146,8 +146,7 @@ class DQN:
     def run_chunk(self, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
         """``chunk_length`` env steps per task; the chunk's metrics (:func:`chunk_metrics`)."""
         if adversary.enabled(self.agent):
-            boxes = [acting.drawn_box(self.agent, k) for k in range(self.agent.num_tasks)]
-            runner = adversary.extend(self.agent, runner, boxes)
+            runner = adversary.extend(self.agent, runner)
         start = runner.step
         runner, (losses, updated) = jax.lax.scan(
             lambda r, _: self.step(r), runner, None, self.config.scan_steps
@@ -188,7 +187,7 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
     if c.switches.privileged:
         example = ToldTransition(**vars(example), omega=jnp.zeros((agent.omega_size,)))
     zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
-    found = (agent.num_tasks, adversary.capacity(agent), acting.draw_width(agent))
+    found_unit, found_count = adversary.empty_set(agent)
     return RunnerState(
         params=params,
         target_params=params,
@@ -197,8 +196,8 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
         env_state=env_state,
         model=model,
         model_unit=model_unit,
-        found_unit=jnp.zeros(found, jnp.float32) if adversary.enabled(agent) else None,
-        found_count=zeros if adversary.enabled(agent) else None,
+        found_unit=found_unit,
+        found_count=found_count,
         model_return=model_return,
         model_episodes=model_episodes,
         acting_task=jnp.int32(0),
