@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from robust_options.envs import _params, acrobot, boxes, cartpole, registry, sets, specs
+from robust_options.envs import _params, acrobot, boxes, cartpole, pendulum, registry, sets, specs
 from robust_options.envs._params import (
     field_docs,
     from_dict,
@@ -48,6 +48,7 @@ from robust_options.envs.acrobot import Acrobot, AcrobotParams
 from robust_options.envs.cartpole import CartPole, CartPoleParams
 from robust_options.envs.checked_mode import CheckedEnvironment, checked
 from robust_options.envs.environment import Environment, EnvState
+from robust_options.envs.pendulum import Pendulum, PendulumParams
 from robust_options.envs.registry import REGISTRY, TASKS, make, register
 from robust_options.envs.tasks import GRID_DECIMALS, TaskSpec
 
@@ -145,6 +146,8 @@ __all__ = [
     "CheckedEnvironment",
     "EnvState",
     "Environment",
+    "Pendulum",
+    "PendulumParams",
     "TaskSpec",
     "acrobot",
     "boxes",
@@ -156,6 +159,7 @@ __all__ = [
     "make",
     "param",
     "params_dataclass",
+    "pendulum",
     "register",
     "registry",
     "sets",

@@ -224,11 +224,15 @@ READERS["box"] = box_from_dict  # sets.load reads a saved box
 
 
 def paper_box(env_name: str, nominal: Any = None) -> Box:
-    """The paper's range of a task's uncertain field (``envs.TASKS[env_name].range``) as
-    a 1-D box."""
+    """A task's default box around ``nominal`` (default: the task's default params).
+
+    The task's own box (``envs.TASKS[env_name].box``, Pendulum's mass x length) when it
+    declares one, else the paper's range of its uncertain field
+    (``envs.TASKS[env_name].range``, CartPole's and Acrobot's) as a 1-D box."""
     task = task_spec(env_name, "paper range")
     nominal = task.params_type() if nominal is None else nominal
-    made = box(nominal, **{task.field: task.range})
+    bounds = {name: (low, high) for name, low, high in task.box} or {task.field: task.range}
+    made = box(nominal, **bounds)
     return dataclasses.replace(made, provenance={"kind": "paper", "task": env_name})
 
 

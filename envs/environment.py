@@ -94,10 +94,26 @@ def uniform_reset(key: jax.Array, params: Any) -> jax.Array:
 
 
 class Environment(abc.ABC, Generic[ParamsT]):
-    """A parameterised environment with a gymnax-style functional API."""
+    """A parameterised environment with a gymnax-style functional API.
+
+    Class attributes:
+      name: the registry name (``envs.make(name)``).
+      params_type: the params dataclass; ``default_params`` is ``params_type()``.
+      continuous: whether actions are real vectors of length ``action_size`` (``False``,
+        the default: an action is an index in ``range(num_actions(params))``). A continuous
+        environment's ``num_actions`` raises ``ValueError``.
+      action_size: for a continuous environment, the length of the action vector.
+      action_high: for a continuous environment, the symmetric bound of the action space
+        (gymnasium's ``Box`` high): a policy's action lies in ``[-action_high,
+        action_high]``. ``transition`` itself may clip further (Pendulum clips to
+        ``params.max_torque``).
+    """
 
     name: str
     params_type: type
+    continuous: bool = False
+    action_size: int = 1
+    action_high: float = 1.0
 
     # ---- physics, supplied by each environment -------------------------------------
     @staticmethod
@@ -128,7 +144,8 @@ class Environment(abc.ABC, Generic[ParamsT]):
     @staticmethod
     @abc.abstractmethod
     def num_actions(params: ParamsT) -> int:
-        """Number of discrete actions (a static shape, read from ``params``)."""
+        """Number of discrete actions (a static shape, read from ``params``); a
+        continuous environment raises ``ValueError`` (see ``action_size``)."""
 
     @property
     @abc.abstractmethod

@@ -9,14 +9,19 @@ spec grammar, so that they resolve task names without importing the package
 
 from __future__ import annotations
 
-from robust_options.envs import acrobot, cartpole
+from robust_options.envs import acrobot, cartpole, pendulum
 from robust_options.envs.acrobot import Acrobot
 from robust_options.envs.cartpole import CartPole
 from robust_options.envs.environment import Environment
+from robust_options.envs.pendulum import Pendulum
 from robust_options.envs.tasks import TaskSpec
 
-REGISTRY: dict[str, type[Environment]] = {"CartPole": CartPole, "Acrobot": Acrobot}
-TASKS: dict[str, TaskSpec] = {t.name: t for t in (cartpole.TASK, acrobot.TASK)}
+REGISTRY: dict[str, type[Environment]] = {
+    "CartPole": CartPole,
+    "Acrobot": Acrobot,
+    "Pendulum": Pendulum,  # continuous actions (Pendulum.continuous)
+}
+TASKS: dict[str, TaskSpec] = {t.name: t for t in (cartpole.TASK, acrobot.TASK, pendulum.TASK)}
 
 
 def register(env_type: type[Environment], task: TaskSpec) -> None:
@@ -49,8 +54,8 @@ def register(env_type: type[Environment], task: TaskSpec) -> None:
 
 
 def make(name: str) -> Environment:
-    """The environment registered as ``name`` (``"CartPole"``, ``"Acrobot"`` or one added by
-    :func:`register`)."""
+    """The environment registered as ``name`` (``"CartPole"``, ``"Acrobot"``, ``"Pendulum"``
+    or one added by :func:`register`)."""
     try:
         return REGISTRY[name]()
     except KeyError:

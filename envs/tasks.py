@@ -83,7 +83,13 @@ class TaskSpec:
       distribution: the paper's distribution of the field's sampled models.
       grid: the paper's evaluation grid of the field.
       solved: the return at or above which an episode counts as solved.
-      reward_per_step: +1 (returns span ``[0, T]``) or -1 (``[-T, 0]``).
+      reward_per_step: the extreme reward of one step, its sign that of every reward: +1
+        (returns span ``[0, T]``), -1 (``[-T, 0]``) or, for a cost task, the largest cost
+        of a step at the nominal model, negated (Pendulum's ``-(pi^2 + 0.1 * 8^2 + 0.001
+        * 2^2)``).
+      box: the task's default box (:func:`robust_options.envs.boxes.paper_box`), one
+        ``(field, low, high)`` per varied field; empty (the default) means the 1-D box of
+        ``range`` over ``field``.
     """
 
     name: str
@@ -95,11 +101,31 @@ class TaskSpec:
     grid: tuple[float, ...]
     solved: float
     reward_per_step: float
+    box: tuple[tuple[str, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         names = {f.name for f in dataclasses.fields(self.params_type)}
         if self.field not in names:
             raise ValueError(f"{self.params_type.__name__} has no field {self.field!r}")
+        box = []
+        for entry in self.box:
+            if len(entry) != 3:
+                raise ValueError(
+                    f"{self.name}'s box: an entry is (field, low, high), got {entry!r}"
+                )
+            name, low, high = entry[0], float(entry[1]), float(entry[2])
+            if name not in names:
+                raise ValueError(
+                    f"{self.name}'s box: {self.params_type.__name__} has no field {name!r}"
+                )
+            if not (np.isfinite([low, high]).all() and low < high):
+                raise ValueError(
+                    f"{self.name}'s box: {name!r} needs finite low < high, got {entry!r}"
+                )
+            box.append((name, low, high))
+        if len({name for name, _, _ in box}) != len(box):
+            raise ValueError(f"{self.name}'s box names a field twice: {self.box!r}")
+        object.__setattr__(self, "box", tuple(box))  # frozen: normalised once, here
         low, high = self.range
         d = self.distribution
         if (d.low, d.high) != (low, high):

@@ -51,7 +51,7 @@ def test_a_vector_field_is_refused_by_name():
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        ("Pendulum:length=1~2", "TASK one of"),
+        ("Pong:length=1~2", "TASK one of"),
         ("CartPole", "TASK one of"),
         ("CartPole:length=1~2~3", "must look like 'field=lo~hi'"),
         ("CartPole:length", "must look like 'field=lo~hi'"),

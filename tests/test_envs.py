@@ -194,8 +194,8 @@ def test_reset_works_with_other_key_implementations():
 
 
 def test_make_rejects_unknown_names():
-    with pytest.raises(ValueError, match="'Pendulum'.*Acrobot.*CartPole"):
-        envs.make("Pendulum")
+    with pytest.raises(ValueError, match="'Pong'.*Acrobot.*CartPole"):
+        envs.make("Pong")
 
 
 def test_observations_are_float32_with_the_declared_size():

@@ -74,7 +74,7 @@ def test_parse_grid_products_lists_and_errors():
     task, axes = sweep.parse_grid("CartPole:length=0.5:5:10,masspole=0.1/0.2")
     assert task == "CartPole" and len(axes["length"]) == 10 and list(axes["masspole"]) == [0.1, 0.2]
     for bad, message in [
-        ("Pendulum:length=1:2:3", "TASK one of"),
+        ("Pong:length=1:2:3", "TASK one of"),
         ("CartPole", "TASK one of"),
         ("CartPole:length", "field=lo:hi:n"),
         ("CartPole:length=a:b:c", "cannot read"),

@@ -35,8 +35,9 @@ PAPER = {
 
 
 def test_the_registry_holds_one_spec_per_environment_next_to_its_params():
-    assert set(envs.TASKS) == set(envs.REGISTRY) == set(PAPER)
+    assert set(envs.TASKS) == set(envs.REGISTRY) == {*PAPER, "Pendulum"}
     assert envs.TASKS["CartPole"] is envs.cartpole.TASK
+    assert envs.TASKS["Pendulum"] is envs.pendulum.TASK
     assert envs.TASKS["Acrobot"] is envs.acrobot.TASK
     for name, spec in envs.TASKS.items():
         assert spec.name == name and envs.make(name).params_type is spec.params_type

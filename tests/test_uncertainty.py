@@ -88,7 +88,7 @@ def test_json_round_trip_is_exact_and_never_overwrites(tmp_path):
             lambda: sets.from_values(envs.CartPoleParams(), length=[1.0], masspole=[1, 2]),
             "one value per model",
         ),
-        (lambda: sets.paper_set("Pendulum"), "'Pendulum'"),
+        (lambda: sets.paper_set("Pong"), "'Pong'"),
         (lambda: tasks.TruncatedNormal(1.0, 0.0, 0.0, 2.0), "std > 0"),
         (lambda: tasks.Uniform(2.0, 1.0), "low < high"),
         (lambda: sets.sample(envs.CartPoleParams(), {}, 5, seed=0), "at least one field"),

@@ -24,12 +24,18 @@ import jax
 
 from robust_options import config as cfg
 from robust_options import runner
+from robust_options.actor_critic.family import FAMILY as ACTOR_CRITIC_DEEP
 from robust_options.checkpoint import Checkpoints
 from robust_options.deep.family import FAMILY as DEEP
 from robust_options.linear.family import ACTOR_CRITIC, ROPI
 from robust_options.trainer import Built, Family
 
-FAMILIES: dict[str, Family] = {"deep": DEEP, "linear": ACTOR_CRITIC, "ropi": ROPI}
+FAMILIES: dict[str, Family] = {
+    "deep": DEEP,
+    "linear": ACTOR_CRITIC,
+    "ropi": ROPI,
+    "actor-critic": ACTOR_CRITIC_DEEP,
+}
 ALGO_FAMILY: dict[str, Family] = {a: f for f in FAMILIES.values() for a in f.algos}
 
 

@@ -271,11 +271,14 @@ def _check_choices(c: DQNConfig) -> None:
 
 
 def _check_tasks(c: DQNConfig) -> None:
-    """Registered tasks, each once; an episode budget the tasks split equally."""
+    """Registered tasks with discrete actions, each once; an episode budget the tasks split
+    equally."""
     tasks = c.tasks
     require(isinstance(tasks, tuple) and len(tasks) > 0, "tasks", tasks, "a non-empty tuple")
     for task in tasks:
         require(task in envs.REGISTRY, "tasks", task, f"one of {sorted(envs.REGISTRY)}")
+        discrete = f"a task with discrete actions ({task}'s are continuous; DQN picks an index)"
+        require(not envs.REGISTRY[task].continuous, "tasks", task, discrete)
     require(len(set(tasks)) == len(tasks), "tasks", tasks, "free of duplicates")
     n, total = len(tasks), c.total_episodes
     if total is not None:
