@@ -48,10 +48,10 @@ def test_the_clipped_loss_matches_a_hand_computation():
     ent = rng.uniform(size=6)
     mask = np.array([True, True, False, True, True, False])
     clip, vf, ec = 0.2, 0.5, 0.01
+    arrays = (logp, old_logp, adv, values, old_values, targets, ent)
     loss, info = losses.ppo_loss(
-        *(jnp.asarray(x, jnp.float32) for x in (logp, old_logp, adv, values, old_values, targets, ent)),
-        jnp.asarray(mask), clip, vf, ec,
-    )  # fmt: skip
+        *(jnp.asarray(x, jnp.float32) for x in arrays), jnp.asarray(mask), clip, vf, ec
+    )
     a = (adv[mask] - adv[mask].mean()) / (adv[mask].std() + 1e-8)
     ratio = np.exp(logp[mask] - old_logp[mask])
     policy = -np.mean(np.minimum(ratio * a, np.clip(ratio, 1 - clip, 1 + clip) * a))
@@ -68,14 +68,18 @@ def test_log_probabilities_and_entropies_match_closed_forms():
     p = np.exp(logits) / np.exp(logits).sum(-1, keepdims=True)
     np.testing.assert_allclose(nets.log_prob(logits, None, jnp.array([2, 1]), spec),
                                np.log([p[0, 2], p[1, 1]]), rtol=1e-6)  # fmt: skip
-    np.testing.assert_allclose(nets.entropy(logits, None, spec), -(p * np.log(p)).sum(-1), rtol=1e-6)
+    np.testing.assert_allclose(
+        nets.entropy(logits, None, spec), -(p * np.log(p)).sum(-1), rtol=1e-6
+    )
     gauss = nets.ActionSpec(True, 2, high=2.0)
     mean, log_std = jnp.array([[0.5, -1.0]]), jnp.array([-0.3, 0.4])
     action = jnp.array([[1.5, 0.2]])
     density = stats.norm(np.asarray(mean), np.exp(np.asarray(log_std)))
     np.testing.assert_allclose(nets.log_prob(mean, log_std, action, gauss),
                                density.logpdf(np.asarray(action)).sum(-1), rtol=1e-5)  # fmt: skip
-    np.testing.assert_allclose(nets.entropy(mean, log_std, gauss), density.entropy().sum(-1), rtol=1e-5)
+    np.testing.assert_allclose(
+        nets.entropy(mean, log_std, gauss), density.entropy().sum(-1), rtol=1e-5
+    )
     assert nets.mode(jnp.array([[3.0, -0.5]]), gauss).tolist() == [[2.0, -0.5]]  # clipped
 
 
@@ -142,7 +146,9 @@ def test_the_robust_critic_at_two_models_is_the_brute_force_reduction(reduction,
 def test_episode_scores_and_epopt_keep_the_worst_share_of_episodes():
     rewards = np.ones((5, 2), np.float32)
     done = np.array([[0, 0], [1, 0], [0, 0], [0, 1], [0, 0]], bool)
-    scores, closes = losses.episode_scores(rewards, done, jnp.array([3.0, 0.0]), jnp.array([10.0, 0.5]))
+    scores, closes = losses.episode_scores(
+        rewards, done, jnp.array([3.0, 0.0]), jnp.array([10.0, 0.5])
+    )
     # env 0: an episode of 3 + 2 = 5 ending at step 1, then one of 3 so far + 10 estimated
     np.testing.assert_allclose(scores[:, 0], [5, 5, 13, 13, 13])
     np.testing.assert_allclose(scores[:, 1], [4, 4, 4, 4, 1.5])  # 4 steps, then 1 + 0.5
@@ -178,18 +184,25 @@ def test_the_targets_bootstrap_through_truncation_and_not_through_termination():
     s = jnp.array([[0.0, 0.1, 0.01, -0.1], [0.0, 0.0, 0.2, 3.0]])  # the second terminates
     rows = s.shape[0]
     nominal = CARTPOLE.default_params
-    nxt = jax.vmap(envs.cartpole.transition, in_axes=(0, 0, None))(s, jnp.zeros(rows, jnp.int32), nominal)
+    nxt = jax.vmap(envs.cartpole.transition, in_axes=(0, 0, None))(
+        s, jnp.zeros(rows, jnp.int32), nominal
+    )
     data = nets_rollout(s, nxt, terminated=[False, True], done=[True, True])
     value = lambda o: ppo.network.apply(state.params, o, 0, method="value")
     for algo in ("ppo", "deep-ropi"):
         ppo = make_train(ACConfig(algo=algo, **SMALL), config.uncertainty_sets())
-        adv, target, _ = ppo.targets(state.params, 0, data, state.tasks[0], state.tasks[0], state.hyperparams)
+        _, target, _ = ppo.targets(
+            state.params, 0, data, state.tasks[0], state.tasks[0], state.hyperparams
+        )
         v_next = value(nxt)
         if algo == "ppo":  # the truncated step bootstraps from the state it reached
             np.testing.assert_allclose(target[0, 0], 1.0 + 0.99 * v_next[0], rtol=1e-5)
         else:  # every model of the set, from the same (s, a); min over them
             ms = ppo.sets[0]
-            ys = [1.0 + 0.99 * value(envs.cartpole.transition(s[0], 0, ms.model(i))) for i in range(len(ms))]
+            ys = [
+                1.0 + 0.99 * value(envs.cartpole.transition(s[0], 0, ms.model(i)))
+                for i in range(len(ms))
+            ]
             np.testing.assert_allclose(target[0, 0], min(ys), rtol=1e-5)
         np.testing.assert_allclose(target[1, 0], 1.0, rtol=1e-6)  # terminated: no bootstrap
 
@@ -222,16 +235,21 @@ def test_bad_configs_are_refused_naming_the_field(changes, message):
 
 
 def test_a_run_resumes_bit_for_bit_its_normaliser_is_saved_and_its_sweep_uses_it(tmp_path):
-    flags = ("--algo ppo-dr-worst --tasks CartPole --max-steps 384 --chunk-steps 128 "
-             "--num-envs 4 --num-steps 32 --num-epochs 1 --num-minibatches 2 --hidden-size 16 "
-             "--normalize-observations --seeds 2 --eval-episodes 0").split()  # fmt: skip
+    flags = [
+        *("--algo", "ppo-dr-worst", "--tasks", "CartPole", "--max-steps", "384"),
+        *("--chunk-steps", "128", "--num-envs", "4", "--num-steps", "32", "--num-epochs", "1"),
+        *("--num-minibatches", "2", "--hidden-size", "16", "--normalize-observations"),
+        *("--seeds", "2", "--eval-episodes", "0"),
+    ]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert train.main([*flags, "--out", str(whole)]) == 0
     shutil.copytree(whole, killed)
     shutil.rmtree(killed / "checkpoints" / "3")  # as if killed during the last chunk
     header, *rows = (whole / "metrics.csv").read_text().splitlines(keepends=True)
     chunk = header.rstrip().split(",").index("chunk")
-    (killed / "metrics.csv").write_text("".join([header, *(r for r in rows if r.split(",")[chunk] != "3")]))
+    (killed / "metrics.csv").write_text(
+        "".join([header, *(r for r in rows if r.split(",")[chunk] != "3")])
+    )
     assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
     built, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
@@ -253,5 +271,7 @@ def test_a_run_resumes_bit_for_bit_its_normaliser_is_saved_and_its_sweep_uses_it
 def test_gaussian_sampling_draws_the_density_it_scores():
     spec = nets.ActionSpec(True, 1, high=2.0)
     mean, log_std = jnp.array([0.7]), jnp.array([math.log(0.5)])
-    draws = jax.vmap(lambda k: nets.sample(k, mean, log_std, spec))(jax.random.split(jax.random.key(0), 20_000))
+    draws = jax.vmap(lambda k: nets.sample(k, mean, log_std, spec))(
+        jax.random.split(jax.random.key(0), 20_000)
+    )
     assert abs(float(draws.mean()) - 0.7) < 0.02 and abs(float(draws.std()) - 0.5) < 0.02

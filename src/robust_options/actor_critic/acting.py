@@ -157,7 +157,9 @@ def step(
     reset_obs, reset_state = jax.vmap(env.reset)(jax.random.split(reset_key, n), new_params)
     where = lambda new, old: jax.tree.map(lambda a, b: jnp.where(_rows(done, a), a, b), new, old)
     slots = (ts.episodes + jnp.cumsum(done) - 1) % config.return_window
-    recent = ts.recent_returns.at[jnp.where(done, slots, config.return_window)].set(ret, mode="drop")
+    recent = ts.recent_returns.at[jnp.where(done, slots, config.return_window)].set(
+        ret, mode="drop"
+    )
     ts = ts.replace(
         env_state=where(reset_state, env_state),
         obs=where(reset_obs, next_obs),

@@ -68,7 +68,9 @@ def robust_backups(
 
     def one(s: jax.Array, a: jax.Array, nominal: jax.Array) -> jax.Array:
         s_next, reward, terminated = robust.model_outcomes(env, s, a, models)
-        y = robust.backup(reward_scale * reward, terminated, jax.vmap(value_of)(s_next, models), gamma)
+        y = robust.backup(
+            reward_scale * reward, terminated, jax.vmap(value_of)(s_next, models), gamma
+        )
         if reduction == "contamination":
             y = jnp.concatenate([y, nominal[None]])
         return robust.reduce_models(y, reduction, strength)

@@ -83,7 +83,11 @@ class PPO:
     def optimizer(self, hp: dict[str, jax.Array]) -> optax.GradientTransformation:
         c = self.config
         total = c.num_iterations * c.num_epochs * c.num_minibatches
-        rate = optax.linear_schedule(hp["learning_rate"], 0.0, total) if c.anneal_lr else hp["learning_rate"]
+        rate = (
+            optax.linear_schedule(hp["learning_rate"], 0.0, total)
+            if c.anneal_lr
+            else hp["learning_rate"]
+        )
         return optax.chain(
             optax.clip_by_global_norm(hp["max_grad_norm"]), optax.adam(rate, eps=hp["adam_eps"])
         )
@@ -208,10 +212,10 @@ class PPO:
         flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), batches)
 
         def epoch(carry, key):
-            perms = [jax.random.permutation(jax.random.fold_in(key, k), c.steps_per_iteration)
-                     for k in range(len(flat))]  # fmt: skip
-            shuffled = tuple(jax.tree.map(lambda x, p=p: x[p].reshape(c.num_minibatches, -1, *x.shape[1:]), b)
-                             for b, p in zip(flat, perms, strict=True))  # fmt: skip
+            shuffled = tuple(
+                shuffled_minibatches(b, jax.random.fold_in(key, k), c.num_minibatches)
+                for k, b in enumerate(flat)
+            )
 
             def minibatch(carry, mb):
                 params, opt_state = carry
@@ -242,7 +246,10 @@ class PPO:
         norms = tuple(ts.normalizer for ts in before)
         state, loss, info = self.update(state, tuple(batches), norms, update_key)
         if self.config.normalize_observations:
-            tasks = [ts.replace(normalizer=ts.normalizer.update(b[0].obs)) for ts, b in zip(tasks, batches, strict=True)]  # fmt: skip
+            tasks = [
+                ts.replace(normalizer=ts.normalizer.update(batch[0].obs))
+                for ts, batch in zip(tasks, batches, strict=True)
+            ]
         state = state.replace(
             tasks=tuple(tasks), iteration=state.iteration + 1, key=jax.random.key_data(key)
         )
@@ -257,8 +264,9 @@ class PPO:
         c = self.config
         state, per = jax.lax.scan(self.iteration, state, None, c.chunk_iterations)
         bad = ~jnp.isfinite(per["loss"])
-        steps = (state.iteration - c.chunk_iterations + 1 + jnp.arange(c.chunk_iterations))
-        steps = steps * c.steps_per_iteration
+        first = state.iteration - c.chunk_iterations + 1
+        steps = (first + jnp.arange(c.chunk_iterations)) * c.steps_per_iteration
+        first_bad = jnp.min(jnp.where(bad, steps, jnp.iinfo(jnp.int32).max))
         return state, {
             "env_steps": jnp.full((len(self.sets),), state.iteration * c.steps_per_iteration),
             "episodes": jnp.stack([ts.episodes for ts in state.tasks]),
@@ -268,14 +276,17 @@ class PPO:
             "entropy": per["entropy"][-1],
             "value": jnp.mean(per["value"], axis=0),
             "nonfinite_loss": jnp.any(bad),
-            "first_nonfinite_step": jnp.where(jnp.any(bad), jnp.min(jnp.where(bad, steps, 2**31 - 1)), -1),
+            "first_nonfinite_step": jnp.where(jnp.any(bad), first_bad, -1),
             "done": state.iteration >= c.num_iterations,
-        }  # fmt: skip
+        }
 
     def train(self, key: jax.Array, hyperparams: dict[str, jax.Array] | None = None):
         """The whole run: ``init`` and every chunk; metrics have a chunk axis."""
         return jax.lax.scan(
-            lambda s, _: self.run_chunk(s), self.init(key, hyperparams), None, self.config.num_chunks
+            lambda s, _: self.run_chunk(s),
+            self.init(key, hyperparams),
+            None,
+            self.config.num_chunks,
         )
 
     # ---- the learned policy ------------------------------------------------------------------
@@ -292,6 +303,13 @@ class PPO:
             return nets.mode(out, spec)
 
         return policy
+
+
+def shuffled_minibatches(data: Any, key: jax.Array, num: int) -> Any:
+    """``data`` (leaves ``(B, ...)``) permuted by ``key`` and cut into ``num`` minibatches."""
+    rows = jax.tree.leaves(data)[0].shape[0]
+    order = jax.random.permutation(key, rows)
+    return jax.tree.map(lambda x: x[order].reshape(num, -1, *x.shape[1:]), data)
 
 
 def make_train(config: ACConfig, sets: tuple[UncertaintySet, ...]) -> PPO:

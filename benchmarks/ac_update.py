@@ -1,0 +1,73 @@
+"""Cost of deep ROPI's robust critic against PPO's: one actor-critic iteration, same run.
+
+An iteration (:meth:`robust_options.actor_critic.PPO.iteration`) is what training repeats:
+every task's rollout, the critic's backups and GAE, and the epochs of minibatch updates.
+``ppo``'s backup is the transition stepped; ``deep-ropi``'s steps every transition through
+each model of its task's set (the nominal model and ``--num-models`` samples: 6 models by
+default) and evaluates the critic on every outcome (:func:`~robust_options.actor_critic.
+losses.robust_backups`); ``deep-ropi-cvar`` and ``epopt`` are shown beside them. The
+paper's two tasks, the family's defaults (8 environments x 125 steps per task, 4 epochs of
+4 minibatches).
+
+Each timing is a jitted scan of ``--inner`` iterations (no per-iteration dispatch),
+repeated ``--repeats`` times with the variants interleaved (load from other processes
+hits all); medians per iteration and the median ratio of interleaved pairs to ``ppo``'s
+are printed. Compilation is excluded.
+
+    python benchmarks/ac_update.py
+    python benchmarks/ac_update.py --repeats 7 --num-models 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import jax
+
+from robust_options.actor_critic import ACConfig, make_train
+
+VARIANTS = ("ppo", "deep-ropi", "deep-ropi-cvar", "epopt")
+
+
+def timed(algo: str, num_models: int, inner: int):
+    """A function that times ``inner`` iterations of ``algo`` (seconds per iteration)."""
+    config = ACConfig(algo=algo, num_models=num_models)
+    ppo = make_train(config, config.uncertainty_sets())
+    state = jax.jit(ppo.init)(jax.random.key(0))
+    many = jax.jit(lambda s: jax.lax.scan(ppo.iteration, s, None, inner)[0].iteration)
+    many.lower(state).compile()
+    jax.block_until_ready(many(state))
+
+    def run() -> float:
+        tic = time.perf_counter()
+        jax.block_until_ready(many(state))
+        return (time.perf_counter() - tic) / inner
+
+    return run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--num-models", type=int, default=5, help="sampled models (+ nominal)")
+    parser.add_argument("--inner", type=int, default=5, help="iterations per timing")
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved repetitions")
+    args = parser.parse_args()
+    runs = {algo: timed(algo, args.num_models, args.inner) for algo in VARIANTS}
+    times = {algo: [] for algo in VARIANTS}
+    for _ in range(args.repeats):
+        for algo in VARIANTS:
+            times[algo].append(runs[algo]())
+    steps = ACConfig().steps_per_iteration * 2  # both tasks
+    print(f"{args.num_models + 1} models per set; {steps} env steps per iteration; "
+          f"median of {args.repeats} interleaved repeats of {args.inner} iterations")  # fmt: skip
+    for algo in VARIANTS:
+        ts = times[algo]
+        ratio = statistics.median(a / b for a, b in zip(ts, times["ppo"], strict=True))
+        print(f"{algo:>15}: {statistics.median(ts) * 1e3:7.1f} ms per iteration "
+              f"({steps / statistics.median(ts):8,.0f} env steps/s), {ratio:.2f}x ppo")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
