@@ -3,6 +3,9 @@
     python hparam_search.py --algo rodqn --max-steps 50000 --chunk-steps 5000 \\
         --space learning_rate=log:1e-4:1e-3 exploration_steps=5000,10000,20000 \\
         --num-configs 8 --seeds 2 --out searches/rodqn
+    python hparam_search.py --algo deep-ropi --tasks Pendulum --max-steps 100000 \\
+        --space learning_rate=log:1e-4:1e-3 ent_coef=0,0.01 --out searches/deep-ropi
+    python hparam_search.py --algo ppo --help                   # the flags of a family
     python hparam_search.py --space-file space.toml --method grid --max-configs-per-call 4
     python hparam_search.py --out searches/rodqn --resume ...   # same flags: finish a killed search
     python train.py $(cat searches/rodqn/best_config.args)      # train the winner
@@ -10,9 +13,12 @@
 The space: ``field=v1,v2,...`` (a list), ``field=log:low:high`` or ``field=linear:low:high``
 (continuous; random search), ``...:low:high:n`` (n points); a ``--space-file`` holds the
 same as a JSON or TOML table (``learning_rate = "log:1e-4:1e-3"``, ``gamma = [0.98, 0.99]``).
-Only traced fields (``robust_options.deep.TRACED``) can be searched; every other
-``DQNConfig`` flag sets the base config all candidates share (``--plugins MODULE_OR_FILE``
-as train.py's), and the base config itself is always candidate 0. Each config x seed
+``--algo`` is one of the deep family's (``DQNConfig``: dqn, rodqn, dr-worst, ...) or the
+actor-critic family's (``ACConfig``: ppo, deep-ropi, epopt, ...), and its family's config
+gives the flags. Only its traced fields (``robust_options.deep.TRACED``,
+``robust_options.actor_critic.config.TRACED``) can be searched; every other flag of the
+config sets the base config all candidates share (``--plugins MODULE_OR_FILE`` as
+train.py's), and the base config itself is always candidate 0. Each config x seed
 trains, then its greedy policy is evaluated on each task's evaluation grid (``--grid``,
 as ``eval_sweep.py``; default the paper's grids) with ``--episodes`` episodes per
 setting; the objective is the mean over tasks of the grid mean return scaled to [0, 1]
@@ -20,7 +26,7 @@ setting; the objective is the mean over tasks of the grid mean return scaled to 
 
 Writes into ``--out``: ``config.json`` (the search), ``chunks/*.npz`` (every finished call;
 ``--resume`` skips them), ``results.csv`` and ``results.md`` (ranked), ``best_config.json``
-(its ``DQNConfig``) and ``best_config.args`` (its ``train.py`` flags).
+(its ``DQNConfig`` or ``ACConfig``) and ``best_config.args`` (its ``train.py`` flags).
 
 Devices: the config x seed axis is sharded over every device JAX sees (``--devices N``:
 the first N); on CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` makes four.
@@ -38,15 +44,30 @@ import time
 from collections.abc import Sequence
 
 from robust_options import config as cfg
-from robust_options import deep, sweep
+from robust_options import sweep
 from robust_options.deep import search
+from robust_options.trainer import Family
+
+DEFAULT_ALGO = "rodqn"
+
+
+def family_of(argv: Sequence[str] | None) -> Family:
+    """The family of the ``--algo`` in ``argv`` (its config class gives the flags); an
+    unknown name gets the default's, and the full parse refuses it."""
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--algo", default=DEFAULT_ALGO)
+    known, _ = first.parse_known_args(argv)
+    return search.ALGO_FAMILY.get(known.algo, search.ALGO_FAMILY[DEFAULT_ALGO])
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Two passes, as ``train.py``'s: ``--algo`` picks the family, whose config's fields
+    become flags."""
+    family = family_of(argv)
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default="rodqn", choices=sorted(deep.ALGORITHMS))
+    parser.add_argument("--algo", default=DEFAULT_ALGO, choices=sorted(search.ALGO_FAMILY))
     parser.add_argument("--space", nargs="+", default=[], help="field=spec ... (see above)")
     parser.add_argument("--space-file", default=None, help="JSON or TOML table of field = spec")
     parser.add_argument("--method", choices=("random", "grid"), default="random")
@@ -72,7 +93,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--out", default=None, help="output directory (default: searches/<algo>)")
     parser.add_argument("--resume", action="store_true", help="finish the search in --out")
     parser.add_argument("--overwrite", action="store_true", help="replace the search in --out")
-    cfg.add_arguments(parser, deep.DQNConfig, skip=("algo",))
+    cfg.add_arguments(parser, family.config_cls, skip=family.fixed)
     args = parser.parse_args(argv)
     for name in ("num_configs", "seeds", "episodes", "max_configs_per_call"):
         if getattr(args, name) < 1:
@@ -88,10 +109,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> search.Search:
     """The search the flags describe; a bad space, config or grid raises ValueError."""
-    given = cfg.prepare_overrides(cfg.overrides_from(args, deep.DQNConfig))  # plugins, set files
-    base = deep.DQNConfig(**{**given, "algo": args.algo})
-    space = search.load_space(args.space_file) if args.space_file else {}
-    for name, dim in search.parse_space(args.space).items():
+    config_cls = search.ALGO_FAMILY[args.algo].config_cls
+    given = cfg.prepare_overrides(cfg.overrides_from(args, config_cls))  # plugins, set files
+    base = config_cls(**{**given, "algo": args.algo})
+    space = search.load_space(args.space_file, config_cls) if args.space_file else {}
+    for name, dim in search.parse_space(args.space, config_cls).items():
         if name in space:
             raise ValueError(f"search space: field {name!r} is in both --space and --space-file")
         space[name] = dim

@@ -41,29 +41,33 @@ subtree masses, the inverse weights at ``qpos0`` (``body_invweight0`` / ``link.i
 every leaf of the ``System`` against ``mjcf.loads`` of the edited xml, and the steps too.
 
 **Backends** (``InvertedPendulumParams.backend``, static). Measured on the development CPU
-(2 cores), one control step at 256 vmapped models and states, 1-step errors as RMS over
-states (a third of them at the slider's end, moving into it) relative to the RMS change of
-the state, against MuJoCo itself (mjx) at timestep 0.001 s:
+(2 cores, shared: speeds vary by up to 2x from run to run; best of 5 interleaved rounds),
+one control step of 256 vmapped models and states. Errors: RMS over 224 free states and 32
+at the slider's end moving into it, relative to the RMS change of each variable over the
+step, against MuJoCo itself (mjx) at a 0.001 s timestep; rollouts: RMS angle error over
+256 episodes of random actions from the reset distribution.
 
-============  ========  ===========  =========================  ================
-backend       timestep  steps/s      1-step error (x_dot, th_   50-step rollout
-                                     dot), free / at the limit  (random actions)
-============  ========  ===========  =========================  ================
-mjx           0.02      ~87k         0.5%, 2% / 23%, 24%        tracks (0.03 rad)
-generalized   0.02      ~69k         0.5%, 2% / 164%, 170%      NaN within 50
-generalized   0.01      ~41k         0.3%, 1% / 9%, 10%         tracks (0.03 rad)
-generalized   0.005     ~18k         0.2%, 0.6% / 2%, 2%        tracks (0.01 rad)
-spring        0.005     ~92k         6%, 68% / 77%, 110%        off by ~1 rad
-positional    0.005     ~27k         13%, 58% / 12%, 65%        off by ~0.5 rad
-============  ========  ===========  =========================  ================
+===========  ========  =======  ==========================  ===============  ===========
+backend      timestep  steps/s  free: x, theta, x', theta'  limit: x', th'   rollout
+===========  ========  =======  ==========================  ===============  ===========
+mjx          0.02      ~87k     22%, 33%, 0.5%, 2%          23%, 24%         0.03 rad
+generalized  0.02      ~69k     23%, 37%, 0.5%, 2%          164%, 170%       NaN by 50
+generalized  0.01      ~41k     11%, 18%, 0.3%, 1%          9%, 10%          0.03 rad
+generalized  0.005     ~18k     5%, 8%, 0.2%, 0.6%          2%, 2%           0.01 rad
+spring       0.005     ~92k     6%, 62%, 6%, 68%            77%, 110%        ~1 rad
+positional   0.005     ~27k     2%, 45%, 13%, 58%           12%, 65%         ~0.5 rad
+===========  ========  =======  ==========================  ===============  ===========
 
-The default, ``"mjx"`` at 0.02 s x 2 (the xml's own timestep, gymnasium's
-discretisation), is the cheapest accurate one: as fast as spring, as accurate as
-generalized at half its timestep, and it is MuJoCo's own (maintained) engine. brax's
-default, generalized at 0.02 s, is unstable at the slider's joint limit, hence 0.01 s here.
-spring and positional are fast but wrong for this model: spring keeps every link's
-rotational inertia at 1 (the xml's ``spring_inertia_scale = 1``), so a pole's inertia,
-and its mass's effect on it, never reach the dynamics; both are offered only to compare.
+The default, ``"mjx"`` at 0.02 s x 2 (the xml's own timestep), is the cheapest accurate
+one. Away from the slider's ends it matches generalized at the same timestep (the
+position errors are semi-implicit Euler's at 0.02 s, on the small position increments
+of one step, as in brax's environment; gymnasium's xml integrates by RK4); at the ends, where
+random actions drive the cart all the time, MuJoCo's constraint solver holds the joint
+limit while generalized at 0.02 s (brax's default for this env) blows up. generalized is
+stable from 0.01 s, at about half mjx's speed, and more accurate at 0.005 s, at a fifth.
+spring and positional are fast but wrong for this model (spring keeps every link's
+rotational inertia at 1, the xml's ``spring_inertia_scale = 1``, so the pole's inertia
+and its mass's share in it never reach the dynamics); they are offered to compare only.
 ``mj_model`` (a static field, read by brax only to validate the model) stays the xml's.
 """
 
@@ -392,12 +396,12 @@ class InvertedPendulum(Environment[InvertedPendulumParams]):
 
 # The task: the pole's mass varies over 1-49 kg (nominal 5.02), uniformly; its default box
 # is pole mass x cart mass, the cart's range RRLS's (1-11 kg; RRLS's pole range is 1-31).
-# Measured (16 episodes per model, at the nominal cart unless said): an LQR tuned at the
-# nominal model balances for the full 1000 steps from 1 to 31 kg, 379 steps at 40 kg and
-# 107 at 50 kg; at a 1 kg cart it fails below 10 kg (8-47 steps); an LQR tuned at each
-# model balances everywhere in the box (every model is feasible); random actions fall in
-# about 5 steps, no action in 15-80. So the range runs from easy to hard for a policy that
-# does not adapt, up to where the nominal controller fails, and no further.
+# Measured on the grid (mean return of 16 episodes): an LQR tuned at the nominal model
+# balances for all 1000 steps from 1 to 33 kg, for 290 at 41 kg and 117 at 49 kg (at the
+# nominal cart; 251 and 111 at an 11 kg cart, 197 at 49 kg on a 6 kg one, and 10 at 1 kg
+# on a 1 kg cart); an LQR tuned at each model balances in every one of those models (all
+# are feasible). Random actions fall in about 5 steps, no action in 15-80. So the range
+# runs from easy to hard for a policy that does not adapt, and stays feasible.
 TASK = TaskSpec(
     name="InvertedPendulum",
     params_type=InvertedPendulumParams,

@@ -33,6 +33,25 @@ from robust_options.envs.brax_tasks import (
     InvertedPendulumParams,
 )
 
+
+def forget_task() -> None:
+    envs.REGISTRY.pop("InvertedPendulum", None)
+    envs.TASKS.pop("InvertedPendulum", None)
+
+
+# Importing brax_tasks registered its task, at collection; other modules' tests check the
+# registry's contents (test_tasks.py), so the task is known only while this module's tests
+# run (the fixture below). test_registration_and_task checks the import's registration.
+forget_task()
+
+
+@pytest.fixture(scope="module", autouse=True)
+def registered():
+    envs.register(InvertedPendulum, brax_tasks.TASK)
+    yield
+    forget_task()
+
+
 ROOT = Path(__file__).resolve().parent.parent
 STEPS = 5  # control steps of each compared trajectory
 # The leaves of a System that a body's mass changes (mjcf.loads of an edited xml).
@@ -187,8 +206,11 @@ def test_steps_equal_brax_pipeline_steps_of_the_edited_xml(nominal, built) -> No
         assert np.isfinite(theirs).all()
         np.testing.assert_allclose(ours, theirs, rtol=1e-4, atol=1e-5)
         assert np.abs(theirs - nominal_run).max() > 1e-2  # the masses reach the physics
-    at_limit = nominal_run[0, 2:4, 0]  # one step after reaching the ends: held at +-1
-    assert np.all(np.abs(at_limit) <= 1.01) and np.all(np.abs(at_limit) > 0.95)
+    # the slider's limit holds: a cart moving into an end bounces back, and none passes it
+    # by more than the soft constraint's give (without it, x would pass 1.04 in one step)
+    first = nominal_run[0]
+    assert np.all(np.sign(first[2:4, 2]) == -np.sign(np.asarray(s0)[2:4, 2]))
+    assert np.abs(nominal_run[:, 2:, 0]).max() < 1.02
 
 
 def test_transition_vmaps_over_models(built) -> None:
@@ -216,7 +238,7 @@ def test_the_control_period_is_physical_and_the_same_for_mjx_and_generalized(nom
     by_generalized = np.asarray(jax.jit(step)(s, acts[0]))
     for out in (by_mjx, by_generalized):
         assert out[4, 0] == pytest.approx(0.5 * CONTROL_PERIOD, rel=0.01)
-        assert out[4, 1] == pytest.approx(0.0, abs=1e-6)
+        assert out[4, 1] == pytest.approx(0.0, abs=1e-3)  # the pole's com is 0.5 mm aside
     free = [0, 1, 4]  # away from the slider's ends, where the two differ most
     change = np.abs(by_mjx[free] - np.asarray(s)[free]).max()
     np.testing.assert_allclose(by_generalized[free], by_mjx[free], atol=0.05 * change)
@@ -245,8 +267,8 @@ def test_episode_rules() -> None:
 
 
 def test_registration_and_task() -> None:
-    """Importing the module registers the task; ``robust_options.envs`` itself imports
-    neither it nor brax."""
+    """The task and its spec; ``robust_options.envs`` imports neither brax nor this module,
+    and importing the module as a plugin registers the task."""
     assert envs.REGISTRY["InvertedPendulum"] is InvertedPendulum
     task = envs.TASKS["InvertedPendulum"]
     assert task is brax_tasks.TASK and task.field == "pole_mass" and len(task.grid) == 7
@@ -256,9 +278,14 @@ def test_registration_and_task() -> None:
         "cart_mass": (1.0, 11.0),
     }
     assert task.range[0] < POLE_MASS < task.range[1]
-    code = (
-        "import sys, robust_options.envs as e; "
-        "assert 'brax' not in sys.modules and 'robust_options.envs.brax_tasks' not in sys.modules; "
-        "assert 'InvertedPendulum' not in e.REGISTRY"
-    )
+    code = """
+import sys
+import robust_options.envs as e
+from robust_options import config
+assert "brax" not in sys.modules and "robust_options.envs.brax_tasks" not in sys.modules
+assert "InvertedPendulum" not in e.REGISTRY
+config.import_plugin("robust_options.envs.brax_tasks")  # as a config's plugins=(...) does
+assert e.REGISTRY["InvertedPendulum"].__module__ == "robust_options.envs.brax_tasks"
+assert e.TASKS["InvertedPendulum"].field == "pole_mass"
+"""
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

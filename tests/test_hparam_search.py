@@ -1,4 +1,5 @@
-"""Hyperparameter search: vmapped configs, sharding, resume, bad spaces, outputs."""
+"""Hyperparameter search: vmapped configs, sharding, resume, bad spaces, outputs; of the
+deep family and of the actor-critic family (deep ROPI)."""
 
 import csv
 import dataclasses
@@ -10,15 +11,17 @@ import textwrap
 
 import chex
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import hparam_search
 import train
+from robust_options import actor_critic, deep, envs
 from robust_options import config as cfg
-from robust_options import deep
 from robust_options.deep import search
-from robust_options.deep.search import driver
+from robust_options.deep.search import driver, ranking
+from robust_options.evaluate import evaluate_grid
 
 TINY = dict(
     tasks=("CartPole",),
@@ -88,10 +91,10 @@ SHARDED = textwrap.dedent(
     import test_hparam_search as t
     assert jax.device_count() == 4
     configs = t.variants()
-    agent = deep.make_train(configs[0], configs[0].uncertainty_sets())
+    agent = search.learner(configs[0])
     member = search.member_fn(agent, search.Evaluation({"CartPole": {"length": [0.5, 2.0]}}, 2, 0))
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2)))
-    hps = deep.stack_hyperparams(configs)
+    hps = agent.stack(configs)
     on_device = []  # what each call computed, before it is copied to the host
     real_to_host = members.to_host
     members.to_host = lambda tree: on_device.append(tree) or real_to_host(tree)
@@ -345,3 +348,148 @@ def test_space_files_in_toml_and_json_read_as_the_cli_syntax(tmp_path):
     (tmp_path / "bad.json").write_text('{"gamma": []}')
     with pytest.raises(ValueError, match=r"gamma=\[\]: an empty list"):
         search.load_space(tmp_path / "bad.json")
+
+
+def test_a_cost_task_scores_by_its_negative_return_range():
+    """Pendulum's reward per step is its largest cost, negated: returns span [-16.27 T, 0]."""
+    per_step = envs.TASKS["Pendulum"].reward_per_step
+    assert per_step < 0 and ranking.REWARD_PER_STEP["Pendulum"] == per_step
+    lo, hi = search.return_range("Pendulum", 200)
+    assert (lo, hi) == (200 * per_step, 0.0) and lo == pytest.approx(-3254.7, abs=0.1)
+    # one config x one seed x (nominal + 2 settings) x 2 episodes; the worst setting -2000
+    returns = np.array([[[[-150.0, -250.0], [-300.0, -500.0], [-1800.0, -2200.0]]]])
+    results = {"Pendulum": returns, "diverged": np.array([[False]])}
+    (row,) = search.summarise([{"learning_rate": 1e-3}], results, {"Pendulum": (lo, hi)})
+    assert row["Pendulum/nominal"] == -200.0 and row["Pendulum/grid_mean"] == -1200.0
+    assert row["objective"] == pytest.approx((-1200.0 - lo) / -lo)  # 0.631
+    assert row["worst_score"] == pytest.approx((-2000.0 - lo) / -lo)  # 0.386
+    assert 0 < row["worst_score"] < row["objective"] < 1
+
+
+AC_FLAGS = [
+    "--algo", "deep-ropi", "--tasks", "CartPole", "--max-steps", "256", "--num-envs", "4",
+    "--num-steps", "32", "--num-epochs", "1", "--num-minibatches", "2", "--hidden-size", "16",
+    "--grid", "CartPole:length=0.5/2", "--episodes", "2", "--seeds", "1",
+]  # fmt: skip
+
+
+def ac_config(saved: dict) -> actor_critic.ACConfig:
+    """An ``ACConfig`` saved as JSON (its tuples made lists)."""
+    return actor_critic.ACConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    )
+
+
+@pytest.fixture(scope="module")
+def ac_search(tmp_path_factory):
+    """A tiny deep-ROPI search, 2 configs (the base and learning_rate 1e-3) x 1 seed in one
+    call: (its directory, its flags, the CLI's return code)."""
+    out = tmp_path_factory.mktemp("ac_search") / "s"
+    argv = [*AC_FLAGS, "--space", "learning_rate=1e-3", "--method", "grid", "--out", str(out)]
+    return out, argv, hparam_search.main(argv)
+
+
+def test_an_actor_critic_search_ranks_resumes_and_its_best_config_trains(
+    ac_search, tmp_path, capsys
+):
+    out, argv, code = ac_search
+    assert code == 0
+    with open(out / search.RESULTS_CSV) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["rank"]) for r in rows] == [1, 2]
+    assert {float(r["learning_rate"]) for r in rows} == {2.5e-4, 1e-3}
+    objective = [float(r["objective"]) for r in rows]
+    assert objective == sorted(objective, reverse=True)
+    for r in rows:
+        np.testing.assert_allclose(float(r["objective"]), float(r["CartPole/grid_mean"]) / 200)
+    done = search.load_chunks(out)
+    assert not np.array_equal(done[0]["CartPole"], done[1]["CartPole"])  # the value mattered
+    saved = json.loads((out / search.BEST_JSON).read_text())
+    best = ac_config(saved)
+    assert best.algo == "deep-ropi" and best.learning_rate == float(rows[0]["learning_rate"])
+    flags = (out / search.BEST_ARGS).read_text().split()
+    args, family = train.parse_args(flags)
+    assert family.config_cls is actor_critic.ACConfig
+    overrides = cfg.overrides_from(args, family.config_cls)
+    assert family.config_cls(**{**overrides, "algo": args.algo}) == best
+    run = tmp_path / "run"
+    assert train.main([*flags, "--seeds", "1", "--eval-episodes", "2", "--out", str(run)]) == 0
+    # train.py's seed 0 is the search's, its evaluation key 0 the search's: the same run
+    nominal = json.loads((run / "evaluation.json").read_text())["CartPole"]["mean"]
+    np.testing.assert_allclose(nominal, float(rows[0]["CartPole/nominal"]), rtol=1e-6)
+    capsys.readouterr()
+    assert hparam_search.main([*argv, "--resume"]) == 0  # every chunk saved: nothing runs
+    assert "2 configs done before, 0 to run" in capsys.readouterr().out
+    with open(out / search.RESULTS_CSV) as f:
+        assert list(csv.DictReader(f)) == rows
+    assert hparam_search.main([*argv, "--hidden-size", "8", "--resume"]) == 2
+    assert "differs" in capsys.readouterr().err
+
+
+def test_an_actor_critic_member_equals_a_plain_run_of_its_config(ac_search):
+    """Config 1 reached the vmapped members as a stacked learning rate; a plain
+    ``make_train(config).train(key)`` of it, evaluated alike, gives the same returns."""
+    out, _, code = ac_search
+    assert code == 0
+    record = json.loads((out / "config.json").read_text())
+    base = ac_config(record["base"])
+    config = dataclasses.replace(base, **record["candidates"][1])
+    assert config.learning_rate == 1e-3 != base.learning_rate
+    ppo = actor_critic.make_train(config, config.uncertainty_sets())
+    evaluation = search.Evaluation(record["grids"], record["episodes"], record["eval_seed"])
+    settings = search.settings_of(search.learner(config), 0, evaluation)
+
+    def alone(key):
+        state, metrics = ppo.train(key)
+        policy = ppo.greedy_policy(state, 0)
+        key = jax.random.key(evaluation.seed)
+        returns = evaluate_grid(ppo.envs[0], policy, settings, key, evaluation.episodes)[0]
+        return returns, jnp.any(metrics["nonfinite_loss"])
+
+    returns, diverged = jax.jit(alone)(jax.random.split(jax.random.key(record["seed"]), 1)[0])
+    member = search.load_chunks(out)[1]  # (seeds, 1 + settings, episodes)
+    np.testing.assert_allclose(member["CartPole"][0], returns)
+    assert member["diverged"][0] == diverged == False  # noqa: E712
+
+
+@pytest.mark.parametrize(
+    "algo, space, message",
+    [
+        ("ppo", "exploration_steps=10,20", "unknown field 'exploration_steps' of ACConfig"),
+        ("deep-ropi", "num_envs=4,8", "'num_envs' is static"),
+        ("ppo", "clip_eps=-0.1", "clip_eps must be a finite number >= 0, got -0.1"),
+        ("rodqn", "ent_coef=0,0.01", "unknown field 'ent_coef' of DQNConfig"),
+    ],
+)
+def test_each_family_searches_only_its_own_traced_fields(algo, space, message, tmp_path, capsys):
+    out = tmp_path / "s"
+    flags = AC_FLAGS[2:] if algo != "rodqn" else TINY_FLAGS
+    assert hparam_search.main(["--algo", algo, *flags, "--space", space, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        tiny(schedule="alternate", dueling=True, uncertainty_kind="even", learning_rate=3e-4),
+        actor_critic.ACConfig(
+            algo="epopt",
+            tasks=("Pendulum", "CartPole"),
+            activation="relu",
+            anneal_lr=False,
+            normalize_observations=True,
+            uncertainty=("Pendulum:m=0.5~2,l=0.5~1.5",),
+            ent_coef=0.0,
+            learning_rate=1 / 3,
+        ),
+    ],
+    ids=["deep", "actor-critic"],
+)
+def test_best_config_args_rebuild_a_config_of_either_family(config):
+    """Strings, bools, tuples and floats (exactly) as ``train.py`` reads them."""
+    args, family = train.parse_args(search.train_args(config))
+    assert family.config_cls is type(config)
+    assert (
+        family.config_cls(**{**cfg.overrides_from(args, type(config)), "algo": args.algo}) == config
+    )

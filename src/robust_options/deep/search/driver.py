@@ -14,9 +14,7 @@ import jax
 import numpy as np
 
 from robust_options import runner
-from robust_options.deep import make_train
-from robust_options.deep.config import DQNConfig
-from robust_options.deep.hyperparams import stack_hyperparams
+from robust_options.deep.search.families import learner
 from robust_options.deep.search.members import Evaluation, member_fn, run_members, vectorised
 from robust_options.deep.search.ranking import markdown, return_range, summarise, train_args
 from robust_options.deep.search.space import Dimension, candidates, configs_of
@@ -31,6 +29,8 @@ class Search:
 
     Attributes:
       base: the config every candidate starts from (static fields shared); candidate 0.
+        A ``DQNConfig`` or an ``ACConfig``: its class picks the family
+        (:data:`~.families.LEARNERS`).
       space: the searched fields.
       method: ``"grid"`` or ``"random"``.
       num_configs: random draws (``random`` only).
@@ -41,7 +41,7 @@ class Search:
       evaluation: the objective's grids and episodes.
     """
 
-    base: DQNConfig
+    base: Any
     space: Mapping[str, Dimension]
     method: str
     num_configs: int
@@ -122,8 +122,8 @@ def run_search(
     out = os.fspath(out)
     values = search.candidates()
     configs = configs_of(search.base, values)
-    dqn = make_train(search.base, search.base.uncertainty_sets())
-    member = member_fn(dqn, search.evaluation)
+    agent = learner(search.base)
+    member = member_fn(agent, search.evaluation)
     writer = jax.process_index() == 0
     if writer:
         runner.prepare_directory(out, search.record(values), resume=resume, overwrite=overwrite)
@@ -143,7 +143,7 @@ def run_search(
     keys = np.asarray(
         jax.random.key_data(jax.random.split(jax.random.key(search.seed), search.seeds))
     )
-    hps = stack_hyperparams(configs)
+    hps = agent.stack(configs)
     compiled = vectorised(member)
     tic = time.perf_counter()
     for call, start in enumerate(range(0, len(todo), per_call), 1):
@@ -163,7 +163,7 @@ def run_search(
             f"{len(configs)} configs, {time.perf_counter() - tic:.0f} s")  # fmt: skip
     results = {k: np.stack([done[i][k] for i in range(len(configs))]) for k in done[0]}
     spans = {
-        t: return_range(t, int(dqn.agent.nominal(k).max_steps_in_episode))
+        t: return_range(t, int(agent.sets[k].nominal.max_steps_in_episode))
         for k, t in enumerate(search.base.tasks)
     }
     rows = summarise(values, results, spans)
@@ -175,7 +175,7 @@ def run_search(
 def write_outputs(
     out: str,
     rows: Sequence[Mapping[str, Any]],
-    configs: Sequence[DQNConfig],
+    configs: Sequence[Any],
     fields: Sequence[str],
     tasks: Sequence[str],
 ) -> None:

@@ -1,6 +1,7 @@
 """Search members: one config x seed trained and evaluated, vmapped and sharded.
 
-:func:`member_fn` trains one config x seed (``DQN.train`` with its ``Hyperparams``) and
+:func:`member_fn` trains one config x seed (a :class:`~.families.Learner`'s ``train``
+with its hyperparameters: the deep family's ``Hyperparams``, the actor-critic's dict) and
 evaluates the greedy policy of every task on its nominal model and on an evaluation grid
 of models (``evaluate_grid``, common random numbers for every member). ``vmap`` over
 members, then ``jit``; with several devices the member axis is sharded over a 1-D mesh
@@ -11,18 +12,18 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from robust_options.deep.agent import Agent
-from robust_options.deep.dqn import DQN
-from robust_options.deep.hyperparams import Hyperparams
 from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
+
+if TYPE_CHECKING:
+    from robust_options.deep.search.families import Learner
 
 AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 
@@ -36,33 +37,32 @@ class Evaluation:
     seed: int
 
 
-def settings_of(agent: Agent, task: int, evaluation: Evaluation) -> Any:
+def settings_of(learner: Learner, task: int, evaluation: Evaluation) -> Any:
     """Task ``task``'s nominal model followed by its evaluation grid, one batched pytree."""
-    nominal = agent.nominal(task)
-    axes = evaluation.grids[agent.config.tasks[task]]
+    nominal = learner.sets[task].nominal
+    axes = evaluation.grids[learner.config.tasks[task]]
     grid = sets.grid(nominal, **{k: [float(x) for x in v] for k, v in axes.items()})
     return jax.tree.map(
         lambda n, g: jnp.concatenate([jnp.asarray(n)[None], jnp.asarray(g)]), nominal, grid.params
     )
 
 
-def member_fn(dqn: DQN, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
+def member_fn(learner: Learner, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
     """``member(key_data, hyperparams) -> {task: returns (1 + settings, episodes), ...}``.
 
     Trains one run and evaluates its greedy policy per task on the nominal model (row 0)
     and every grid setting; ``diverged`` flags a non-finite loss during training. To be
-    vmapped with ``axis_name=AXIS`` (:func:`vectorised`): the agent's conds then share
-    their predicates over the members (``DQN.shared``).
+    vmapped with ``axis_name=AXIS`` (:func:`vectorised`): the deep agent's conds then
+    share their predicates over the members (``DQN.shared``).
     """
-    dqn, agent = dataclasses.replace(dqn, axis_name=AXIS), dqn.agent
-    settings = [settings_of(agent, k, evaluation) for k in range(agent.num_tasks)]
+    settings = [settings_of(learner, k, evaluation) for k in range(len(learner.envs))]
 
-    def member(key_data: jax.Array, hp: Hyperparams) -> dict[str, jax.Array]:
-        state, metrics = dqn.train(jax.random.wrap_key_data(key_data), hp)
+    def member(key_data: jax.Array, hp: Any) -> dict[str, jax.Array]:
+        state, metrics = learner.train(jax.random.wrap_key_data(key_data), hp)
         key = jax.random.key(evaluation.seed)
         out = {"diverged": jnp.any(metrics["nonfinite_loss"])}
-        for k, (task, env) in enumerate(zip(agent.config.tasks, agent.envs, strict=True)):
-            policy = agent.greedy_policy(state.params, k)
+        for k, (task, env) in enumerate(zip(learner.config.tasks, learner.envs, strict=True)):
+            policy = learner.policy(state, k)
             out[task] = evaluate_grid(env, policy, settings[k], key, evaluation.episodes)[0]
         return out
 
@@ -97,7 +97,7 @@ def padded(n: int, multiple: int) -> int:
 def run_members(
     member: Callable,
     keys: np.ndarray,
-    hps: Hyperparams,
+    hps: Any,
     devices: Sequence[jax.Device] | None = None,
     compiled: Callable | None = None,
 ) -> dict[str, np.ndarray]:

@@ -14,14 +14,15 @@ from typing import Any
 import numpy as np
 
 from robust_options import envs, sweep
-from robust_options.deep.config import DQNConfig
 
-# A view of the task specs: +1 per step (returns span [0, T]) or -1 ([-T, 0]).
+# A view of the task specs: +1 per step (returns span [0, T]), -1 ([-T, 0]) or a cost
+# task's largest cost of a step, negated (Pendulum's about -16.27: [-16.27 T, 0]).
 REWARD_PER_STEP = {name: t.reward_per_step for name, t in envs.TASKS.items()}
 
 
 def return_range(task: str, max_steps: int) -> tuple[float, float]:
-    """The span of an episode's return: [0, T] (CartPole) or [-T, 0] (Acrobot)."""
+    """The span of an episode's return: [0, T] (CartPole), [-T, 0] (Acrobot) or, for a
+    cost task, [reward_per_step * T, 0] (Pendulum)."""
     return envs.TASKS[task].return_range(max_steps)
 
 
@@ -96,9 +97,10 @@ def markdown(rows: Sequence[Mapping[str, Any]], fields: Sequence[str], tasks: Se
     return "\n".join(lines) + "\n"
 
 
-def train_args(config: DQNConfig) -> list[str]:
-    """``train.py`` flags that rebuild ``config``: ``--algo`` and every non-default field."""
-    default = DQNConfig()
+def train_args(config: Any) -> list[str]:
+    """``train.py`` flags that rebuild ``config`` (a ``DQNConfig`` or an ``ACConfig``):
+    ``--algo`` and every field that differs from its class's default."""
+    default = type(config)()
     args = ["--algo", config.algo]
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
@@ -110,5 +112,5 @@ def train_args(config: DQNConfig) -> list[str]:
         elif isinstance(value, tuple):
             args += [flag, *map(str, value)]
         else:
-            args += [flag, "none" if value is None else repr(value)]
+            args += [flag, "none" if value is None else str(value)]  # str(float): exact
     return args

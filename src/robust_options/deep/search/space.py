@@ -1,8 +1,10 @@
-"""The search space: traced fields of ``DQNConfig`` and the values each may take.
+"""The search space: traced fields of a family's config and the values each may take.
 
-A *space* maps traced fields (``deep.TRACED``) to values: an explicit list, or a log /
-linear range, continuous or with a point count. The candidates (a grid, or random draws,
-plus the base config) differ only in traced fields, so they share one compiled function.
+A *space* maps traced fields (those declared ``traced=True``: ``deep.TRACED`` of
+``DQNConfig``, ``actor_critic.config.TRACED`` of ``ACConfig``) to values: an explicit
+list, or a log / linear range, continuous or with a point count. The candidates (a grid,
+or random draws, plus the base config) differ only in traced fields, so they share one
+compiled function.
 """
 
 from __future__ import annotations
@@ -19,7 +21,8 @@ from typing import Any
 import numpy as np
 import tomllib
 
-from robust_options.deep.config import TRACED, DQNConfig
+from robust_options.config import traced_fields
+from robust_options.deep.config import DQNConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,7 +30,7 @@ class Dimension:
     """One searched field.
 
     Attributes:
-      name: a traced field of ``DQNConfig``.
+      name: a traced field of the searched config class.
       kind: ``"values"`` (an explicit list), ``"log"`` or ``"linear"`` (a range).
       values: the list (``"values"``).
       low, high: the range's bounds (``low < high``; both > 0 for ``"log"``).
@@ -82,24 +85,29 @@ def _number(name: str, text: str, spec: Any) -> float:
     return value
 
 
-def check_field(name: str) -> None:
-    """``name`` is a field of ``DQNConfig`` that can be traced, or a ValueError says why."""
-    fields = {f.name for f in dataclasses.fields(DQNConfig)}
+def check_field(name: str, config_cls: type = DQNConfig) -> None:
+    """``name`` is a field of ``config_cls`` that can be traced, or a ValueError says why."""
+    fields = {f.name for f in dataclasses.fields(config_cls)}
+    traced = ", ".join(traced_fields(config_cls))
     if name not in fields:
         raise ValueError(
-            f"search space: unknown field {name!r}; searchable fields: {', '.join(TRACED)}"
+            f"search space: unknown field {name!r} of {config_cls.__name__}; searchable "
+            f"fields: {traced}"
         )
-    if name not in TRACED:
+    if name not in traced_fields(config_cls):
         raise ValueError(
             f"search space: {name!r} is static (it sets an array shape, a loop length or a "
             f"code path, so it cannot vary inside one compiled call); searchable fields: "
-            f"{', '.join(TRACED)}"
+            f"{traced}"
         )
 
 
-def parse_dimension(name: str, spec: str | Sequence[float]) -> Dimension:
-    """``v1,v2,...`` | ``log:lo:hi[:n]`` | ``linear:lo:hi[:n]`` (or a list) -> a Dimension."""
-    check_field(name)
+def parse_dimension(
+    name: str, spec: str | Sequence[float], config_cls: type = DQNConfig
+) -> Dimension:
+    """``v1,v2,...`` | ``log:lo:hi[:n]`` | ``linear:lo:hi[:n]`` (or a list) -> a Dimension
+    of a traced field of ``config_cls``."""
+    check_field(name, config_cls)
     if not isinstance(spec, str):
         items = list(spec)
         if not items:
@@ -127,8 +135,9 @@ def parse_dimension(name: str, spec: str | Sequence[float]) -> Dimension:
     return Dimension(name, head, low=low, high=high, num=num)
 
 
-def parse_space(items: Sequence[str]) -> dict[str, Dimension]:
-    """``["learning_rate=log:1e-4:1e-3", "exploration_steps=5000,10000"]`` -> the space."""
+def parse_space(items: Sequence[str], config_cls: type = DQNConfig) -> dict[str, Dimension]:
+    """``["learning_rate=log:1e-4:1e-3", "exploration_steps=5000,10000"]`` -> the space
+    (of ``config_cls``'s traced fields)."""
     space: dict[str, Dimension] = {}
     for item in items:
         name, eq, spec = item.partition("=")
@@ -137,22 +146,22 @@ def parse_space(items: Sequence[str]) -> dict[str, Dimension]:
         name = name.strip().replace("-", "_")
         if name in space:
             raise ValueError(f"search space: field {name!r} is given twice")
-        space[name] = parse_dimension(name, spec)
+        space[name] = parse_dimension(name, spec, config_cls)
     return space
 
 
-def load_space(path: str | os.PathLike) -> dict[str, Dimension]:
+def load_space(path: str | os.PathLike, config_cls: type = DQNConfig) -> dict[str, Dimension]:
     """A space file: a JSON or TOML table of ``field = "spec"`` or ``field = [values]``."""
     with open(path, "rb") as f:
         table = tomllib.load(f) if os.fspath(path).endswith(".toml") else json.load(f)
     if not isinstance(table, dict) or not table:
         raise ValueError(f"search space file {path} must hold a non-empty table of fields")
-    return {name: parse_dimension(name, spec) for name, spec in table.items()}
+    return {name: parse_dimension(name, spec, config_cls) for name, spec in table.items()}
 
 
-def _as_field(name: str, value: float) -> Any:
-    """``value`` in the type of ``DQNConfig.<name>`` (ranges of int fields are rounded)."""
-    kind = typing.get_type_hints(DQNConfig)[name]
+def _as_field(name: str, value: float, config_cls: type) -> Any:
+    """``value`` in the type of ``config_cls.<name>`` (ranges of int fields are rounded)."""
+    kind = typing.get_type_hints(config_cls)[name]
     return round(value) if kind is int else float(value)
 
 
@@ -161,7 +170,7 @@ def candidates(
     method: str,
     num_configs: int,
     seed: int,
-    base: DQNConfig,
+    base: Any,
 ) -> list[dict[str, Any]]:
     """The searched values of every candidate, the base config's first, without repeats.
 
@@ -169,6 +178,8 @@ def candidates(
     ``random``: ``num_configs`` draws (a seeded numpy generator, so a resumed search
     draws the same candidates).
     """
+    for name in space:
+        check_field(name, type(base))
     if method == "grid":
         axes = []
         for dim in space.values():
@@ -184,13 +195,13 @@ def candidates(
         raise ValueError(f"method must be 'grid' or 'random', got {method!r}")
     out = [{n: getattr(base, n) for n in space}]
     for draw in draws:
-        values = {n: _as_field(n, v) for n, v in draw.items()}
+        values = {n: _as_field(n, v, type(base)) for n, v in draw.items()}
         if values not in out:
             out.append(values)
     return out
 
 
-def configs_of(base: DQNConfig, values: Sequence[Mapping[str, Any]]) -> list[DQNConfig]:
+def configs_of(base: Any, values: Sequence[Mapping[str, Any]]) -> list[Any]:
     """Each candidate as a validated config (a bad value fails here, naming the field)."""
     out = []
     for v in values:
