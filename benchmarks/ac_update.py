@@ -16,6 +16,7 @@ are printed. Compilation is excluded.
 
     python benchmarks/ac_update.py
     python benchmarks/ac_update.py --repeats 7 --num-models 5
+    python benchmarks/ac_update.py --smoke    # one tiny iteration of each
 """
 
 from __future__ import annotations
@@ -31,9 +32,12 @@ from robust_options.actor_critic import ACConfig, make_train
 VARIANTS = ("ppo", "deep-ropi", "deep-ropi-cvar", "epopt")
 
 
-def timed(algo: str, num_models: int, inner: int):
+SMOKE = dict(num_envs=2, num_steps=16, num_epochs=1, num_minibatches=2, hidden_size=8)
+
+
+def timed(algo: str, num_models: int, inner: int, **changes):
     """A function that times ``inner`` iterations of ``algo`` (seconds per iteration)."""
-    config = ACConfig(algo=algo, num_models=num_models)
+    config = ACConfig(algo=algo, num_models=num_models, **changes)
     ppo = make_train(config, config.uncertainty_sets())
     state = jax.jit(ppo.init)(jax.random.key(0))
     many = jax.jit(lambda s: jax.lax.scan(ppo.iteration, s, None, inner)[0].iteration)
@@ -53,13 +57,17 @@ def main() -> None:
     parser.add_argument("--num-models", type=int, default=5, help="sampled models (+ nominal)")
     parser.add_argument("--inner", type=int, default=5, help="iterations per timing")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved repetitions")
+    parser.add_argument("--smoke", action="store_true", help="a tiny iteration, to check it runs")
     args = parser.parse_args()
-    runs = {algo: timed(algo, args.num_models, args.inner) for algo in VARIANTS}
+    changes = SMOKE if args.smoke else {}
+    if args.smoke:
+        args.inner, args.repeats = 1, 1
+    runs = {algo: timed(algo, args.num_models, args.inner, **changes) for algo in VARIANTS}
     times = {algo: [] for algo in VARIANTS}
     for _ in range(args.repeats):
         for algo in VARIANTS:
             times[algo].append(runs[algo]())
-    steps = ACConfig().steps_per_iteration * 2  # both tasks
+    steps = ACConfig(**changes).steps_per_iteration * 2  # both tasks
     print(f"{args.num_models + 1} models per set; {steps} env steps per iteration; "
           f"median of {args.repeats} interleaved repeats of {args.inner} iterations")  # fmt: skip
     for algo in VARIANTS:

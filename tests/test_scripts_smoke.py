@@ -31,6 +31,8 @@ SCRIPTS = {
     "benchmarks/replay_buffer.py": ["--smoke"],
     "benchmarks/sweep_eval.py": ["--smoke"],
     "benchmarks/dqn_update.py": ["--smoke"],
+    "benchmarks/ac_update.py": ["--smoke"],
+    "benchmarks/rejax_ppo.py": ["--smoke"],
     "benchmarks/training_throughput.py": ["--smoke"],
     "benchmarks/seed_split.py": ["--smoke"],
     "benchmarks/update_interval.py": ["--smoke"],
@@ -66,6 +68,7 @@ SLOW_SCRIPTS = {
     "benchmarks/episode_budget.py",
     "benchmarks/vmapped_configs.py",
     "benchmarks/dqn_update.py",
+    "benchmarks/ac_update.py",  # tests/test_actor_critic.py runs the iterations it times
     "reproduce.py",  # tests/test_reproduce.py runs it in the suite
     "hparam_search.py",  # tests/test_hparam_search.py runs its command line in the suite
     "benchmarks/linear_cartpole.py",  # the linear agents train in tests/test_linear_*.py
