@@ -89,7 +89,10 @@ class ACConfig:
     num_steps: int = field(125, "steps of each environment per iteration")
     num_epochs: int = field(4, "passes over each iteration's data")
     num_minibatches: int = field(4, "minibatches per epoch")
-    hidden_size: int = field(64, "width of the three hidden layers")
+    hidden_size: int = field(64, "width of the hidden layers")
+    head_layers: int = field(
+        1, "hidden layers of each task's own (1: the paper's option heads, the third layer)"
+    )
     activation: Literal["tanh", "relu"] = field("tanh", "the hidden layers' activation")
     normalize_observations: bool = field(
         False, "scale inputs by running mean and variance (saved with the run)"
@@ -196,6 +199,7 @@ def _check_numbers(c: ACConfig) -> None:
     require_positive_int(c, "max_steps", "chunk_steps", "num_models", "num_envs", "num_steps")
     require_positive_int(c, "num_epochs", "num_minibatches", "hidden_size", "return_window")
     require(is_int(c.box_samples) and c.box_samples >= 0, "box_samples", c.box_samples, ">= 0")
+    require(is_int(c.head_layers) and c.head_layers >= 0, "head_layers", c.head_layers, ">= 0")
     require(c.activation in ("tanh", "relu"), "activation", c.activation, "'tanh' or 'relu'")
     for name in ("anneal_lr", "normalize_observations"):
         require(isinstance(getattr(c, name), bool), name, getattr(c, name), "a bool")

@@ -54,17 +54,20 @@ def action_spec(env) -> ActionSpec:
 
 
 class Head(nn.Module):
-    """A task's head: the third hidden layer and a linear output layer."""
+    """A task's head: ``layers`` hidden layers of its own (the paper's option head: one, the
+    third hidden layer) and a linear output layer."""
 
     hidden_size: int
     features: int
     output_scale: float  # the output layer's init gain (:func:`scaled_init`)
     activation: str
+    layers: int = 1
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        hidden = nn.Dense(self.hidden_size, kernel_init=scaled_init(np.sqrt(2)))
-        x = getattr(nn, self.activation)(hidden(x))
+        for _ in range(self.layers):
+            hidden = nn.Dense(self.hidden_size, kernel_init=scaled_init(np.sqrt(2)))
+            x = getattr(nn, self.activation)(hidden(x))
         return nn.Dense(self.features, kernel_init=scaled_init(self.output_scale))(x)
 
 
@@ -92,13 +95,14 @@ class ActorCritic(nn.Module):
     actions: Sequence[ActionSpec]
     hidden_size: int = 64
     activation: str = "tanh"
+    head_layers: int = 1
 
     def setup(self) -> None:
         self.actor_trunk = Trunk(self.hidden_size, self.activation)
         self.critic_trunk = Trunk(self.hidden_size, self.activation)
-        h, act = self.hidden_size, self.activation
-        self.policy_heads = [Head(h, a.size, 0.01, act) for a in self.actions]
-        self.value_heads = [Head(h, 1, 1.0, act) for _ in self.actions]
+        h, act, n = self.hidden_size, self.activation, self.head_layers
+        self.policy_heads = [Head(h, a.size, 0.01, act, n) for a in self.actions]
+        self.value_heads = [Head(h, 1, 1.0, act, n) for _ in self.actions]
         self.log_stds = [
             self.param(f"log_std_{k}", nn.initializers.zeros_init(), (a.size,))
             for k, a in enumerate(self.actions)

@@ -78,7 +78,7 @@ class PPO:
     @property
     def network(self) -> nets.ActorCritic:
         c = self.config
-        return nets.ActorCritic(self.specs, c.hidden_size, c.activation)
+        return nets.ActorCritic(self.specs, c.hidden_size, c.activation, c.head_layers)
 
     def optimizer(self, hp: dict[str, jax.Array]) -> optax.GradientTransformation:
         c = self.config
