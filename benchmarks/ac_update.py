@@ -40,7 +40,7 @@ def timed(algo: str, num_models: int, inner: int, **changes):
     config = ACConfig(algo=algo, num_models=num_models, **changes)
     ppo = make_train(config, config.uncertainty_sets())
     state = jax.jit(ppo.init)(jax.random.key(0))
-    many = jax.jit(lambda s: jax.lax.scan(ppo.iteration, s, None, inner)[0].iteration)
+    many = jax.jit(lambda s: jax.lax.scan(ppo.iteration, s, None, inner)[0])  # the whole state
     many.lower(state).compile()
     jax.block_until_ready(many(state))
 
