@@ -62,11 +62,21 @@ from robust_options.envs.environment import Environment
 
 
 def check_action(env: Environment, a: jax.Array, params: Any) -> None:
-    """Asserts that ``a`` is an integer-valued index in ``range(env.num_actions(params))``.
+    """Asserts that ``a`` is an integer-valued index in ``range(env.num_actions(params))``,
+    or, for a continuous environment, a finite vector of ``action_size`` reals (values
+    beyond ``action_high`` are clipped by the physics, as gymnasium's are).
 
     Float indices are allowed through to the check (CartPole's arithmetic accepts them);
     Acrobot's table look-up refuses a float index at trace time, before any check runs.
     """
+    if env.continuous:
+        a = jnp.asarray(a)
+        if a.shape not in ((), (env.action_size,)):
+            raise ValueError(
+                f"{env.name} takes {env.action_size} action reals, got shape {a.shape}"
+            )
+        checkify.check(jnp.all(jnp.isfinite(a)), f"{env.name} action must be finite, got {{}}", a)
+        return
     n = env.num_actions(params)
     a = jnp.asarray(a)
     ok = (a == jnp.round(a)) & (a >= 0) & (a < n)

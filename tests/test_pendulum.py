@@ -220,3 +220,13 @@ def test_the_deep_dqn_config_refuses_a_continuous_task():
 
     with pytest.raises(ValueError, match="Pendulum's are continuous"):
         DQNConfig(tasks=("Pendulum",))
+
+
+def test_checked_mode_refuses_a_non_finite_or_misshapen_torque():
+    env = envs.checked(envs.make("Pendulum"))
+    _, state = env.reset(jax.random.key(0))
+    env.step(jax.random.key(1), state, jnp.array([1.0]))  # a valid torque passes
+    with pytest.raises(Exception, match="Pendulum action must be finite"):
+        env.step(jax.random.key(1), state, jnp.array([jnp.nan]))
+    with pytest.raises(ValueError, match="takes 1 action reals"):
+        env.step(jax.random.key(1), state, jnp.zeros(2))
