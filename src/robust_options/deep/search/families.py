@@ -22,11 +22,12 @@ from robust_options import actor_critic, algorithms, deep
 from robust_options.actor_critic.config import ACConfig
 from robust_options.deep.config import DQNConfig
 from robust_options.deep.hyperparams import hyperparams_of
-from robust_options.deep.search.members import AXIS
 from robust_options.envs.environment import Environment
 from robust_options.envs.sets import UncertaintySet
 from robust_options.evaluate import Policy
 from robust_options.trainer import Family
+
+AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +59,7 @@ class Learner:
 
 def deep_learner(config: DQNConfig) -> Learner:
     """A deep (DQN family) agent; its conds share their predicates over the members
-    (``DQN.shared``, the ``vmap`` axis :data:`~.members.AXIS`)."""
+    (``DQN.shared``, the ``vmap`` axis :data:`AXIS`)."""
     dqn = deep.make_train(config, config.uncertainty_sets())
     dqn, agent = dataclasses.replace(dqn, axis_name=AXIS), dqn.agent
     return Learner(

@@ -12,20 +12,16 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from robust_options.deep.search.families import AXIS, Learner
 from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
-
-if TYPE_CHECKING:
-    from robust_options.deep.search.families import Learner
-
-AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 
 
 @dataclasses.dataclass(frozen=True)
