@@ -16,7 +16,7 @@ from scipy import stats
 import eval_sweep
 import train
 from robust_options import algorithms, envs
-from robust_options.actor_critic import ACConfig, losses, make_train
+from robust_options.actor_critic import ACConfig, acting, losses, make_train
 from robust_options.actor_critic import network as nets
 from robust_options.envs import sets
 
@@ -275,3 +275,28 @@ def test_gaussian_sampling_draws_the_density_it_scores():
         jax.random.split(jax.random.key(0), 20_000)
     )
     assert abs(float(draws.mean()) - 0.7) < 0.02 and abs(float(draws.std()) - 0.5) < 0.02
+
+
+BOX = "CartPole:length=0.5~5,masscart=0.5~2"
+
+
+@pytest.mark.parametrize("algo", ["ppo-dr", "ppo-dr-worst", "deep-ropi"])
+def test_over_a_box_the_acting_models_are_drawn_inside_it_or_at_its_held_points(algo):
+    config = ACConfig(algo=algo, uncertainty=(BOX,), **{**SMALL, "num_envs": 16, "max_steps": 512})
+    (held,) = config.uncertainty_sets()
+    hp = make_train(config, (held,)).hyperparams()
+    counts = (jnp.zeros(len(held)), jnp.zeros(len(held), jnp.int32))
+    params, index = acting.draw(config, held, counts, jax.random.key(0), 16, hp)
+    lengths, carts = np.asarray(params.length), np.asarray(params.masscart)
+    if algo == "deep-ropi":  # acts in the nominal model (its backups: over the held points)
+        assert (
+            (np.asarray(index) == -1).all() and np.allclose(lengths, 0.5) and np.allclose(carts, 1)
+        )
+        return
+    assert ((0.5 <= lengths) & (lengths <= 5) & (0.5 <= carts) & (carts <= 2)).all()
+    uniform = np.asarray(index) == -1  # a uniform draw from the box itself, not a held point
+    assert uniform.any() and len(np.unique(lengths[uniform])) == uniform.sum()
+    if algo == "ppo-dr-worst":  # the rest act at the held point of lowest recent return
+        worst = np.asarray(index)[~uniform]
+        assert (~uniform).any() and len(set(worst.tolist())) == 1
+        np.testing.assert_allclose(lengths[~uniform], held.values["length"][worst[0]], rtol=1e-6)
