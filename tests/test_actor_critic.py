@@ -288,15 +288,14 @@ def test_over_a_box_the_acting_models_are_drawn_inside_it_or_at_its_held_points(
     counts = (jnp.zeros(len(held)), jnp.zeros(len(held), jnp.int32))
     params, index = acting.draw(config, held, counts, jax.random.key(0), 16, hp)
     lengths, carts = np.asarray(params.length), np.asarray(params.masscart)
+    index = np.asarray(index)
     if algo == "deep-ropi":  # acts in the nominal model (its backups: over the held points)
-        assert (
-            (np.asarray(index) == -1).all() and np.allclose(lengths, 0.5) and np.allclose(carts, 1)
-        )
+        assert (index == -1).all() and np.allclose(lengths, 0.5) and np.allclose(carts, 1)
         return
-    assert ((0.5 <= lengths) & (lengths <= 5) & (0.5 <= carts) & (carts <= 2)).all()
-    uniform = np.asarray(index) == -1  # a uniform draw from the box itself, not a held point
+    assert (np.clip(lengths, 0.5, 5) == lengths).all() and (np.clip(carts, 0.5, 2) == carts).all()
+    uniform = index == -1  # a uniform draw from the box itself, not a held point
     assert uniform.any() and len(np.unique(lengths[uniform])) == uniform.sum()
     if algo == "ppo-dr-worst":  # the rest act at the held point of lowest recent return
-        worst = np.asarray(index)[~uniform]
+        worst = index[~uniform]
         assert (~uniform).any() and len(set(worst.tolist())) == 1
         np.testing.assert_allclose(lengths[~uniform], held.values["length"][worst[0]], rtol=1e-6)
