@@ -254,6 +254,7 @@ def test_a_run_resumes_bit_for_bit_its_normaliser_is_saved_and_its_sweep_uses_it
     built, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
     chex.assert_trees_all_equal(resumed, expected)
+    assert not np.allclose(resumed.tasks[0].obs[0], resumed.tasks[0].obs[1])  # distinct seeds
     seed1 = jax.tree.map(lambda x: x[1], resumed)
     norm = seed1.tasks[0].normalizer
     assert float(norm.count) > 384 and not np.allclose(norm.var, 1.0)  # 3 chunks of data
