@@ -18,6 +18,7 @@ import train
 from robust_options import algorithms, envs
 from robust_options.actor_critic import ACConfig, acting, losses, make_train
 from robust_options.actor_critic import network as nets
+from robust_options.actor_critic.ppo import targets as ppo_targets
 from robust_options.envs import sets
 
 
@@ -191,8 +192,8 @@ def test_the_targets_bootstrap_through_truncation_and_not_through_termination():
     value = lambda o: ppo.network.apply(state.params, o, 0, method="value")
     for algo in ("ppo", "deep-ropi"):
         ppo = make_train(ACConfig(algo=algo, **SMALL), config.uncertainty_sets())
-        _, target, _ = ppo.targets(
-            state.params, 0, data, state.tasks[0], state.tasks[0], state.hyperparams
+        _, target, _ = ppo_targets(
+            ppo, state.params, 0, data, state.tasks[0], state.tasks[0], state.hyperparams
         )
         v_next = value(nxt)
         if algo == "ppo":  # the truncated step bootstraps from the state it reached

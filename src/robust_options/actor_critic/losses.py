@@ -100,8 +100,7 @@ def episode_scores(
         ret = ret + r
         return jnp.where(d, 0.0, ret), ret
 
-    last, so_far = jax.lax.scan(forward, return_before, (rewards, done))
-    del last
+    _, so_far = jax.lax.scan(forward, return_before, (rewards, done))
 
     def backward(score: jax.Array, row: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
         ret, d = row

@@ -158,38 +158,6 @@ class PPO:
 
         return jax.lax.scan(step, ts, jax.random.split(key, self.config.num_steps))
 
-    # ---- targets ------------------------------------------------------------------------
-    def targets(
-        self, params: Any, task: int, data: Rollout, ts_before: TaskState, ts: TaskState, hp
-    ) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Advantages, value targets and the policy's mask (EPOpt's episodes; else all)."""
-        c, env = self.config, self.envs[task]
-        norm = ts_before.normalizer
-        value = lambda obs: self.network.apply(params, self.inputs(obs, norm), task, method="value")
-        scale, gamma = hp["reward_scale"], hp["gamma"]
-        nominal = robust.backup(scale * data.reward, data.terminated, value(data.next_obs), gamma)
-        critic = c.switches.critic
-        if critic == "nominal":
-            backups = nominal
-        else:
-
-            def value_of(s_next: jax.Array, p: Any) -> jax.Array:
-                return value(pad_observation(env.observation(s_next, p), self.input_size))
-
-            strength = {"cvar": hp["cvar_alpha"], "contamination": hp["contamination"]}.get(critic)
-            backups = losses.robust_backups(
-                env, data.state, data.env_action, self.sets[task].params, value_of, gamma,
-                critic, strength, nominal, scale,
-            )  # fmt: skip
-        adv, target = losses.gae(backups, data.value, data.done, gamma, hp["gae_lambda"])
-        if not c.switches.epopt:
-            return adv, target, jnp.ones_like(adv, bool)
-        last = value(pad_observation(ts.obs, self.input_size)) / scale
-        scores, closes = losses.episode_scores(
-            data.reward, data.done, ts_before.running_return, last
-        )
-        return adv, target, losses.epopt_mask(scores, closes, hp["epopt_epsilon"])
-
     # ---- update ---------------------------------------------------------------------------
     def loss(self, params: Any, batches: tuple, norms: tuple, hp) -> tuple[jax.Array, dict]:
         """The sum over tasks of each task's PPO loss on its minibatch."""
@@ -240,7 +208,7 @@ class PPO:
         before, batches, tasks = state.tasks, [], []
         for k, ts in enumerate(before):
             new, data = self.rollout(state.params, k, ts, task_keys[k], hp)
-            adv, target, mask = self.targets(state.params, k, data, ts, new, hp)
+            adv, target, mask = targets(self, state.params, k, data, ts, new, hp)
             batches.append((data, adv, target, mask))
             tasks.append(new)
         norms = tuple(ts.normalizer for ts in before)
@@ -260,25 +228,9 @@ class PPO:
         }
 
     def run_chunk(self, state: ACState) -> tuple[ACState, dict[str, jax.Array]]:
-        """``chunk_iterations`` iterations; the chunk's metrics."""
-        c = self.config
-        state, per = jax.lax.scan(self.iteration, state, None, c.chunk_iterations)
-        bad = ~jnp.isfinite(per["loss"])
-        first = state.iteration - c.chunk_iterations + 1
-        steps = (first + jnp.arange(c.chunk_iterations)) * c.steps_per_iteration
-        first_bad = jnp.min(jnp.where(bad, steps, jnp.iinfo(jnp.int32).max))
-        return state, {
-            "env_steps": jnp.full((len(self.sets),), state.iteration * c.steps_per_iteration),
-            "episodes": jnp.stack([ts.episodes for ts in state.tasks]),
-            "episode_return": jnp.stack([acting.recent_mean(ts) for ts in state.tasks]),
-            "loss": jnp.mean(per["loss"]),
-            "updates": state.iteration * c.num_epochs * c.num_minibatches,
-            "entropy": per["entropy"][-1],
-            "value": jnp.mean(per["value"], axis=0),
-            "nonfinite_loss": jnp.any(bad),
-            "first_nonfinite_step": jnp.where(jnp.any(bad), first_bad, -1),
-            "done": state.iteration >= c.num_iterations,
-        }
+        """``chunk_iterations`` iterations; the chunk's metrics (:func:`chunk_metrics`)."""
+        state, per = jax.lax.scan(self.iteration, state, None, self.config.chunk_iterations)
+        return state, chunk_metrics(self.config, state, per)
 
     def train(self, key: jax.Array, hyperparams: dict[str, jax.Array] | None = None):
         """The whole run: ``init`` and every chunk; metrics have a chunk axis."""
@@ -303,6 +255,59 @@ class PPO:
             return nets.mode(out, spec)
 
         return policy
+
+
+def targets(
+    ppo: PPO, params: Any, task: int, data: Rollout, ts_before: TaskState, ts: TaskState, hp
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Task ``task``'s advantages, value targets and policy mask (EPOpt's episodes; else
+    all) for the rollout ``data`` that took it from ``ts_before`` to ``ts``: the critic's
+    one-step backups (nominal, or reduced over the set) through GAE."""
+    c, env = ppo.config, ppo.envs[task]
+    norm = ts_before.normalizer
+    value = lambda obs: ppo.network.apply(params, ppo.inputs(obs, norm), task, method="value")
+    scale, gamma = hp["reward_scale"], hp["gamma"]
+    nominal = robust.backup(scale * data.reward, data.terminated, value(data.next_obs), gamma)
+    critic = c.switches.critic
+    if critic == "nominal":
+        backups = nominal
+    else:
+
+        def value_of(s_next: jax.Array, p: Any) -> jax.Array:
+            return value(pad_observation(env.observation(s_next, p), ppo.input_size))
+
+        strength = {"cvar": hp["cvar_alpha"], "contamination": hp["contamination"]}.get(critic)
+        backups = losses.robust_backups(
+            env, data.state, data.env_action, ppo.sets[task].params, value_of, gamma,
+            critic, strength, nominal, scale,
+        )  # fmt: skip
+    adv, target = losses.gae(backups, data.value, data.done, gamma, hp["gae_lambda"])
+    if not c.switches.epopt:
+        return adv, target, jnp.ones_like(adv, bool)
+    last = value(pad_observation(ts.obs, ppo.input_size)) / scale
+    scores, closes = losses.episode_scores(data.reward, data.done, ts_before.running_return, last)
+    return adv, target, losses.epopt_mask(scores, closes, hp["epopt_epsilon"])
+
+
+def chunk_metrics(c: ACConfig, state: ACState, per: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """A chunk's metrics (:data:`~robust_options.trainer.METRICS`; per-task ones have a task
+    axis) from its iterations' ``per`` (a leading iteration axis)."""
+    bad = ~jnp.isfinite(per["loss"])
+    first = state.iteration - c.chunk_iterations + 1
+    steps = (first + jnp.arange(c.chunk_iterations)) * c.steps_per_iteration
+    first_bad = jnp.min(jnp.where(bad, steps, jnp.iinfo(jnp.int32).max))
+    return {
+        "env_steps": jnp.full((len(state.tasks),), state.iteration * c.steps_per_iteration),
+        "episodes": jnp.stack([ts.episodes for ts in state.tasks]),
+        "episode_return": jnp.stack([acting.recent_mean(ts) for ts in state.tasks]),
+        "loss": jnp.mean(per["loss"]),
+        "updates": state.iteration * c.num_epochs * c.num_minibatches,
+        "entropy": per["entropy"][-1],
+        "value": jnp.mean(per["value"], axis=0),
+        "nonfinite_loss": jnp.any(bad),
+        "first_nonfinite_step": jnp.where(jnp.any(bad), first_bad, -1),
+        "done": state.iteration >= c.num_iterations,
+    }
 
 
 def shuffled_minibatches(data: Any, key: jax.Array, num: int) -> Any:
