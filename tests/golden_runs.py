@@ -17,6 +17,7 @@ import numpy as np
 
 # A few thousand steps each: enough to fill buffers, learn, and touch every code path.
 DEEP = dict(max_steps=2_000, chunk_steps=1_000, learning_starts=500, buffer_size=1_000)
+AC = dict(max_steps=1_024, chunk_steps=512, num_envs=4, num_steps=64, return_window=8)
 RUNS: dict[str, dict] = {
     "dqn": DEEP,
     "odqn": DEEP,
@@ -47,6 +48,16 @@ RUNS: dict[str, dict] = {
     "asap": dict(chunk_steps=1_000, num_chunks=2),
     "robust-asap": dict(chunk_steps=1_000, num_chunks=2),
     "ropi": dict(num_envs=4, rollout_steps=50, chunk_iterations=2, num_chunks=2),
+    "ppo": AC,
+    "ppo-dr": AC,
+    "ppo-dr-worst": AC,
+    "epopt": AC,
+    "deep-ropi": AC,
+    "deep-ropi-cvar": AC,
+    "deep-ropi-eps": AC,
+    "ppo-dr-box": dict(
+        AC, algo="ppo-dr-worst", uncertainty=("CartPole:length=0.5~5,masspole=0.05~0.5",)
+    ),
 }
 AUDIT = "audit"  # not an algorithm: :func:`audit_fingerprint`
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
