@@ -1,4 +1,4 @@
-"""Vectorised hyperparameter search of a deep agent, ranked by a robust objective.
+"""Vectorised hyperparameter search of any agent, ranked by a robust objective.
 
     python hparam_search.py --algo rodqn --max-steps 50000 --chunk-steps 5000 \\
         --space learning_rate=log:1e-4:1e-3 exploration_steps=5000,10000,20000 \\
@@ -13,10 +13,9 @@
 The space: ``field=v1,v2,...`` (a list), ``field=log:low:high`` or ``field=linear:low:high``
 (continuous; random search), ``...:low:high:n`` (n points); a ``--space-file`` holds the
 same as a JSON or TOML table (``learning_rate = "log:1e-4:1e-3"``, ``gamma = [0.98, 0.99]``).
-``--algo`` is one of the deep family's (``DQNConfig``: dqn, rodqn, dr-worst, ...) or the
-actor-critic family's (``ACConfig``: ppo, deep-ropi, epopt, ...), and its family's config
-gives the flags. Only its traced fields (``robust_options.deep.TRACED``,
-``robust_options.actor_critic.config.TRACED``) can be searched; every other flag of the
+``--algo`` is any of train.py's, and its family's config gives the flags. Only the
+config's traced fields (declared ``traced=True``; a bad ``--space`` lists them) can be
+searched; every other flag of the
 config sets the base config all candidates share (``--plugins MODULE_OR_FILE`` as
 train.py's), and the base config itself is always candidate 0. Each config x seed
 trains, then its greedy policy is evaluated on each task's evaluation grid (``--grid``,
@@ -26,7 +25,7 @@ setting; the objective is the mean over tasks of the grid mean return scaled to 
 
 Writes into ``--out``: ``config.json`` (the search), ``chunks/*.npz`` (every finished call;
 ``--resume`` skips them), ``results.csv`` and ``results.md`` (ranked), ``best_config.json``
-(its ``DQNConfig`` or ``ACConfig``) and ``best_config.args`` (its ``train.py`` flags).
+(its config) and ``best_config.args`` (its ``train.py`` flags).
 
 Devices: the config x seed axis is sharded over every device JAX sees (``--devices N``:
 the first N); on CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=4`` makes four.
@@ -43,10 +42,9 @@ import sys
 import time
 from collections.abc import Sequence
 
+from robust_options import algorithms, search, sweep
 from robust_options import config as cfg
-from robust_options import sweep
-from robust_options.deep import search
-from robust_options.trainer import Family
+from robust_options.algorithm import Family
 
 DEFAULT_ALGO = "rodqn"
 
@@ -57,7 +55,8 @@ def family_of(argv: Sequence[str] | None) -> Family:
     first = argparse.ArgumentParser(add_help=False)
     first.add_argument("--algo", default=DEFAULT_ALGO)
     known, _ = first.parse_known_args(argv)
-    return search.ALGO_FAMILY.get(known.algo, search.ALGO_FAMILY[DEFAULT_ALGO])
+    known_algo = known.algo if known.algo in algorithms.algos() else DEFAULT_ALGO
+    return algorithms.family_of(known_algo)
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -67,7 +66,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default=DEFAULT_ALGO, choices=sorted(search.ALGO_FAMILY))
+    parser.add_argument("--algo", default=DEFAULT_ALGO, choices=algorithms.algos())
     parser.add_argument("--space", nargs="+", default=[], help="field=spec ... (see above)")
     parser.add_argument("--space-file", default=None, help="JSON or TOML table of field = spec")
     parser.add_argument("--method", choices=("random", "grid"), default="random")
@@ -109,22 +108,23 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def build(args: argparse.Namespace) -> search.Search:
     """The search the flags describe; a bad space, config or grid raises ValueError."""
-    config_cls = search.ALGO_FAMILY[args.algo].config_cls
-    given = cfg.prepare_overrides(cfg.overrides_from(args, config_cls))  # plugins, set files
-    base = config_cls(**{**given, "algo": args.algo})
+    config_cls = algorithms.family_of(args.algo).config_cls
+    base = algorithms.configure(args.algo, cfg.overrides_from(args, config_cls))
+    tasks = algorithms.family_of(args.algo).make_train(base).tasks
     space = search.load_space(args.space_file, config_cls) if args.space_file else {}
     for name, dim in search.parse_space(args.space, config_cls).items():
         if name in space:
             raise ValueError(f"search space: field {name!r} is in both --space and --space-file")
         space[name] = dim
-    grids = {t: sweep.paper_grid(t) for t in base.tasks}
+    grids = {t: sweep.paper_grid(t) for t in tasks}
     for spec in args.grid or []:
         task, axes = sweep.parse_grid(spec)
-        if task not in base.tasks:
-            raise ValueError(f"--grid {spec!r}: the agent learns {list(base.tasks)}, not {task!r}")
+        if task not in tasks:
+            raise ValueError(f"--grid {spec!r}: the agent learns {list(tasks)}, not {task!r}")
         grids[task] = axes
     evaluation = search.Evaluation(grids, args.episodes, args.eval_seed)
     return search.Search(
+        args.algo,
         base,
         space,
         args.method,

@@ -6,9 +6,10 @@
     python train.py --out runs/rodqn --resume                  # continue a killed run, its flags
     python train.py --algo rodqn --help                                      # every flag of an algo
 
-Each algorithm family supplies its config dataclass (the flags are generated from it),
-a trainer (``init`` / ``run_chunk``) and greedy policies; ``robust_options.runner`` does
-the rest (run directory, checkpoints, resume, progress). See README.md.
+Each algorithm family supplies its config dataclass (the flags are generated from it) and
+an ``Algorithm`` (``init`` / ``run_chunk``, the sets, the policies;
+``robust_options.algorithm``); ``robust_options.runner`` does the rest (run directory,
+checkpoints, resume, progress). See README.md.
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ request_cpu_devices()
 
 from robust_options import algorithms, envs, runner  # noqa: E402
 from robust_options import config as cfg  # noqa: E402
+from robust_options.algorithm import Algorithm, Family  # noqa: E402
 from robust_options.evaluate import evaluate_grid  # noqa: E402
-from robust_options.trainer import Built  # noqa: E402
 
 # The main job, what `python train.py` with no arguments runs: the robust agent that holds
 # across the paper's ranges (dr-worst: evenly spaced sets, bounded targets) on both tasks,
@@ -76,7 +77,7 @@ def saved_record(argv: Sequence[str]) -> dict[str, Any] | None:
 
 def parse_args(
     argv: Sequence[str] | None, saved: dict[str, Any] | None = None
-) -> tuple[argparse.Namespace, algorithms.Family]:
+) -> tuple[argparse.Namespace, Family]:
     """Two passes: ``--algo`` picks the family, whose config fields become flags. A
     ``saved`` record (a resume) supplies the defaults of ``--algo``, ``--seeds`` and
     ``--seed``."""
@@ -86,15 +87,15 @@ def parse_args(
     first = argparse.ArgumentParser(add_help=False)
     first.add_argument("--algo", default=defaults["algo"])
     known, _ = first.parse_known_args(argv)
-    if known.algo not in algorithms.ALGO_FAMILY:
-        choices = sorted(algorithms.ALGO_FAMILY)
+    if known.algo not in algorithms.algos():
+        choices = algorithms.algos()
         print(f"error: unknown --algo {known.algo!r}; choose one of {choices}", file=sys.stderr)
         raise SystemExit(cfg.BAD_INPUT)
-    family = algorithms.ALGO_FAMILY[known.algo]
+    family = algorithms.family_of(known.algo)
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--algo", default=defaults["algo"], choices=sorted(algorithms.ALGO_FAMILY))
+    parser.add_argument("--algo", default=defaults["algo"], choices=algorithms.algos())
     parser.add_argument("--seeds", type=int, default=defaults["seeds"], help="seeds (vmapped)")
     parser.add_argument(
         "--seed", type=int, default=defaults["seed"], help="base seed; seed i uses key i of split"
@@ -120,16 +121,16 @@ def parse_args(
     return args, family
 
 
-def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict[str, Any]:
+def evaluate_nominal(algorithm: Algorithm, state: Any, episodes: int, seed: int) -> dict[str, Any]:
     """Return of every seed's policy on each task's nominal model (common random numbers)."""
     out = {}
-    for index, task in enumerate(built.trainer.tasks):
+    for index, task in enumerate(algorithm.tasks):
         env = envs.make(task)
-        nominal = built.trainer.uncertainty[task].nominal
+        nominal = algorithm.sets[task].nominal
         grid = jax.tree.map(lambda x: x[None], nominal)
 
         def returns(one_seed: Any, env=env, index=index, grid=grid) -> jax.Array:
-            policy = built.trainer.policy(one_seed, index)
+            policy = algorithm.policy(one_seed, index)
             return evaluate_grid(env, policy, grid, jax.random.key(seed), episodes)[0][0]
 
         per_seed = np.asarray(jax.jit(jax.vmap(returns))(state))  # (seeds, episodes)
@@ -143,22 +144,22 @@ def evaluate_nominal(built: Built, state: Any, episodes: int, seed: int) -> dict
     return out
 
 
-def run_record(args: argparse.Namespace, built: Built) -> dict[str, Any]:
+def run_record(args: argparse.Namespace, algorithm: Algorithm) -> dict[str, Any]:
     """What ``config.json`` holds: the algorithm, its config, the seeds, the versions, and
     the plugin files with their hashes (:func:`robust_options.algorithms.plugin_files`)."""
     record = {
         "algo": args.algo,
-        "config": dataclasses.asdict(built.config),
+        "config": dataclasses.asdict(algorithm.config),
         "seed": args.seed,
         "seeds": args.seeds,
         "versions": versions(),
     }
-    files = algorithms.plugin_files(getattr(built.config, "plugins", ()))
+    files = algorithms.plugin_files(getattr(algorithm.config, "plugins", ()))
     return {**record, "plugin_files": files} if files else record
 
 
-def prepared(argv: Sequence[str]) -> tuple[argparse.Namespace, Built, str, dict[str, Any]]:
-    """``(args, built, run directory, record)`` of ``argv``, every input checked (the run
+def checked(argv: Sequence[str]) -> tuple[argparse.Namespace, Algorithm, str, dict[str, Any]]:
+    """``(args, algorithm, run directory, record)`` of ``argv``, every input checked (the run
     directory too) before anything is announced or written; bad input raises."""
     saved = saved_record(argv)
     args, family = parse_args(argv, saved)
@@ -167,10 +168,10 @@ def prepared(argv: Sequence[str]) -> tuple[argparse.Namespace, Built, str, dict[
     if saved is not None:  # the saved config, under the flags given (the resume compares)
         algorithms.import_run_plugins(saved, out)
         overrides = {**algorithms.from_json(args.algo, saved["config"]), **overrides}
-    built = algorithms.build(args.algo, overrides)
-    record = run_record(args, built)
+    algorithm = algorithms.make_train(args.algo, overrides)
+    record = run_record(args, algorithm)
     runner.check_directory(out, record, resume=args.resume, overwrite=args.overwrite)
-    return args, built, out, record
+    return args, algorithm, out, record
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -180,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv:
         print(f"main job: train.py --algo {MAIN_JOB['algo']} --seeds {MAIN_JOB['seeds']}")
     try:
-        args, built, out, record = prepared(argv)
+        args, algorithm, out, record = checked(argv)
     except (FileExistsError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return cfg.BAD_INPUT
@@ -188,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def write_files(directory: str) -> None:
         os.makedirs(os.path.join(directory, "uncertainty"))
-        for task, model_set in built.trainer.uncertainty.items():
+        for task, model_set in algorithm.sets.items():
             model_set.save(os.path.join(directory, "uncertainty", f"{task}.json"))
         algorithms.write_plugin_copies(directory, files)
 
@@ -196,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"training {args.algo} ({args.seeds} seeds) into {out}", flush=True)
     try:
         state = runner.run(
-            built.trainer,
+            algorithm,
             out,
             seed=args.seed,
             num_seeds=args.seeds,
@@ -212,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return cfg.BAD_INPUT
     if args.eval_episodes:
-        evaluation = evaluate_nominal(built, state, args.eval_episodes, args.seed)
+        evaluation = evaluate_nominal(algorithm, state, args.eval_episodes, args.seed)
         with open(os.path.join(out, "evaluation.json"), "w") as f:
             json.dump(evaluation, f, indent=2)
         for task, result in evaluation.items():

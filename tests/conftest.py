@@ -52,7 +52,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from robust_options import deep, envs  # noqa: E402
+from robust_options import envs, qlearning  # noqa: E402
 from robust_options.envs.sets import UncertaintySet  # noqa: E402
 
 # The modules whose tests each take minutes (a child pytest, a reproduction's subprocesses):
@@ -92,17 +92,19 @@ SMALL_DEEP: dict[str, Any] = dict(
 GAMMA = 0.9  # far from 1, so a dropped or spurious bootstrap changes the target a lot
 
 
-def small_deep(**changes: Any) -> deep.DQNConfig:
+def small_deep(**changes: Any) -> qlearning.DQNConfig:
     """:data:`SMALL_DEEP` with ``changes``."""
-    return deep.DQNConfig(**{**SMALL_DEEP, **changes})
+    return qlearning.DQNConfig(**{**SMALL_DEEP, **changes})
 
 
-def agent_of(config: deep.DQNConfig, sets: Sequence[UncertaintySet] | None = None) -> deep.DQN:
-    """The agent of ``config`` against ``sets`` (default: the config's own, built once)."""
-    return deep.make_train(config, config.uncertainty_sets() if sets is None else sets)
+def agent_of(
+    config: qlearning.DQNConfig, sets: Sequence[UncertaintySet] | None = None
+) -> qlearning.DQN:
+    """The agent of ``config`` against ``sets`` (default: the config's own, algorithm once)."""
+    return qlearning.make_dqn(config, config.uncertainty_sets() if sets is None else sets)
 
 
-def small_two_models(**changes: Any) -> deep.DQNConfig:
+def small_two_models(**changes: Any) -> qlearning.DQNConfig:
     """A smaller CartPole-only config with two models per set (``gamma`` :data:`GAMMA`)."""
     base = dict(
         target_update_every=1,
@@ -120,12 +122,12 @@ def small_two_models(**changes: Any) -> deep.DQNConfig:
 
 
 @functools.cache
-def two_task_trainer(algo: str, **changes: Any) -> deep.DQN:
+def two_task_trainer(algo: str, **changes: Any) -> qlearning.DQN:
     """The agent of ``algo`` on both tasks (the defaults otherwise, ``gamma`` :data:`GAMMA`)."""
-    return agent_of(deep.DQNConfig(algo=algo, gamma=GAMMA, **changes))
+    return agent_of(qlearning.DQNConfig(algo=algo, gamma=GAMMA, **changes))
 
 
-def scaled_params(trainer: deep.DQN, seed: int) -> Any:
+def scaled_params(trainer: qlearning.DQN, seed: int) -> Any:
     """Initial parameters of ``seed`` times 3: Q-values of varied sign, distinct argmaxes."""
     params = jax.jit(trainer.init)(jax.random.key(seed)).params
     return jax.tree.map(lambda w: 3.0 * w, params)
@@ -140,24 +142,24 @@ def random_states(env: Any, key: jax.Array, n: int) -> jax.Array:
     return jax.random.uniform(key, (n, 4), minval=low, maxval=high)
 
 
-def transitions_from(env: Any, nominal: Any, s: jax.Array, key: jax.Array) -> deep.Transition:
+def transitions_from(env: Any, nominal: Any, s: jax.Array, key: jax.Array) -> qlearning.Transition:
     """The nominal model's transitions from states ``s`` under random actions."""
     a = jax.random.randint(key, s.shape[:1], 0, env.num_actions(nominal))
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
     _, next_state, reward, terminated, _ = step(s, a)
-    return deep.Transition(s, a, reward, terminated, next_state.physics)
+    return qlearning.Transition(s, a, reward, terminated, next_state.physics)
 
 
-def random_transitions(env: Any, nominal: Any, key: jax.Array, n: int) -> deep.Transition:
+def random_transitions(env: Any, nominal: Any, key: jax.Array, n: int) -> qlearning.Transition:
     """``n`` transitions of the nominal model from :func:`random_states`."""
     return transitions_from(env, nominal, random_states(env, key, n), jax.random.fold_in(key, 1))
 
 
-def random_batch(trainer: deep.DQN, key: jax.Array, n: int) -> deep.Transition:
+def random_batch(trainer: qlearning.DQN, key: jax.Array, n: int) -> qlearning.Transition:
     """``n`` CartPole transitions from wide random states under random actions."""
     env, nominal = trainer.agent.envs[0], trainer.agent.nominal(0)
     s = jax.random.uniform(key, (n, 4), minval=-2.0, maxval=2.0) * jnp.array([1, 1, 0.1, 1])
     a = jax.random.randint(jax.random.fold_in(key, 1), (n,), 0, 2)
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
     _, next_state, reward, terminated, _ = step(s, a)
-    return deep.Transition(s, a, reward, terminated, next_state.physics)
+    return qlearning.Transition(s, a, reward, terminated, next_state.physics)

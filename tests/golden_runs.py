@@ -108,21 +108,20 @@ def leaf_sum(x: jax.Array) -> float:
 
 @functools.cache  # the audit audits dr-worst's run: one training per process
 def trained(name: str) -> tuple:
-    """``(built, final state of 2 seeds, every chunk's metrics)`` of golden run ``name``."""
+    """``(algorithm, final state of 2 seeds, every chunk's metrics)`` of golden run ``name``."""
     from robust_options import algorithms
 
     settings = dict(RUNS[name])
-    built = algorithms.build(settings.pop("algo", name), settings)
-    trainer = built.trainer
+    algorithm = algorithms.make_train(settings.pop("algo", name), settings)
     keys = jax.random.split(jax.random.key(0), 2)
-    state = jax.jit(jax.vmap(trainer.init))(keys)
-    run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    state = jax.jit(jax.vmap(algorithm.start))(keys)
+    run_chunk = jax.jit(jax.vmap(algorithm.run_chunk))
     out: dict[str, list] = {}
-    for _ in range(trainer.num_chunks):
+    for _ in range(algorithm.num_chunks):
         state, metrics = run_chunk(state)
         for name, value in sorted(metrics.items()):
             out.setdefault(name, []).append(np.asarray(value, np.float64).tolist())
-    return built, state, out
+    return algorithm, state, out
 
 
 def fingerprint(name: str) -> dict[str, list]:
@@ -143,12 +142,12 @@ def audit_fingerprint() -> dict[str, list]:
     from robust_options import audit
     from robust_options.envs import boxes as model_boxes
 
-    built, state, _ = trained("dr-worst")
+    algorithm, state, _ = trained("dr-worst")
     box = model_boxes.box(
-        built.trainer.uncertainty["CartPole"].nominal, length=(0.5, 5.0), force_mag=(5.0, 15.0)
+        algorithm.sets["CartPole"].nominal, length=(0.5, 5.0), force_mag=(5.0, 15.0)
     )
     result = audit.audit_run(
-        built, state, "CartPole", box, budget=24, search_episodes=4, fresh_episodes=8,
+        algorithm, state, "CartPole", box, budget=24, search_episodes=4, fresh_episodes=8,
         shortlist=3, validation_episodes=8, finalists=2, final_episodes=8,
         tie_mass=audit.TIE_MASS, lanes=16, devices=1,
     )  # fmt: skip

@@ -3,6 +3,7 @@ critic against brute-force stepping of each model, EPOpt, and the Trainer contra
 
 from __future__ import annotations
 
+import csv
 import math
 import shutil
 
@@ -16,9 +17,10 @@ from scipy import stats
 import eval_sweep
 import train
 from robust_options import algorithms, envs
-from robust_options.actor_critic import ACConfig, acting, losses, make_train
+from robust_options.actor_critic import ACConfig, acting, losses, make_ppo
 from robust_options.actor_critic import network as nets
 from robust_options.actor_critic.ppo import targets as ppo_targets
+from robust_options.config import hyperparams_of
 from robust_options.envs import sets
 
 
@@ -165,23 +167,31 @@ SMALL = dict(tasks=("CartPole",), max_steps=256, chunk_steps=128, num_envs=4, nu
 
 
 def _one_iteration(algo, **changes):
+    """``(initial state, state after one iteration)``."""
     config = ACConfig(algo=algo, **{**SMALL, **changes})
-    ppo = make_train(config, config.uncertainty_sets())
-    state, _ = jax.jit(ppo.iteration)(ppo.init(jax.random.key(3)))
-    return state
+    ppo = make_ppo(config, config.uncertainty_sets())
+    start = ppo.init(jax.random.key(3), hyperparams_of(config))
+    return start, jax.jit(ppo.iteration)(start)[0]
 
 
 def test_epopt_at_epsilon_one_is_domain_randomisation():
-    epopt = _one_iteration("epopt", epopt_epsilon=1.0)
-    dr = _one_iteration("ppo-dr")
+    start, epopt = _one_iteration("epopt", epopt_epsilon=1.0)
+    _, dr = _one_iteration("ppo-dr")
     chex.assert_trees_all_close(epopt.params, dr.params, rtol=1e-5, atol=1e-6)
-    assert not np.allclose(epopt.params["params"]["log_std_0"], 1.0)  # sanity: it ran
+    # it ran: the update moved every layer of both trunks and of the task's heads...
+    before, after = start.params["params"], epopt.params["params"]
+    moved = jax.tree.map(lambda a, b: float(jnp.abs(a - b).max()), before, after)
+    log_std = moved.pop("log_std_0")
+    assert all(m > 1e-6 for m in jax.tree.leaves(moved)), moved
+    # ...but not the log std: on a discrete task neither the log-probability nor the
+    # entropy reads it, so it gets no gradient and stays at its initial 0
+    assert log_std == 0.0 and float(jnp.abs(before["log_std_0"]).max()) == 0.0
 
 
 def test_the_targets_bootstrap_through_truncation_and_not_through_termination():
     config = ACConfig(algo="deep-ropi", **SMALL)
-    ppo = make_train(config, config.uncertainty_sets())
-    state = ppo.init(jax.random.key(0))
+    ppo = make_ppo(config, config.uncertainty_sets())
+    state = ppo.init(jax.random.key(0), hyperparams_of(config))
     s = jnp.array([[0.0, 0.1, 0.01, -0.1], [0.0, 0.0, 0.2, 3.0]])  # the second terminates
     rows = s.shape[0]
     nominal = CARTPOLE.default_params
@@ -191,7 +201,7 @@ def test_the_targets_bootstrap_through_truncation_and_not_through_termination():
     data = nets_rollout(s, nxt, terminated=[False, True], done=[True, True])
     value = lambda o: ppo.network.apply(state.params, o, 0, method="value")
     for algo in ("ppo", "deep-ropi"):
-        ppo = make_train(ACConfig(algo=algo, **SMALL), config.uncertainty_sets())
+        ppo = make_ppo(ACConfig(algo=algo, **SMALL), config.uncertainty_sets())
         _, target, _ = ppo_targets(
             ppo, state.params, 0, data, state.tasks[0], state.tasks[0], state.hyperparams
         )
@@ -252,22 +262,68 @@ def test_a_run_resumes_bit_for_bit_its_normaliser_is_saved_and_its_sweep_uses_it
         "".join([header, *(r for r in rows if r.split(",")[chunk] != "3")])
     )
     assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
-    built, resumed, _ = algorithms.restore(killed)
+    algorithm, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
     chex.assert_trees_all_equal(resumed, expected)
     assert not np.allclose(resumed.tasks[0].obs[0], resumed.tasks[0].obs[1])  # distinct seeds
     seed1 = jax.tree.map(lambda x: x[1], resumed)
     norm = seed1.tasks[0].normalizer
-    assert float(norm.count) > 384 and not np.allclose(norm.var, 1.0)  # 3 chunks of data
-    ppo = built.trainer.policy.__self__
+    # 3 chunks of one iteration of 4 environments x 32 steps: each observation counted
+    # once, over the empty normaliser's 1e-4 pseudo-count
+    np.testing.assert_allclose(float(norm.count), 3 * 4 * 32 + 1e-4, rtol=0, atol=1e-4)
+    assert not np.allclose(norm.var, 1.0)
+    ppo = algorithm.policy.__self__
     obs = jax.random.normal(jax.random.key(1), (256, 4)) * jnp.array([0.5, 1.0, 0.1, 1.0])
-    greedy = jax.vmap(lambda o: built.trainer.policy(seed1, 0)(None, o))(obs)
+    greedy = jax.vmap(lambda o: algorithm.policy(seed1, 0).act(None, o, ())[0])(obs)
     logits = lambda x: ppo.network.apply(seed1.params, x, 0, method="policy")
     np.testing.assert_array_equal(greedy, jnp.argmax(logits(norm.apply(obs)), -1))
     assert (greedy != jnp.argmax(logits(obs), -1)).any()  # the statistics matter
     out = tmp_path / "sweep"
     assert eval_sweep.main([str(whole), "--episodes", "2", "--out", str(out)]) == 0
-    assert len((out / "sweep.csv").read_text().splitlines()) > 2
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    grid = np.linspace(0.5, 5.0, 10)  # the paper's pole half-lengths
+    assert [int(r["seed"]) for r in rows] == [0] * 10 + [1] * 10
+    np.testing.assert_allclose([float(r["length"]) for r in rows], np.tile(grid, 2), rtol=1e-6)
+    assert {r["agent"] for r in rows} == {"whole"} and {r["task"] for r in rows} == {"CartPole"}
+    # each row: its seed's greedy policy on the normalised observations, stepped here by
+    # hand on the sweep's two episodes (episode e's reset key: split(split(key(0), 2)[e])[0])
+    seeds = [jax.tree.map(lambda x, s=s: x[s], expected) for s in range(2)]
+    by_hand = np.array([hand_returns(ppo, state, grid, 2) for state in seeds])
+    np.testing.assert_allclose(
+        [float(r["mean_return"]) for r in rows], by_hand.mean(-1).ravel(), rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        [float(r["std_return"]) for r in rows], by_hand.std(-1).ravel(), rtol=1e-5, atol=1e-5
+    )
+    raw = np.array([hand_returns(ppo, state, grid, 2, normalise=False) for state in seeds])
+    assert (raw != by_hand).any()  # the normaliser changes the returns the sweep reports
+
+
+def hand_returns(ppo, state, lengths, episodes, normalise=True):
+    """``(lengths, episodes)`` returns of one seed's greedy CartPole policy at each pole
+    half-length, each episode stepped to its end by hand: the sweep's episodes (key 0)."""
+    env = envs.make("CartPole")
+    norm = state.tasks[0].normalizer
+
+    def act(obs):
+        x = norm.apply(obs) if normalise else obs
+        return jnp.argmax(ppo.network.apply(state.params, x, 0, method="policy"), -1)
+
+    def episode(length, key):
+        p = env.default_params.replace(length=length)
+        obs, s = env.reset(jax.random.split(key)[0], p)
+
+        def step(carry):
+            obs, s, total, _ = carry
+            obs, s, reward, terminated, truncated = env.step_env(s, act(obs), p)
+            return obs, s, total + reward, terminated | truncated
+
+        return jax.lax.while_loop(lambda c: ~c[3], step, (obs, s, 0.0, False))[2]
+
+    keys = jax.random.split(jax.random.key(0), episodes)
+    lengths = jnp.asarray(lengths, jnp.float32)
+    return np.asarray(jax.jit(jax.vmap(jax.vmap(episode, (None, 0)), (0, None)))(lengths, keys))
 
 
 def test_gaussian_sampling_draws_the_density_it_scores():
@@ -286,7 +342,7 @@ BOX = "CartPole:length=0.5~5,masscart=0.5~2"
 def test_over_a_box_the_acting_models_are_drawn_inside_it_or_at_its_held_points(algo):
     config = ACConfig(algo=algo, uncertainty=(BOX,), **{**SMALL, "num_envs": 16, "max_steps": 512})
     (held,) = config.uncertainty_sets()
-    hp = make_train(config, (held,)).hyperparams()
+    hp = hyperparams_of(config)
     counts = (jnp.zeros(len(held)), jnp.zeros(len(held), jnp.int32))
     params, index = acting.draw(config, held, counts, jax.random.key(0), 16, hp)
     lengths, carts = np.asarray(params.length), np.asarray(params.masscart)

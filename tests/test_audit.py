@@ -16,10 +16,10 @@ import pytest
 import eval_sweep
 import train
 from robust_options import audit, envs
+from robust_options.algorithm import Algorithm
 from robust_options.audit import protocol
 from robust_options.audit.box_search import _draws
 from robust_options.envs import boxes, sets
-from robust_options.trainer import Built, Trainer
 
 BOX_3D = boxes.box(
     envs.CartPoleParams(), length=(0.5, 5.0), masspole=(0.05, 0.5), force_mag=(5.0, 15.0)
@@ -123,12 +123,12 @@ def test_a_stage_larger_than_its_lanes_runs_as_a_deep_queue():
     assert audit.queue_width(10**4, None) is None
     # A narrowed queue runs the same episodes: a linear policy's returns do not depend on
     # the batch's layout, so they equal the vmapped loop's.
-    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    algorithm, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = boxes.paper_box("CartPole")
     values = jnp.tile(jnp.linspace(0.5, 5.0, 6)[:, None], (2, 1, 1))
     keys = jax.random.split(jax.random.key(4), 50)  # 300 episodes per seed: 8 lanes of 256
-    queued = audit.returns_fn(built, "CartPole", box, lanes=256)(state, values, keys)
-    looped = audit.returns_fn(built, "CartPole", box, lanes=None)(state, values, keys)
+    queued = audit.returns_fn(algorithm, "CartPole", box, lanes=256)(state, values, keys)
+    looped = audit.returns_fn(algorithm, "CartPole", box, lanes=None)(state, values, keys)
     np.testing.assert_array_equal(queued, looped)
 
 
@@ -198,22 +198,22 @@ def feedback_built(gains):
         return lambda key, obs: (obs[2] + state @ obs[jnp.array([3, 1, 0])] > 0).astype(jnp.int32)
 
     model_sets = {"CartPole": sets.paper_set("CartPole")}
-    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=model_sets)
-    return Built(None, trainer), jnp.asarray(gains)
+    fake = Algorithm(None, model_sets, lambda k, hp: None, lambda s: (s, {}), 1, policy=policy)
+    return fake, jnp.asarray(gains)
 
 
 def test_1d_audit_is_as_bad_as_a_dense_grid():
     # Two policies whose returns over the pole's half-length have interior minima (near
     # 1.5 m and near 0.9 m). The dense grid's worst is chosen as the audit's is, on the
     # search's episodes, and both are measured on the same fresh episodes.
-    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    algorithm, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = boxes.paper_box("CartPole")
     result = audit.audit_run(
-        built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
+        algorithm, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
     )
     keys = audit.audit_keys(0)
     dense = np.tile(np.linspace(0.5, 5.0, 100)[:, None], (2, 1, 1))
-    returns = audit.returns_fn(built, "CartPole", box)
+    returns = audit.returns_fn(algorithm, "CartPole", box)
     on_search = np.asarray(returns(state, dense, jax.random.split(keys.search, 8))).mean(axis=2)
     picked = dense[[0, 1], np.argmin(on_search, axis=1)]
     found = np.array([[s.worst["length"]] for s in result.seeds])
@@ -230,7 +230,7 @@ def test_1d_audit_is_as_bad_as_a_dense_grid():
         assert np.median(on_search[s]) > fresh[s, 1] + 5.0
     assert 0.5 < result.seeds[0].worst["length"] < 5.0  # an interior minimum, found
     again = audit.audit_run(
-        built, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
+        algorithm, state, "CartPole", box, budget=64, search_episodes=8, fresh_episodes=32, seed=0
     )
     assert [s.worst for s in again.seeds] == [s.worst for s in result.seeds]
     fig = audit.progress_figure({"feedback": result}, (0.0, 200.0))
@@ -284,11 +284,11 @@ def noise_mean(key, episodes):
 def test_the_model_reported_is_the_worst_on_episodes_the_search_did_not_see(monkeypatch):
     # The search's own minimum is a decoy, deep on its episodes only; the audit must report
     # the true worst (the bowl's minimum), with each return its stage's in closed form.
-    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    algorithm, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = boxes.paper_box("CartPole")
     monkeypatch.setattr(protocol, "returns_fn", lambda *args: decoy_returns(3, 4))
     result = audit.audit_run(
-        built, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
+        algorithm, state, "CartPole", box, budget=64, search_episodes=4, fresh_episodes=16,
         shortlist=5, validation_episodes=12, finalists=2, final_episodes=20, tie_mass=None,
         seed=3,
     )  # fmt: skip
@@ -328,34 +328,34 @@ def test_the_model_reported_is_the_worst_on_episodes_the_search_did_not_see(monk
 
 
 def test_bad_audit_settings_are_refused():
-    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    algorithm, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = boxes.paper_box("CartPole")
     for lanes in (0, -1, 2.5, True):
         with pytest.raises(ValueError, match=f"lanes must be an integer >= 1 or None, got {lanes}"):
-            audit.audit_run(built, state, "CartPole", box, budget=8, lanes=lanes)
+            audit.audit_run(algorithm, state, "CartPole", box, budget=8, lanes=lanes)
     for devices in (0, 99, 1.5):
         with pytest.raises(ValueError, match=f"devices must be an integer in .*got {devices}"):
-            audit.audit_run(built, state, "CartPole", box, budget=8, devices=devices)
+            audit.audit_run(algorithm, state, "CartPole", box, budget=8, devices=devices)
     for tie_mass in (0, 1.5, True):
         with pytest.raises(ValueError, match=f"tie_mass must be in .*got {tie_mass}"):
-            audit.audit_run(built, state, "CartPole", box, budget=8, tie_mass=tie_mass)
+            audit.audit_run(algorithm, state, "CartPole", box, budget=8, tie_mass=tie_mass)
     for name in ("search_episodes", "fresh_episodes", "shortlist", "finalists"):
         with pytest.raises(ValueError, match=f"{name} must be >= 1, got 0"):
-            audit.audit_run(built, state, "CartPole", box, budget=8, **{name: 0})
+            audit.audit_run(algorithm, state, "CartPole", box, budget=8, **{name: 0})
     with pytest.raises(ValueError, match="not 'Acrobot'"):
-        audit.audit_run(built, state, "Acrobot", boxes.paper_box("Acrobot"), budget=8)
+        audit.audit_run(algorithm, state, "Acrobot", boxes.paper_box("Acrobot"), budget=8)
 
 
 @pytest.mark.two_devices
 def test_the_audit_split_over_devices_is_the_same_audit():
     # A linear policy's actions do not depend on how a batch is laid out, so the same
     # episodes give the same returns: one device and two find, choose and report alike.
-    built, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
+    algorithm, state = feedback_built([[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]])
     box = boxes.paper_box("CartPole")
     settings = dict(budget=24, search_episodes=4, fresh_episodes=8, validation_episodes=6,
                     final_episodes=6, lanes=5)  # fmt: skip
-    one = audit.audit_run(built, state, "CartPole", box, devices=1, **settings)
-    split = audit.audit_run(built, state, "CartPole", box, devices=2, **settings)
+    one = audit.audit_run(algorithm, state, "CartPole", box, devices=1, **settings)
+    split = audit.audit_run(algorithm, state, "CartPole", box, devices=2, **settings)
     assert (one.devices, split.devices) == (1, 2)
     arrays = ("progress", "searched", "searched_returns")
     for a, b in zip(one.seeds, split.seeds, strict=True):

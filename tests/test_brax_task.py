@@ -3,7 +3,7 @@ brax derives from them (against ``mjcf.loads`` of the edited xml, leaf by leaf a
 step, at the slider's limit too), one control period for every backend, vmap over models,
 the episode rules, the registration, and the mujoco bound of the ``brax`` extra.
 
-Compilations are the cost here (seconds each): the jitted functions are built once per
+Compilations are the cost here (seconds each): the jitted functions are algorithm once per
 module and shared; the reference systems share one compiled step (see :func:`rollout`)."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from packaging.requirements import Requirement
 
 from robust_options import envs
-from robust_options.envs import _params, brax_tasks
+from robust_options.envs import _params, brax_tasks, tasks
 from robust_options.envs.brax_tasks import (
     CART_MASS,
     CONTROL_PERIOD,
@@ -135,7 +135,7 @@ def nominal():
 
 
 @pytest.fixture(scope="module")
-def built():
+def algorithm():
     """``jax.jit(brax_tasks.system)``: our systems, one per model (one compilation)."""
     return jax.jit(brax_tasks.system)
 
@@ -178,13 +178,15 @@ def test_model_constants_and_one_control_period(nominal) -> None:
 
 
 @pytest.mark.parametrize("pole_mass, cart_mass", MODELS)
-def test_system_equals_mjcf_loads_of_the_edited_xml(nominal, built, pole_mass, cart_mass) -> None:
+def test_system_equals_mjcf_loads_of_the_edited_xml(
+    nominal, algorithm, pole_mass, cart_mass
+) -> None:
     """Every leaf of our system equals brax's own for the xml with those masses written in;
     the leaves that the masses change are exactly :data:`DERIVED`, so a mass replaced alone
     would leave the others stale."""
     params = InvertedPendulumParams(pole_mass=pole_mass, cart_mass=cart_mass)
     reference = edited_system(pole_mass, cart_mass)
-    ours, theirs, before = leaves(built(params)), leaves(reference), leaves(nominal)
+    ours, theirs, before = leaves(algorithm(params)), leaves(reference), leaves(nominal)
     assert ours.keys() == theirs.keys()
     for name, value in theirs.items():
         np.testing.assert_allclose(ours[name], value, rtol=1e-5, atol=1e-7, err_msg=name)
@@ -192,14 +194,14 @@ def test_system_equals_mjcf_loads_of_the_edited_xml(nominal, built, pole_mass, c
     assert changed == DERIVED
 
 
-def test_steps_equal_brax_pipeline_steps_of_the_edited_xml(nominal, built) -> None:
+def test_steps_equal_brax_pipeline_steps_of_the_edited_xml(nominal, algorithm) -> None:
     """Trajectories of our systems equal those of the edited xml's, from ordinary states and
     at the slider's limit; a heavier pole changes them as brax's own system does."""
     s0, acts = states(), actions()
     nominal_run = np.asarray(rollout(nominal, s0, acts))
     for pole_mass, cart_mass in MODELS:
         params = InvertedPendulumParams(pole_mass=pole_mass, cart_mass=cart_mass)
-        ours = np.asarray(rollout(built(params), s0, acts))
+        ours = np.asarray(rollout(algorithm(params), s0, acts))
         theirs = np.asarray(
             rollout(comparable(edited_system(pole_mass, cart_mass), nominal), s0, acts)
         )
@@ -213,7 +215,7 @@ def test_steps_equal_brax_pipeline_steps_of_the_edited_xml(nominal, built) -> No
     assert np.abs(nominal_run[:, 2:, 0]).max() < 1.02
 
 
-def test_transition_vmaps_over_models(built) -> None:
+def test_transition_vmaps_over_models(algorithm) -> None:
     """Each lane of a transition vmapped over states, actions and models equals that
     model's own (unbatched) step."""
     s, a = states(), actions()[0]
@@ -223,7 +225,7 @@ def test_transition_vmaps_over_models(built) -> None:
     assert np.isfinite(lanes).all()
     for i in range(len(pole)):
         one = InvertedPendulumParams(pole_mass=pole[i], cart_mass=cart[i])
-        alone = np.asarray(rollout(built(one), s, actions()))[0, i]  # its first step
+        alone = np.asarray(rollout(algorithm(one), s, actions()))[0, i]  # its first step
         np.testing.assert_allclose(lanes[i], alone, rtol=1e-5, atol=1e-6)
     assert len({tuple(np.round(lane, 5)) for lane in lanes}) == len(pole)
 
@@ -269,9 +271,15 @@ def test_episode_rules() -> None:
 def test_registration_and_task() -> None:
     """The task and its spec; ``robust_options.envs`` imports neither brax nor this module,
     and importing the module as a plugin registers the task."""
-    assert envs.REGISTRY["InvertedPendulum"] is InvertedPendulum
-    task = envs.TASKS["InvertedPendulum"]
-    assert task is brax_tasks.TASK and task.field == "pole_mass" and len(task.grid) == 7
+    # The module's fixture registers brax_tasks.TASK itself, so here the registry holds what
+    # the fixture put there: the spec is checked against hand values, and what importing
+    # the module registers, in a fresh process (below).
+    task = brax_tasks.TASK
+    assert (task.name, task.params_type, task.field, task.unit) == (
+        "InvertedPendulum", InvertedPendulumParams, "pole_mass", "kg"
+    )  # fmt: skip
+    assert task.range == (1.0, 49.0) and task.distribution == tasks.Uniform(1.0, 49.0)
+    assert task.grid == (1.0, 9.0, 17.0, 25.0, 33.0, 41.0, 49.0)  # every 8 kg
     assert task.solved == 900.0 and task.reward_per_step == 1.0
     assert dict((n, (lo, hi)) for n, lo, hi in task.box) == {
         "pole_mass": task.range,
@@ -285,7 +293,9 @@ from robust_options import config
 assert "brax" not in sys.modules and "robust_options.envs.brax_tasks" not in sys.modules
 assert "InvertedPendulum" not in e.REGISTRY
 config.import_plugin("robust_options.envs.brax_tasks")  # as a config's plugins=(...) does
-assert e.REGISTRY["InvertedPendulum"].__module__ == "robust_options.envs.brax_tasks"
-assert e.TASKS["InvertedPendulum"].field == "pole_mass"
+import robust_options.envs.brax_tasks as m
+assert e.REGISTRY["InvertedPendulum"] is m.InvertedPendulum
+assert e.TASKS["InvertedPendulum"] is m.TASK
+assert e.TASKS["InvertedPendulum"].grid == (1.0, 9.0, 17.0, 25.0, 33.0, 41.0, 49.0)
 """
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)

@@ -130,12 +130,16 @@ def test_a_set_from_a_saved_json_file_is_what_the_config_holds_and_trains_on(plu
     path = tmp_path / "set.json"
     saved.save(path)
     overrides = {"plugins": (PLUGIN,), "tasks": ("MountainCar",)}
-    built = algorithms.build("rodqn", {**overrides, "uncertainty": (f"MountainCar={path}",)})
+    algorithm = algorithms.make_train(
+        "rodqn", {**overrides, "uncertainty": (f"MountainCar={path}",)}
+    )
     path.unlink()  # the config copied the set: the file is no longer needed
-    trained_on = built.trainer.uncertainty["MountainCar"]
+    trained_on = algorithm.sets["MountainCar"]
     assert trained_on.to_dict() == saved.to_dict()
-    again = algorithms.build("rodqn", {**overrides, "uncertainty": built.config.uncertainty})
-    assert again.trainer.uncertainty["MountainCar"].to_dict() == saved.to_dict()
+    again = algorithms.make_train(
+        "rodqn", {**overrides, "uncertainty": algorithm.config.uncertainty}
+    )
+    assert again.sets["MountainCar"].to_dict() == saved.to_dict()
     with pytest.raises(ValueError, match="holds MountainCarParams models, not CartPoleParams"):
         saved.save(tmp_path / "again.json")
-        algorithms.build("rodqn", {"uncertainty": (f"CartPole={tmp_path / 'again.json'}",)})
+        algorithms.make_train("rodqn", {"uncertainty": (f"CartPole={tmp_path / 'again.json'}",)})

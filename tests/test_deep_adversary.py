@@ -12,9 +12,9 @@ from conftest import agent_of, small_deep
 
 import train
 from robust_options import algorithms
-from robust_options.deep import acting, adversary
 from robust_options.envs.boxes import face_biased_units
 from robust_options.evaluate import evaluate_grid
+from robust_options.qlearning import acting, adversary
 
 BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
 

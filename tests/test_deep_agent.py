@@ -17,11 +17,11 @@ from conftest import (
     two_task_trainer,
 )
 
-from robust_options import deep, envs
-from robust_options.deep import acting, replay, schedule, targets, update
-from robust_options.deep.network import head_params
+from robust_options import envs, qlearning
 from robust_options.envs import sets as model_sets
 from robust_options.evaluate import evaluate_grid
+from robust_options.qlearning import acting, replay, schedule, targets, update
+from robust_options.qlearning.network import head_params
 
 # Acting ----------------------------------------------------------------------------------
 
@@ -36,7 +36,7 @@ def test_domain_randomisation_acts_in_models_of_the_set():
         buffer_size=256,
         learning_starts=999,
     )
-    trainer = deep.make_train(config, sets)
+    trainer = qlearning.make_dqn(config, sets)
     runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
     rows = jax.tree.map(lambda x: x[0, :200], runner.buffer.data)
     step = jax.vmap(envs.cartpole.transition, in_axes=(0, 0, None))
@@ -150,7 +150,7 @@ def test_a_nonfinite_loss_is_reported_with_its_step(chunked):
 
 def test_the_episode_budget_stops_acting_and_then_freezes_the_run():
     config = small_deep(total_episodes=3, chunk_steps=200, max_steps=400, buffer_size=256)
-    trainer = deep.make_train(config, config.uncertainty_sets())
+    trainer = qlearning.make_dqn(config, config.uncertainty_sets())
     run_chunk = jax.jit(trainer.run_chunk)
     runner, metrics = run_chunk(trainer.init(jax.random.key(0)))
     assert int(metrics["episodes"][0]) == 3 and bool(metrics["done"])
@@ -179,7 +179,7 @@ def test_each_task_stops_acting_at_its_share_of_the_budget_while_the_other_goes_
         num_models=1,
         hidden_size=8,
     )
-    trainer = deep.make_train(config, sets)
+    trainer = qlearning.make_dqn(config, sets)
     assert schedule.episodes_per_task(trainer.config) == 2
     run_chunk = jax.jit(trainer.run_chunk)
     runner = trainer.init(jax.random.key(0))
@@ -276,11 +276,11 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
 
 def test_updates_per_step_updates_that_often_and_one_is_a_plain_update():
     config = small_two_models(updates_per_step=3, num_envs=2, anneal_lr=True, max_steps=40)
-    trainer = deep.make_train(config, config.uncertainty_sets())
+    trainer = qlearning.make_dqn(config, config.uncertainty_sets())
     runner = jax.jit(trainer.train)(jax.random.key(0))[0]
     due = 40 // 2 - 20 // 2 + 1  # scan steps with steps * num_envs >= learning_starts
     assert int(runner.updates) == 3 * due
-    schedule = deep.learning_rate(trainer.config, trainer.config.learning_rate)
+    schedule = qlearning.learning_rate(trainer.config, trainer.config.learning_rate)
     assert float(schedule(3 * due - 1)) > 0 and float(schedule(3 * due)) == 0  # anneals to 0
 
     one = agent_of(small_two_models())
@@ -310,7 +310,7 @@ def test_a_short_fixed_seed_run_learns_cartpole_beyond_random():
         target_update_every=1,
         target_tau=0.01,
     )  # greedy returns of seeds 0-3 at this budget, measured: 123, 127, 124, 187
-    trainer = deep.make_train(config, config.uncertainty_sets())
+    trainer = qlearning.make_dqn(config, config.uncertainty_sets())
     runner, metrics = jax.jit(trainer.train)(jax.random.key(0))
     env, grid = trainer.agent.envs[0], jax.tree.map(lambda x: x[None], trainer.agent.nominal(0))
     returns, _ = jax.jit(

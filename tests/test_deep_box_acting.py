@@ -17,8 +17,8 @@ import eval_sweep
 import train
 from robust_options import algorithms
 from robust_options.checkpoint import Checkpoints
-from robust_options.deep import acting
 from robust_options.envs.boxes import box_of
+from robust_options.qlearning import acting
 
 BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
 BOUNDS = {"length": (0.5, 5.0), "masspole": (0.05, 0.5)}
@@ -166,10 +166,10 @@ def test_a_box_run_resumes_bit_for_bit_and_sweeps(tmp_path):
     assert 0 < len(kept) < len(rows)
     (killed / "metrics.csv").write_text("".join([header, *kept]))
     assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
-    built, resumed, _ = algorithms.restore(killed)
+    algorithm, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
     assert resumed.model_unit.shape == (2, 4, 2)  # seeds, envs, box fields
-    assert box_of(built.trainer.uncertainty["CartPole"]) is not None
+    assert box_of(algorithm.sets["CartPole"]) is not None
     chex.assert_trees_all_equal(plain(resumed), plain(expected))  # bit for bit
     assert (killed / "metrics.csv").read_text() == (whole / "metrics.csv").read_text()
     out = tmp_path / "sweep"

@@ -10,13 +10,13 @@ import pytest
 from conftest import agent_of, random_batch, scaled_params, small_deep
 
 import train
-from robust_options import deep, envs, robust
+from robust_options import envs, qlearning, robust
 from robust_options.config import prepare_overrides
-from robust_options.deep import targets, update
 from robust_options.envs import boxes as model_boxes
 from robust_options.envs import sets as model_sets
 from robust_options.envs.boxes import box_of
 from robust_options.envs.boxes import held_points as box_points
+from robust_options.qlearning import targets, update
 
 BOX = "CartPole:length=0.5~5.0"
 
@@ -145,7 +145,7 @@ def test_a_short_box_run_trains_saves_and_reloads_its_box(algo, tmp_path):
     assert box_of(saved) == model_boxes.box(envs.CartPoleParams(), length=(0.5, 5.0))
     # the saved set trains again as the same box, from the same points
     given = dict(algo=algo, tasks=("CartPole",), uncertainty=(f"CartPole={path}",))
-    again = deep.DQNConfig(**prepare_overrides(given))  # reads the file
+    again = qlearning.DQNConfig(**prepare_overrides(given))  # reads the file
     (held,) = again.uncertainty_sets()
     assert json.loads(json.dumps(held.to_dict())) == json.loads(path.read_text())
 

@@ -11,10 +11,10 @@ import pytest
 from conftest import agent_of, small_two_models
 
 import train
-from robust_options import algorithms, deep
+from robust_options import algorithms, qlearning
 from robust_options import config as cfg
-from robust_options.deep.config import chunk_notes
 from robust_options.envs import sets as model_sets
+from robust_options.qlearning.config import chunk_notes
 
 
 @pytest.mark.parametrize(
@@ -39,7 +39,7 @@ from robust_options.envs import sets as model_sets
 )
 def test_bad_config_values_fail_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=rf"^{field} must be .*got"):
-        deep.DQNConfig(**changes)
+        qlearning.DQNConfig(**changes)
 
 
 @pytest.mark.parametrize(
@@ -72,7 +72,9 @@ def test_bad_feature_values_fail_naming_the_field(changes, field):
 def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_does(
     max_steps, chunk_steps, num_envs, length
 ):
-    config = deep.DQNConfig("odqn", max_steps=max_steps, chunk_steps=chunk_steps, num_envs=num_envs)
+    config = qlearning.DQNConfig(
+        "odqn", max_steps=max_steps, chunk_steps=chunk_steps, num_envs=num_envs
+    )
     assert config.chunk_length == length and config.num_chunks * length == max_steps
     assert config.scan_steps * num_envs == length and config.chunk_steps == chunk_steps
     if length == chunk_steps:
@@ -85,35 +87,40 @@ def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_d
     argv = ["--algo", "odqn", "--max-steps", str(max_steps), "--chunk-steps", str(chunk_steps),
             "--num-envs", str(num_envs)]  # fmt: skip
     args, family = train.parse_args(argv)
-    built = family.build("odqn", cfg.overrides_from(args, family.config_cls))
-    assert built.trainer.num_chunks == config.num_chunks and built.config == config
-    saved = json.loads(json.dumps(dataclasses.asdict(built.config)))
-    assert deep.DQNConfig(**algorithms.from_json("odqn", saved), algo="odqn") == built.config
+    algorithm = algorithms.make_train("odqn", cfg.overrides_from(args, family.config_cls))
+    assert algorithm.num_chunks == config.num_chunks and algorithm.config == config
+    saved = json.loads(json.dumps(dataclasses.asdict(algorithm.config)))
+    assert (
+        qlearning.DQNConfig(**algorithms.from_json("odqn", saved), algo="odqn") == algorithm.config
+    )
 
 
 def test_a_max_steps_that_splits_only_into_short_chunks_is_refused_naming_two_that_do():
     with pytest.raises(ValueError, match=r"^max_steps must be .* as 20002 and 20004 are, got"):
-        deep.DQNConfig(max_steps=20_003)  # 83 x 241: chunks of at most 241 steps
+        qlearning.DQNConfig(max_steps=20_003)  # 83 x 241: chunks of at most 241 steps
     with pytest.raises(ValueError, match=r"num_envs \(4\), as 4032 and 4048 are, got 4036"):
-        deep.DQNConfig(max_steps=4_036, chunk_steps=300, num_envs=4)  # 4 x 1009
+        qlearning.DQNConfig(max_steps=4_036, chunk_steps=300, num_envs=4)  # 4 x 1009
 
 
 def test_the_paper_budget_is_one_field():
-    config = deep.DQNConfig(total_episodes=3000)
-    assert deep.schedule.episodes_per_task(config) == 1500
+    config = qlearning.DQNConfig(total_episodes=3000)
+    assert qlearning.schedule.episodes_per_task(config) == 1500
 
 
 def test_make_train_rejects_a_set_of_the_wrong_environment():
-    config = deep.DQNConfig()
+    config = qlearning.DQNConfig()
     swapped = tuple(reversed(config.uncertainty_sets()))
     with pytest.raises(ValueError, match="uncertainty_sets must be a set of CartPoleParams"):
-        deep.make_train(config, swapped)
+        qlearning.make_dqn(config, swapped)
 
 
 def test_algorithms_are_switches_of_one_code_path():
-    heads = {a: agent_of(deep.DQNConfig(algo=a)).agent.network.num_heads for a in deep.ALGORITHMS}
-    assert heads == {a: 1 if a == "dqn" else 2 for a in deep.ALGORITHMS}
-    assert {a: s.target for a, s in deep.ALGORITHMS.items()} == {
+    heads = {
+        a: agent_of(qlearning.DQNConfig(algo=a)).agent.network.num_heads
+        for a in qlearning.ALGORITHMS
+    }
+    assert heads == {a: 1 if a == "dqn" else 2 for a in qlearning.ALGORITHMS}
+    assert {a: s.target for a, s in qlearning.ALGORITHMS.items()} == {
         "dqn": "nominal",
         "odqn": "nominal",
         "rodqn": "min",
@@ -130,7 +137,7 @@ def test_algorithms_are_switches_of_one_code_path():
         "static-robust-worst": "per-model",
         "universal": "nominal",
     }
-    natures = {a: s.nature for a, s in deep.ALGORITHMS.items() if s.nature != "nominal"}
+    natures = {a: s.nature for a, s in qlearning.ALGORITHMS.items() if s.nature != "nominal"}
     assert natures == {
         "dr": "uniform",
         "static-robust-dr": "uniform",
@@ -143,17 +150,17 @@ def test_algorithms_are_switches_of_one_code_path():
 
 
 def test_defaults_keep_the_paper_agent():
-    config = deep.DQNConfig()
+    config = qlearning.DQNConfig()
     assert (config.num_envs, config.updates_per_step) == (1, 1)
     assert not config.double_dqn and not config.dueling
-    trainer = deep.make_train(config, config.uncertainty_sets())
+    trainer = qlearning.make_dqn(config, config.uncertainty_sets())
     runner = jax.jit(trainer.init)(jax.random.key(0))
     assert set(runner.params["params"]["heads"]) == {"hidden", "q"}
     assert runner.env_state.time.shape == (2,)  # one environment per task, as before
 
 
 def test_uncertainty_sets_come_from_the_config():
-    sets = deep.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
+    sets = qlearning.DQNConfig(num_models=3, uncertainty_seed=4).uncertainty_sets()
     assert [len(u) for u in sets] == [4, 4]  # the nominal model and 3 samples
     expected = model_sets.paper_set("CartPole", 4, 3).values["length"]
     np.testing.assert_array_equal(sets[0].values["length"], expected)
@@ -165,18 +172,20 @@ SHAPING = ("tasks", "max_steps", "chunk_steps", "num_models", "num_envs", "hidde
 
 
 def test_traced_fields_and_hyperparams_are_derived_from_the_field_marks():
-    marked = tuple(f.name for f in dataclasses.fields(deep.DQNConfig) if f.metadata.get("traced"))
-    assert marked == deep.TRACED and "learning_rate" in marked
+    marked = tuple(
+        f.name for f in dataclasses.fields(qlearning.DQNConfig) if f.metadata.get("traced")
+    )
+    assert marked == qlearning.TRACED and "learning_rate" in marked
     assert not set(SHAPING) & set(marked)
-    assert tuple(f.name for f in dataclasses.fields(deep.Hyperparams)) == deep.TRACED
-    config = deep.DQNConfig(learning_rate=1e-3, gamma=0.95, exploration_steps=7)
+    assert tuple(f.name for f in dataclasses.fields(qlearning.Hyperparams)) == qlearning.TRACED
+    config = qlearning.DQNConfig(learning_rate=1e-3, gamma=0.95, exploration_steps=7)
     hp = config.hyperparams()
-    assert len(jax.tree.leaves(hp)) == len(deep.TRACED)  # every field a leaf, nothing else
-    for name in deep.TRACED:
+    assert len(jax.tree.leaves(hp)) == len(qlearning.TRACED)  # every field a leaf, nothing else
+    for name in qlearning.TRACED:
         leaf = getattr(hp, name)
         assert leaf.shape == () and leaf.dtype == jnp.float32
         assert float(leaf) == float(np.float32(getattr(config, name))), name
-    stacked = deep.stack_hyperparams([config, deep.DQNConfig()])
+    stacked = algorithms.make_train("rodqn", {}).stack([config, qlearning.DQNConfig()])
     assert all(leaf.shape == (2,) for leaf in jax.tree.leaves(stacked))
 
     # One mark is the whole declaration of a traced field.
@@ -204,14 +213,14 @@ def test_the_cli_has_the_feature_flags():
 
 def test_switches_name_a_known_target_and_nature():
     with pytest.raises(ValueError, match="target must be one of"):
-        deep.Switches(option_heads=True, target="mni")
+        qlearning.Switches(option_heads=True, target="mni")
     with pytest.raises(ValueError, match="nature must be one of"):
-        deep.Switches(option_heads=True, target="min", nature="random")
+        qlearning.Switches(option_heads=True, target="min", nature="random")
 
 
 def test_constructing_a_config_imports_no_plugin_and_reads_no_file(tmp_path):
     # The constructor only validates; the CLI's prepare_overrides imports and reads.
-    config = deep.DQNConfig(plugins=("no_such_module_xyz",))
+    config = qlearning.DQNConfig(plugins=("no_such_module_xyz",))
     assert "no_such_module_xyz" not in sys.modules and config.plugins == ("no_such_module_xyz",)
     with pytest.raises(ValueError, match="plugins: cannot import 'no_such_module_xyz'"):
         cfg.prepare_overrides({"plugins": ("no_such_module_xyz",)})
@@ -219,8 +228,8 @@ def test_constructing_a_config_imports_no_plugin_and_reads_no_file(tmp_path):
     model_sets.paper_set("CartPole", 0, 2).save(path)
     spec = f"CartPole={path}"
     with pytest.raises(ValueError, match="an inline spec: read Task=FILE.json first"):
-        deep.DQNConfig(uncertainty=(spec,))
+        qlearning.DQNConfig(uncertainty=(spec,))
     prepared = cfg.prepare_overrides({"uncertainty": (spec,)})
     path.unlink()  # the spec now holds the set itself
-    held = deep.DQNConfig(**prepared).uncertainty_sets()[0]
+    held = qlearning.DQNConfig(**prepared).uncertainty_sets()[0]
     assert held.to_dict() == model_sets.paper_set("CartPole", 0, 2).to_dict()

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from conftest import agent_of
 
-from robust_options import deep
-from robust_options.deep.network import QNetwork, head_params, pad_observation
+from robust_options import qlearning
+from robust_options.qlearning.network import QNetwork, head_params, pad_observation
 
 
 def test_option_heads_duplicate_the_last_hidden_and_output_layers():
@@ -57,6 +57,6 @@ def test_observations_share_one_input_layout_without_a_task_flag():
     np.testing.assert_array_equal(pad_observation(cart, 6), [0.5, -0.25, 0.125, 2.0, 0.0, 0.0])
     acro = jnp.arange(6.0)
     np.testing.assert_array_equal(pad_observation(acro, 6), acro)  # no extra task units
-    assert agent_of(deep.DQNConfig(algo="dqn")).agent.input_size == 6
+    assert agent_of(qlearning.DQNConfig(algo="dqn")).agent.input_size == 6
     with pytest.raises(ValueError, match="exceeds"):
         pad_observation(jnp.zeros(7), 6)

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options.deep import replay
+from robust_options.qlearning import replay
 
 
 def test_ring_buffer_wraps_masks_and_samples_only_filled_rows():

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from conftest import agent_of
 
-from robust_options import deep, envs
-from robust_options.deep import targets, update
+from robust_options import envs, qlearning
 from robust_options.envs import sets as model_sets
+from robust_options.qlearning import targets, update
 
 GAMMA = 0.9
 TASKS = ("CartPole", "Acrobot")
@@ -22,7 +22,7 @@ TASKS = ("CartPole", "Acrobot")
 
 def config(algo, **changes):
     base = dict(hidden_size=32, gamma=GAMMA, num_models=4, batch_size=16, buffer_size=64)
-    return deep.DQNConfig(algo=algo, **{**base, **changes})
+    return qlearning.DQNConfig(algo=algo, **{**base, **changes})
 
 
 def params_of(agent, seed):
@@ -39,7 +39,7 @@ def transitions(agent, task, key, n=12):
     s_next = jax.vmap(lambda s, a: env.transition(s, a, nominal))(s, a)
     done = jax.vmap(lambda x: env.is_terminal(x, nominal))(s_next)
     r = jax.vmap(lambda x, d: env.reward(x, d, nominal))(s_next, done)
-    return deep.Transition(s, a, r, done, s_next)
+    return qlearning.Transition(s, a, r, done, s_next)
 
 
 def brute_backups(agent, params, task, batch, omega_of=None):
@@ -221,7 +221,7 @@ def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup
     state = state.replace(physics=jnp.array([0.3, -0.2, 2.0, -3.0], jnp.float32))
     env_key = jax.random.key(6)
     step = jax.jit(
-        lambda: deep.acting.env_step(
+        lambda: qlearning.acting.env_step(
             agent.agent,
             0,
             params,
@@ -234,7 +234,7 @@ def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup
         )
     )
     item = step()[0]
-    batch = deep.Transition(state.physics[None], item.action[None], None, None, None)
+    batch = qlearning.Transition(state.physics[None], item.action[None], None, None, None)
     backups = brute_backups(agent, params, 0, batch)[0]
     worst = agent.agent.uncertainty[0].model(int(np.argmin(backups)))
     np.testing.assert_allclose(
@@ -260,6 +260,6 @@ def test_the_even_set_spans_the_papers_range_with_the_nominal_first():
     np.testing.assert_allclose(lengths, [0.5, 2.0, 3.5, 5.0])
     masses = model_sets.even_set("Acrobot", 3, envs.AcrobotParams(link_mass_1=2.5)).values
     np.testing.assert_allclose(masses["link_mass_1"], [2.5, 1.0, 3.0, 5.0])
-    assert deep.DQNConfig(uncertainty_kind="even").uncertainty_sets()[1].num_models == 5
+    assert qlearning.DQNConfig(uncertainty_kind="even").uncertainty_sets()[1].num_models == 5
     with pytest.raises(ValueError, match="uncertainty_kind"):
-        deep.DQNConfig(uncertainty_kind="wide")
+        qlearning.DQNConfig(uncertainty_kind="wide")

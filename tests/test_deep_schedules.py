@@ -8,12 +8,12 @@ import pytest
 from conftest import small_deep
 from scipy import stats
 
-from robust_options import deep, envs
-from robust_options.deep import acting
-from robust_options.deep.config import chunk_notes
-from robust_options.deep.layout import task_slice
-from robust_options.deep.network import head_params
+from robust_options import envs, qlearning
 from robust_options.envs import sets as model_sets
+from robust_options.qlearning import acting
+from robust_options.qlearning.config import chunk_notes
+from robust_options.qlearning.layout import task_slice
+from robust_options.qlearning.network import head_params
 
 CARTPOLE_SET = (model_sets.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 3.0, 4.5]),)
 
@@ -67,7 +67,7 @@ def draws(algo, n=64, **changes):
         chunk_steps=n,
         **changes,
     )
-    agent = deep.make_train(config, CARTPOLE_SET)
+    agent = qlearning.make_dqn(config, CARTPOLE_SET)
     mean = jnp.array([[200.0, 150.0, 20.0, 90.0]])
     count = jnp.full((1, 4), 5, jnp.int32)
     return np.asarray(
@@ -112,7 +112,7 @@ def steps_match(trainer, runner, params):
 def test_the_oracle_acts_in_its_model_in_every_episode():
     # 150 does not divide max_steps: two chunks of 100 steps run instead.
     config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=150)
-    trainer = deep.make_train(config, CARTPOLE_SET)
+    trainer = qlearning.make_dqn(config, CARTPOLE_SET)
     assert config.num_chunks == 2 and chunk_notes(config)
     run_chunk = jax.jit(trainer.run_chunk)
     first, halfway = run_chunk(trainer.init(jax.random.key(0)))
@@ -124,14 +124,14 @@ def test_the_oracle_acts_in_its_model_in_every_episode():
     assert steps_match(trainer, runner, CARTPOLE_SET[0].model(2)).all()
     assert not steps_match(trainer, runner, CARTPOLE_SET[0].model(0)).all()
     with pytest.raises(ValueError, match="acting_model.*4 models"):
-        deep.make_train(small_deep(algo="oracle", acting_model=4), CARTPOLE_SET)
+        qlearning.make_dqn(small_deep(algo="oracle", acting_model=4), CARTPOLE_SET)
 
 
 def test_dr_worst_acts_most_in_the_model_where_it_does_worst():
     """Early in training the shortest pole falls first: its episodes return least."""
     sets = (model_sets.from_values(envs.CartPoleParams(), length=[5.0, 0.5, 3.0, 4.0]),)
     config = small_deep(algo="dr-worst", worst_model_rate=0.9, max_steps=2000, chunk_steps=2000)
-    trainer = deep.make_train(config, sets)
+    trainer = qlearning.make_dqn(config, sets)
     runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
     episodes = np.asarray(runner.model_episodes[0])
     assert episodes.argmax() == 1 and episodes[1] > 0.6 * episodes.sum()
@@ -156,7 +156,7 @@ def alternating(algo="odqn"):
     short = envs.AcrobotParams(max_steps_in_episode=30)
     acrobot = model_sets.from_values(short, link_mass_1=[1.0])
     cartpole = model_sets.from_values(envs.CartPoleParams(), length=[0.5])
-    return deep.make_train(config, (cartpole, acrobot))
+    return qlearning.make_dqn(config, (cartpole, acrobot))
 
 
 def test_alternating_tasks_take_turns_by_episode_and_only_the_acting_head_learns():

@@ -17,10 +17,10 @@ from conftest import (
     two_task_trainer,
 )
 
-from robust_options import deep, envs
-from robust_options.deep import targets
-from robust_options.deep.network import pad_observation
+from robust_options import envs, qlearning
 from robust_options.envs import sets as model_sets
+from robust_options.qlearning import targets
+from robust_options.qlearning.network import pad_observation
 
 
 def disputed_transitions(env, nominal, models, key, n):
@@ -93,8 +93,8 @@ def test_a_set_holding_only_the_nominal_model_gives_the_option_dqn_target():
         model_sets.from_values(envs.AcrobotParams(), link_mass_1=[1.0]),
     )
     config = dict(gamma=GAMMA, num_models=1)
-    robust = deep.make_train(deep.DQNConfig(algo="rodqn", **config), sets)
-    nominal = deep.make_train(deep.DQNConfig(algo="odqn", **config), sets)
+    robust = qlearning.make_dqn(qlearning.DQNConfig(algo="rodqn", **config), sets)
+    nominal = qlearning.make_dqn(qlearning.DQNConfig(algo="odqn", **config), sets)
     target_params = scaled_params(nominal, 2)
     target_of = lambda run: jax.jit(
         functools.partial(targets.td_target, run.agent), static_argnums=1
@@ -156,7 +156,7 @@ def truncating_run():
     """Twelve random steps of CartPole with a 5-step time limit, no updates."""
     nominal = envs.CartPoleParams(max_steps_in_episode=5)
     sets = (model_sets.paper_set("CartPole", 0, nominal=nominal),)
-    trainer = deep.make_train(
+    trainer = qlearning.make_dqn(
         small_deep(algo="rodqn", gamma=GAMMA, max_steps=12, chunk_steps=12, learning_starts=99),
         sets,
     )
@@ -177,7 +177,7 @@ def test_truncation_is_stored_and_bootstrapped_as_non_terminal(truncating_run):
         assert np.abs(rows.state[last + 1] - rows.next_state[last]).max() > 1e-3
         assert np.abs(rows.state[last + 1]).max() <= 0.05  # the next row starts from a reset
     batch = jax.tree.map(lambda x: jnp.asarray(x[[4, 9]]), rows)
-    nominal = deep.make_train(small_deep(algo="odqn", gamma=GAMMA), trainer.agent.uncertainty)
+    nominal = qlearning.make_dqn(small_deep(algo="odqn", gamma=GAMMA), trainer.agent.uncertainty)
     target_params = scaled_params(nominal, 0)
     q_next = nominal.agent.q_values(
         target_params, 0, pad_observation(batch.next_state, nominal.agent.input_size)

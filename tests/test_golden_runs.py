@@ -3,6 +3,8 @@ numbers recorded in ``tests/data/golden_runs.json`` (``python tests/golden_runs.
 bit on a machine like a recorded one, and to float32 rounding on another CPU, whose XLA may
 sum in another order (a refactor that changes behaviour moves these numbers by far more)."""
 
+import functools
+
 import jax
 import numpy as np
 import pytest
@@ -19,7 +21,8 @@ def differences(got: dict, want: dict, **tolerance) -> list[str]:
     """The metrics of ``got`` that differ from ``want`` (bit for bit without a tolerance)."""
     if sorted(got) != sorted(want):
         return [f"the metrics reported changed: {sorted(got)} vs {sorted(want)}"]
-    close = np.allclose if tolerance else np.array_equal
+    # NaN is a value here (a mean over no episode yet), equal to itself.
+    close = functools.partial(np.allclose if tolerance else np.array_equal, equal_nan=True)
     as_array = lambda x: np.asarray(x, np.float64)
     return [
         name for name in want if not close(as_array(got[name]), as_array(want[name]), **tolerance)

@@ -17,11 +17,10 @@ import pytest
 
 import hparam_search
 import train
-from robust_options import actor_critic, deep, envs
+from robust_options import actor_critic, algorithms, envs, qlearning, search
 from robust_options import config as cfg
-from robust_options.deep import search
-from robust_options.deep.search import driver, ranking
 from robust_options.evaluate import evaluate_grid
+from robust_options.search import driver, ranking
 
 TINY = dict(
     tasks=("CartPole",),
@@ -42,16 +41,16 @@ TINY_FLAGS = [
 ]  # fmt: skip
 
 
-def tiny(**changes) -> deep.DQNConfig:
-    return deep.DQNConfig(**{**TINY, "algo": "rodqn", **changes})
+def tiny(**changes) -> qlearning.DQNConfig:
+    return qlearning.DQNConfig(**{**TINY, "algo": "rodqn", **changes})
 
 
-def variants() -> list[deep.DQNConfig]:
+def variants() -> list[qlearning.DQNConfig]:
     """The base config and one that differs from it in every traced field."""
     changed = dict(learning_rate=1e-3, gamma=0.95, epsilon_end=0.2, exploration_steps=60)
     changed |= dict(target_tau=0.1, huber_delta=1.0, max_grad_norm=0.5, adam_eps=1e-5)
     changed |= dict(cvar_alpha=0.3, contamination=0.2, worst_model_rate=0.7, acting_model=1)
-    assert set(changed) | {"epsilon_start"} == set(deep.TRACED)
+    assert set(changed) | {"epsilon_start"} == set(qlearning.TRACED)
     return [tiny(), tiny(epsilon_start=0.5, **changed)]
 
 
@@ -67,15 +66,14 @@ def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
     # Budgets of 6 episodes: the runs also stop acting at different steps.
     configs = [dataclasses.replace(c, total_episodes=6) for c in variants()]
     agent = dataclasses.replace(
-        deep.make_train(configs[0], configs[0].uncertainty_sets()), axis_name="runs"
+        qlearning.make_dqn(configs[0], configs[0].uncertainty_sets()), axis_name="runs"
     )  # DQN.shared
     keys = jax.random.split(jax.random.key(4), len(configs))
-    state, metrics = jax.jit(jax.vmap(agent.train, axis_name="runs"))(
-        keys, deep.stack_hyperparams(configs)
-    )
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *(c.hyperparams() for c in configs))
+    state, metrics = jax.jit(jax.vmap(agent.train, axis_name="runs"))(keys, stacked)
     finished = []
     for i, config in enumerate(configs):
-        alone = jax.jit(deep.make_train(config, config.uncertainty_sets()).train)(keys[i])
+        alone = jax.jit(qlearning.make_dqn(config, config.uncertainty_sets()).train)(keys[i])
         assert_runs_equal(state, metrics, i, *alone)
         finished.append(int(alone[0].step))
     assert len(set(finished)) == len(configs) and min(finished) < 200, finished
@@ -85,13 +83,12 @@ def test_vmapped_configs_equal_the_same_configs_run_one_by_one():
 SHARDED = textwrap.dedent(
     """
     import jax, numpy as np
-    from robust_options import deep
-    from robust_options.deep import search
-    from robust_options.deep.search import members
+    from robust_options import algorithms, search
+    from robust_options.search import members
     import test_hparam_search as t
     assert jax.device_count() == 4
     configs = t.variants()
-    agent = search.learner(configs[0])
+    agent = algorithms.family_of(configs[0].algo).make_train(configs[0], search.AXIS)
     member = search.member_fn(agent, search.Evaluation({"CartPole": {"length": [0.5, 2.0]}}, 2, 0))
     keys = np.asarray(jax.random.key_data(jax.random.split(jax.random.key(1), 2)))
     hps = agent.stack(configs)
@@ -290,10 +287,14 @@ def test_the_ranked_csv_markdown_and_best_config(finished):
     table = (out / search.RESULTS_MD).read_text()
     assert table.startswith("| rank | config | learning_rate | objective |") and "(base)" in table
     saved = json.loads((out / search.BEST_JSON).read_text())
-    best = deep.DQNConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()})
+    best = qlearning.DQNConfig(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in saved.items()}
+    )
     assert best.learning_rate == float(rows[0]["learning_rate"])
     args, family = train.parse_args((out / search.BEST_ARGS).read_text().split())
-    rebuilt = deep.DQNConfig(**{**cfg.overrides_from(args, family.config_cls), "algo": args.algo})
+    rebuilt = qlearning.DQNConfig(
+        **{**cfg.overrides_from(args, family.config_cls), "algo": args.algo}
+    )
     assert rebuilt == best
 
 
@@ -321,7 +322,9 @@ def test_bad_search_spaces_fail_at_start_naming_the_value(space, message, tmp_pa
 
 def test_grid_search_needs_point_counts_and_random_draws_are_seeded():
     base = tiny()
-    space = search.parse_space(["learning_rate=log:1e-4:1e-2", "exploration_steps=linear:10:90"])
+    space = search.parse_space(
+        ["learning_rate=log:1e-4:1e-2", "exploration_steps=linear:10:90"], qlearning.DQNConfig
+    )
     with pytest.raises(ValueError, match="grid search needs a point count"):
         search.candidates(space, "grid", 0, 0, base)
     draws = search.candidates(space, "random", 4, 3, base)
@@ -329,8 +332,8 @@ def test_grid_search_needs_point_counts_and_random_draws_are_seeded():
     assert draws[0] == {"learning_rate": base.learning_rate, "exploration_steps": 100}
     assert all(isinstance(d["exploration_steps"], int) for d in draws)  # ints stay ints
     assert all(1e-4 <= d["learning_rate"] <= 1e-2 for d in draws[1:])
-    grid = search.candidates(search.parse_space(["gamma=0.9,0.95", "target_tau=log:0.01:1:3"]),
-                             "grid", 0, 0, base)  # fmt: skip
+    space = search.parse_space(["gamma=0.9,0.95", "target_tau=log:0.01:1:3"], qlearning.DQNConfig)
+    grid = search.candidates(space, "grid", 0, 0, base)
     assert len(grid) == 1 + 6 and grid[1] == {"gamma": 0.9, "target_tau": 0.01}
     assert dataclasses.replace(base, **grid[-1]).target_tau == 1.0
 
@@ -342,12 +345,14 @@ def test_space_files_in_toml_and_json_read_as_the_cli_syntax(tmp_path):
     (tmp_path / "space.json").write_text(
         '{"learning_rate": "log:1e-4:1e-3:3", "gamma": [0.98, 0.99]}'
     )
-    cli = search.parse_space(["learning_rate=log:1e-4:1e-3:3", "gamma=0.98,0.99"])
-    assert search.load_space(tmp_path / "space.toml") == cli
-    assert search.load_space(tmp_path / "space.json") == cli
+    cli = search.parse_space(
+        ["learning_rate=log:1e-4:1e-3:3", "gamma=0.98,0.99"], qlearning.DQNConfig
+    )
+    assert search.load_space(tmp_path / "space.toml", qlearning.DQNConfig) == cli
+    assert search.load_space(tmp_path / "space.json", qlearning.DQNConfig) == cli
     (tmp_path / "bad.json").write_text('{"gamma": []}')
     with pytest.raises(ValueError, match=r"gamma=\[\]: an empty list"):
-        search.load_space(tmp_path / "bad.json")
+        search.load_space(tmp_path / "bad.json", qlearning.DQNConfig)
 
 
 def test_a_cost_task_scores_by_its_negative_return_range():
@@ -435,15 +440,15 @@ def test_an_actor_critic_member_equals_a_plain_run_of_its_config(ac_search):
     base = ac_config(record["base"])
     config = dataclasses.replace(base, **record["candidates"][1])
     assert config.learning_rate == 1e-3 != base.learning_rate
-    ppo = actor_critic.make_train(config, config.uncertainty_sets())
+    algorithm = algorithms.family_of(config.algo).make_train(config)
     evaluation = search.Evaluation(record["grids"], record["episodes"], record["eval_seed"])
-    settings = search.settings_of(search.learner(config), 0, evaluation)
+    settings = search.settings_of(algorithm, "CartPole", evaluation)
 
     def alone(key):
-        state, metrics = ppo.train(key)
-        policy = ppo.greedy_policy(state, 0)
+        state, metrics = algorithm.train(key)
+        policy = algorithm.policy(state, 0)
         key = jax.random.key(evaluation.seed)
-        returns = evaluate_grid(ppo.envs[0], policy, settings, key, evaluation.episodes)[0]
+        returns = evaluate_grid(algorithm.envs[0], policy, settings, key, evaluation.episodes)[0]
         return returns, jnp.any(metrics["nonfinite_loss"])
 
     returns, diverged = jax.jit(alone)(jax.random.split(jax.random.key(record["seed"]), 1)[0])
@@ -488,7 +493,7 @@ def test_each_family_searches_only_its_own_traced_fields(algo, space, message, t
 )
 def test_best_config_args_rebuild_a_config_of_either_family(config):
     """Strings, bools, tuples and floats (exactly) as ``train.py`` reads them."""
-    args, family = train.parse_args(search.train_args(config))
+    args, family = train.parse_args(search.train_args(config, config.algo))
     assert family.config_cls is type(config)
     assert (
         family.config_cls(**{**cfg.overrides_from(args, type(config)), "algo": args.algo}) == config

@@ -7,15 +7,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from robust_options import envs
+from robust_options import algorithms, envs
+from robust_options.algorithm import REQUIRED_METRICS
 from robust_options.envs import cartpole, sets
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic as ac
 from robust_options.linear import policies
-from robust_options.linear.family import ACTOR_CRITIC
+from robust_options.linear.family import LINEAR
 from robust_options.linear.features import CoarseFeatures
 from robust_options.linear.rollout import Transition, act, asap_policy, reset_actor
-from robust_options.trainer import REQUIRED_METRICS
 
 GAMMA = 0.9
 ENV = envs.make("CartPole")
@@ -142,14 +142,14 @@ def test_the_three_agents_differ_by_two_switches():
 
 
 def test_the_family_builds_each_agent_from_its_name_and_validates():
-    assert ACTOR_CRITIC.algos == ("misspecified", "asap", "robust-asap")
+    assert LINEAR.algos == ("misspecified", "asap", "robust-asap")
     for algo, switches in ac.AGENTS.items():
-        built = ACTOR_CRITIC.build(algo, {"gamma": 0.95})
-        assert built.config == ac.ActorCriticConfig(**switches, gamma=0.95)
-        assert {name: getattr(built.config, name) for name in ACTOR_CRITIC.fixed} == switches
-        assert built.trainer.num_chunks == built.config.num_chunks
+        algorithm = algorithms.make_train(algo, {"gamma": 0.95})
+        assert algorithm.config == ac.ActorCriticConfig(**switches, gamma=0.95)
+        assert {name: getattr(algorithm.config, name) for name in LINEAR.fixed} == switches
+        assert algorithm.num_chunks == algorithm.config.num_chunks
     with pytest.raises(ValueError, match="gamma must be"):
-        ACTOR_CRITIC.build("asap", {"gamma": 1.0})
+        algorithms.make_train("asap", {"gamma": 1.0})
 
 
 SMALL = {"chunk_steps": 300, "num_chunks": 2, "num_envs": 2}
@@ -166,10 +166,10 @@ def restore(saved):
 
 
 def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
-    trainer = ac.make_train(ac.agent_config("robust-asap", **SMALL), PAPER_SET)
+    trainer = ac.make_actor_critic(ac.agent_config("robust-asap", **SMALL), PAPER_SET)
     keys = jax.random.split(jax.random.key(0), 3)
     keys = jnp.stack([keys[0], keys[1], keys[0]])  # seeds 0 and 2 are the same
-    state = jax.vmap(trainer.init)(keys)
+    state = jax.vmap(trainer.start)(keys)
     chunk = jax.jit(jax.vmap(trainer.run_chunk))
     middle, _ = chunk(state)
     state, second = chunk(middle)
@@ -195,7 +195,7 @@ def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
 
 def test_greedy_policy_drives_evaluate_grid():
     config = ac.agent_config("misspecified", **SMALL)
-    state = ac.make_train(config, PAPER_SET).init(jax.random.key(0))
+    state = ac.make_actor_critic(config, PAPER_SET).start(jax.random.key(0))
     grid = sets.grid(ENV.default_params, length=[0.5, 2.0]).params
     greedy = asap_policy(state.policy, config.partition_scale, greedy=True)
     returns, lengths = evaluate_grid(ENV, greedy, grid, jax.random.key(1), 4)
@@ -206,11 +206,11 @@ def test_greedy_policy_drives_evaluate_grid():
 
 def test_trainer_policy_is_the_asap_draw_and_chunks_report_the_required_flags():
     config = ac.agent_config("asap", **SMALL)
-    trainer = ac.make_train(config, PAPER_SET)
-    state = trainer.init(jax.random.key(0))
+    trainer = ac.make_actor_critic(config, PAPER_SET)
+    state = trainer.start(jax.random.key(0))
     obs = jnp.array([0.1, -0.2, 0.05, 0.3])
     keys = jax.random.split(jax.random.key(1), 8)
-    draw = lambda policy: jax.vmap(policy, in_axes=(0, None))(keys, obs)
+    draw = lambda policy: jax.vmap(lambda k: policy.act(k, obs, policy.start(None))[0])(keys)
     expected = draw(asap_policy(state.policy, config.partition_scale))
     np.testing.assert_array_equal(draw(trainer.policy(state, 0)), expected)
     _, metrics = jax.jit(trainer.run_chunk)(state)
@@ -250,19 +250,19 @@ def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
     """One step's critic update equals the one brute-forced over the trainer's own set."""
     one_step = {"chunk_steps": 1, "num_chunks": 1, "gamma": GAMMA}
     if source == "make_train":
-        trainer = ac.make_train(ac.agent_config("robust-asap", **one_step), LONG_POLES)
-        assert trainer.uncertainty["CartPole"] is LONG_POLES
+        trainer = ac.make_actor_critic(ac.agent_config("robust-asap", **one_step), LONG_POLES)
+        assert trainer.sets["CartPole"] is LONG_POLES
         model_set, other = LONG_POLES, PAPER_SET
     else:
-        trainer = ACTOR_CRITIC.build("robust-asap", one_step).trainer
-        model_set, other = trainer.uncertainty["CartPole"], LONG_POLES
+        trainer = algorithms.make_train("robust-asap", one_step)
+        model_set, other = trainer.sets["CartPole"], LONG_POLES
         chex.assert_trees_all_close(model_set.params, PAPER_SET.params)
     # V decreasing in theta_dot's bin: the worst model is the shortest pole, whose next
     # theta_dot crosses the bin edge at 0.4 (a 4-5 m pole's does not)
-    start = trainer.init(jax.random.key(0)).replace(critic=-jnp.arange(40.0))
+    start = trainer.start(jax.random.key(0)).replace(critic=-jnp.arange(40.0))
     start = pushing_left_from(start, [0.0, 0.0, 0.01, 0.3])
     after, _ = jax.jit(trainer.run_chunk)(start)
-    lr = float(start.step_sizes.critic)
+    lr = float(start.hyperparams.critic_lr)
     by_hand = one_step_critic_by_hand(start, model_set, lr, GAMMA)
     np.testing.assert_allclose(after.critic, by_hand, rtol=1e-6)
     assert np.abs(one_step_critic_by_hand(start, other, lr, GAMMA) - by_hand).max() > 0.1
@@ -271,12 +271,12 @@ def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
 def test_a_non_robust_agent_carries_the_set_but_its_td_error_ignores_it():
     config = ac.agent_config("asap", chunk_steps=50, num_chunks=1)
     other = sets.from_values(ENV.default_params, length=[0.5, 5.0])
-    runs = [ac.make_train(config, model_set) for model_set in (PAPER_SET, other)]
-    assert runs[1].uncertainty["CartPole"] is other
+    runs = [ac.make_actor_critic(config, model_set) for model_set in (PAPER_SET, other)]
+    assert runs[1].sets["CartPole"] is other
     (a, _), (b, _) = (jax.jit(t.train)(jax.random.key(0)) for t in runs)
     np.testing.assert_array_equal(a.critic, b.critic)
 
 
 def test_a_set_of_another_environment_is_refused():
     with pytest.raises(ValueError, match="uncertainty_set must be a set of CartPoleParams"):
-        ac.make_train(ac.agent_config("asap"), sets.paper_set("Acrobot", 0))
+        ac.make_actor_critic(ac.agent_config("asap"), sets.paper_set("Acrobot", 0))

@@ -16,13 +16,12 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from robust_options import envs
+from robust_options import algorithms, envs
+from robust_options.algorithm import REQUIRED_METRICS
 from robust_options.envs import sets
 from robust_options.linear import policies, ropi
-from robust_options.linear.family import ROPI
 from robust_options.linear.features import CoarseFeatures
 from robust_options.robust import robust_target
-from robust_options.trainer import REQUIRED_METRICS
 
 S, A, M, GAMMA = 6, 2, 3, 0.9
 
@@ -277,10 +276,10 @@ SMALL = {"num_envs": 4, "rollout_steps": 50, "chunk_iterations": 2, "num_chunks"
 
 def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
     with jax.enable_x64(False):
-        built = ROPI.build("ropi", {**SMALL, "actor_lr": 5.0})
-        trainer = built.trainer
+        algorithm = algorithms.make_train("ropi", {**SMALL, "actor_lr": 5.0})
+        trainer = algorithm
         chex.assert_trees_all_close(
-            trainer.uncertainty["CartPole"].params, sets.paper_set("CartPole", 0).params
+            trainer.sets["CartPole"].params, sets.paper_set("CartPole", 0).params
         )
         keys = jax.vmap(jax.random.key)(jnp.array([0, 1, 0]))  # seeds 0 and 2 are the same
         state, metrics = jax.jit(jax.vmap(trainer.train))(keys)
@@ -305,12 +304,12 @@ def test_ropi_backs_up_over_the_set_it_carries():
             "long": sets.from_values(nominal, length=[4.0, 5.0]),
         }
         one = {"num_envs": 2, "rollout_steps": 20, "chunk_iterations": 1, "num_chunks": 1}
-        runs = {name: ropi.make_train(ropi.RopiConfig(**one), s) for name, s in model_sets.items()}
-        runs["non-robust"] = ropi.make_train(
+        runs = {name: ropi.make_ropi(ropi.RopiConfig(**one), s) for name, s in model_sets.items()}
+        runs["non-robust"] = ropi.make_ropi(
             ropi.RopiConfig(robust=False, **one), model_sets["long"]
         )
-        assert all(runs[n].uncertainty["CartPole"] is model_sets[n] for n in model_sets)
-        assert runs["non-robust"].uncertainty["CartPole"] is model_sets["long"]
+        assert all(runs[n].sets["CartPole"] is model_sets[n] for n in model_sets)
+        assert runs["non-robust"].sets["CartPole"] is model_sets["long"]
         critic = {n: jax.jit(t.train)(jax.random.key(0))[0].critic for n, t in runs.items()}
         np.testing.assert_array_equal(critic["nominal"], critic["non-robust"])
         assert np.abs(critic["long"] - critic["nominal"]).max() > 1e-2

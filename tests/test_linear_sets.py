@@ -11,7 +11,7 @@ import train
 from robust_options import algorithms
 from robust_options.envs import sets
 from robust_options.linear import actor_critic, ropi
-from robust_options.linear.family import ACTOR_CRITIC, ROPI
+from robust_options.linear.family import LINEAR, ROPI
 
 TINY = {
     "robust-asap": ["--algo", "robust-asap", "--chunk-steps", "50", "--num-chunks", "1"],
@@ -27,13 +27,14 @@ def trained_on(monkeypatch, out, algo, *flags):
     """``train.py``'s tiny run of ``algo`` with ``flags`` into ``out``: the set handed to its
     ``make_train`` (the models its robust backup takes the minimum over)."""
     module = ropi if algo == "ropi" else actor_critic
-    original, got = module.make_train, []
+    name = "make_ropi" if algo == "ropi" else "make_actor_critic"
+    original, got = getattr(module, name), []
 
     def spy(config, uncertainty_set, env=None):
         got.append(uncertainty_set)
         return original(config, uncertainty_set, env)
 
-    monkeypatch.setattr(module, "make_train", spy)
+    monkeypatch.setattr(module, name, spy)
     assert train.main([*TINY[algo], *flags, *RUN, "--out", str(out)]) == 0
     return got[0]
 
@@ -56,7 +57,7 @@ def test_robust_asap_trains_saves_resumes_and_restores_the_set_its_command_line_
     assert model_set.to_dict() == used.to_dict()
     assert config["uncertainty"] == [spec] and config["uncertainty_seed"] == 0
     restored, _, _ = algorithms.restore(out)  # what a sweep or an audit rebuilds
-    assert restored.trainer.uncertainty["CartPole"].to_dict() == used.to_dict()
+    assert restored.sets["CartPole"].to_dict() == used.to_dict()
     assert train.main(["--out", str(out), "--resume", "--eval-episodes", "0"]) == 0
     capsys.readouterr()
     other = ["--uncertainty", "CartPole:length=0.5/0.8"]
@@ -77,13 +78,13 @@ def test_ropi_trains_on_a_saved_set_file_that_its_config_then_holds(monkeypatch,
     assert model_set.to_dict() == given.to_dict()
     (inline,) = config["uncertainty"]
     assert inline.startswith("CartPole={") and str(path) not in inline
-    assert algorithms.restore(out)[0].trainer.uncertainty["CartPole"].to_dict() == given.to_dict()
+    assert algorithms.restore(out)[0].sets["CartPole"].to_dict() == given.to_dict()
 
 
-@pytest.mark.parametrize("family, algo", [(ACTOR_CRITIC, "robust-asap"), (ROPI, "ropi")])
+@pytest.mark.parametrize("family, algo", [(LINEAR, "robust-asap"), (ROPI, "ropi")])
 def test_kind_count_and_seed_make_the_set_and_the_defaults_are_the_papers(family, algo):
     def made(**overrides):
-        return family.build(algo, overrides).trainer.uncertainty["CartPole"].to_dict()
+        return algorithms.make_train(algo, overrides).sets["CartPole"].to_dict()
 
     assert made() == sets.paper_set("CartPole", 0, 5).to_dict()  # as before these flags
     assert made(uncertainty_seed=3) == sets.paper_set("CartPole", 3, 5).to_dict()

@@ -179,7 +179,15 @@ def test_the_actions_are_continuous_and_num_actions_says_so():
     env = envs.make("Pendulum")
     assert env.continuous and env.action_size == 1 and env.action_high == 2.0
     assert env.observation_size == 3 and env.name == "Pendulum"
-    assert env.default_params == NOMINAL and int(NOMINAL.max_steps_in_episode) == 200
+    # the default model is gymnasium's Pendulum-v1, field by field (its time limit: the spec's)
+    gym = gymnasium.make("Pendulum-v1")
+    fields = ("max_speed", "max_torque", "dt", "g", "m", "l")
+    theirs = {n: getattr(gym.unwrapped, n) for n in fields}
+    theirs["max_steps_in_episode"] = gym.spec.max_episode_steps
+    assert theirs == dict(max_speed=8, max_torque=2.0, dt=0.05, g=10.0, m=1.0, l=1.0,
+                          max_steps_in_episode=200)  # fmt: skip
+    ours = {n: float(getattr(env.default_params, n)) for n in theirs}
+    assert ours == pytest.approx(theirs, rel=1e-7)  # float32 fields
     with pytest.raises(ValueError, match=r"continuous.*action_size=1.*-2\.0, 2\.0"):
         env.num_actions(env.default_params)
     for name in ("CartPole", "Acrobot"):
@@ -191,7 +199,16 @@ def test_the_task_and_its_default_box_of_mass_and_length():
     assert task is pendulum.TASK and envs.REGISTRY["Pendulum"] is envs.Pendulum
     assert task.field == "m" and task.range == (0.5, 2.0) and task.nominal == 1.0
     assert task.grid == (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
-    assert task.return_range(200) == (200 * task.reward_per_step, 0.0)
+    # the worst step's reward: the rod hanging down (angle pi), at full speed and torque
+    worst = -(math.pi**2 + 0.1 * 8.0**2 + 0.001 * 2.0**2)
+    assert worst == pytest.approx(-16.2736044, abs=1e-7)
+    gym = gymnasium.make("Pendulum-v1")
+    gym.reset(seed=0)
+    gym.unwrapped.state = np.array([math.pi, 8.0])
+    assert gym.step(np.array([2.0], np.float32))[1] == pytest.approx(worst, rel=1e-6)
+    assert task.reward_per_step == pytest.approx(worst, rel=1e-12)
+    low, high = task.return_range(200)
+    assert low == pytest.approx(200 * -16.2736044, abs=1e-4) and high == 0.0
     made = boxes.paper_box("Pendulum")
     assert made.fields == ("m", "l") and made.bounds == {"m": (0.5, 2.0), "l": (0.5, 1.5)}
     assert made.nominal == NOMINAL
@@ -216,7 +233,7 @@ def test_a_task_box_must_name_fields_of_its_params():
 
 
 def test_the_deep_dqn_config_refuses_a_continuous_task():
-    from robust_options.deep.config import DQNConfig
+    from robust_options.qlearning.config import DQNConfig
 
     with pytest.raises(ValueError, match="Pendulum's are continuous"):
         DQNConfig(tasks=("Pendulum",))

@@ -34,11 +34,11 @@ def test_the_fraction_is_the_reference_over_the_oracle_above_the_floor(tmp_path)
     argv = [run, table, "--out", str(out)]
     assert reference_check.main(argv) == 0
     rows = json.loads(out.read_text())["rows"]
-    built, state, _ = algorithms.restore(run)
+    algorithm, state, _ = algorithms.restore(run)
     env = envs.make("CartPole")
     grid = from_values(env.default_params, length=[2.75, 5.0], masspole=[0.275, 0.5]).params
     for seed in range(2):
-        policy = built.trainer.policy(jax.tree.map(lambda x, s=seed: x[s], state), 0)
+        policy = algorithm.policy(jax.tree.map(lambda x, s=seed: x[s], state), 0)
         got = np.asarray(evaluate_grid(env, policy, grid, jax.random.key(0), 2)[0]).mean(1)
         for i, oracle_mean in enumerate([50.0, 120.0]):  # CartPole's floor is 0
             assert rows[i]["reference"][seed] == pytest.approx(got[i], abs=0.01)

@@ -13,10 +13,10 @@ import pytest
 import eval_sweep
 import train
 from robust_options import algorithms, audit, envs, stats
+from robust_options.algorithm import Algorithm, told
 from robust_options.audit import protocol
 from robust_options.envs import boxes, sets
-from robust_options.evaluate import Privileged, evaluate_episodes
-from robust_options.trainer import Built, Trainer
+from robust_options.evaluate import evaluate_episodes
 
 BOX = boxes.paper_box("CartPole")  # length 0.5-5 m
 SMALL = dict(budget=32, search_episodes=4, validation_episodes=6, final_episodes=6,
@@ -26,45 +26,47 @@ SMALL = dict(budget=32, search_episodes=4, validation_episodes=6, final_episodes
 def feedback_run(gains, privileged=False, task="CartPole"):
     """A fake run whose seeds are linear feedback policies (gains on theta_dot, x_dot, x);
     ``privileged``: told the model, the gain on theta_dot scaled by the pole's half-length
-    (a policy as ``universal``'s, :class:`~robust_options.evaluate.Privileged`)."""
+    (a policy as ``universal``'s, :func:`~robust_options.algorithm.told`)."""
 
     def policy(state, index):
         del index
         act = lambda obs, scale: obs[2] + scale * state @ obs[jnp.array([3, 1, 0])] > 0
         if privileged:
             scale = lambda p: jnp.array([p.length, 1.0, 1.0])
-            return Privileged(lambda key, obs, p: act(obs, scale(p)).astype(jnp.int32))
+            return told(lambda key, obs, p: act(obs, scale(p)).astype(jnp.int32))
         return lambda key, obs: act(obs, 1.0).astype(jnp.int32)
 
     model_sets = {task: sets.paper_set(task)}
-    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=model_sets)
-    return Built(None, trainer), jnp.asarray(gains, jnp.float32)
+    fake = Algorithm(None, model_sets, lambda k, hp: None, lambda s: (s, {}), 1, policy=policy)
+    return fake, jnp.asarray(gains, jnp.float32)
 
 
 AGENT = [[0.3, 0.2, 0.0], [0.05, 0.1, 0.05]]
 REFERENCE = [[0.4, 0.3, 0.1], [0.8, 0.5, 0.1], [0.2, 0.4, 0.2]]  # 3 seeds against the agent's 2
 
 
-def by_hand(built):
+def by_hand(algorithm):
     """``f(gains, values, keys) -> (models, episodes)``: the returns of the seed of
     ``gains`` at ``values`` (``(models, 1)`` lengths), straight from
     :func:`~robust_options.evaluate.evaluate_episodes` (jitted)."""
     env = envs.make("CartPole")
-    run = lambda g, v, k: evaluate_episodes(env, built.trainer.policy(g, 0), BOX.params_at(v), k)
+    run = lambda g, v, k: evaluate_episodes(env, algorithm.policy(g, 0), BOX.params_at(v), k)
     jitted = jax.jit(run)
     return lambda g, v, k: np.asarray(jitted(g, jnp.asarray(v), k)[0], np.float64)
 
 
 def test_the_regret_reported_is_the_references_fresh_return_minus_the_agents():
-    built, state = feedback_run(AGENT)
+    algorithm, state = feedback_run(AGENT)
     ref_built, ref_state = feedback_run(REFERENCE, privileged=True)
     reference = audit.Reference(ref_built, ref_state, "runs/ref", "feedback")
-    result = audit.audit_run(built, state, "CartPole", BOX, reference=reference, **SMALL)
+    result = audit.audit_run(algorithm, state, "CartPole", BOX, reference=reference, **SMALL)
     assert result.reference == audit.ReferenceRun("runs/ref", "feedback", 3)
-    keys, mine_at, theirs_at = audit.audit_keys(0), by_hand(built), by_hand(ref_built)
+    keys, mine_at, theirs_at = audit.audit_keys(0), by_hand(algorithm), by_hand(ref_built)
     fresh_keys = jax.random.split(keys.fresh, SMALL["fresh_episodes"])
     search_keys = jax.random.split(keys.search, SMALL["search_episodes"])
-    for s, seed_audit in enumerate(result.seeds):
+    rows = audit.rows("agent", "feedback", result)  # audit.csv's, one per seed in order
+    assert len(rows) == len(result.seeds) == 2
+    for s, (seed_audit, row) in enumerate(zip(result.seeds, rows, strict=True)):
         found = [[seed_audit.worst["length"]], [seed_audit.grid_worst["length"]]]
         mine = mine_at(state[s], found, fresh_keys)
         theirs = np.mean([theirs_at(g, found, fresh_keys) for g in ref_state], axis=0)
@@ -82,15 +84,31 @@ def test_the_regret_reported_is_the_references_fresh_return_minus_the_agents():
             [theirs_at(g, searched, search_keys) for g in ref_state], axis=0
         )
         np.testing.assert_allclose(seed_audit.searched_returns, minus.mean(axis=1), atol=1e-4)
-    assert {r["reference_fresh_return"] for r in audit.rows("agent", "feedback", result)} == {
-        s.regret.reference_fresh_return for s in result.seeds
-    }
+        # the seed's row reports the same, recomputed by hand above
+        assert row["seed"] == s and row["worst_length"] == found[0][0]
+        assert row["grid_worst_length"] == found[1][0]
+        expected = {
+            "fresh_return": mine[0].mean(),
+            "reference_fresh_return": theirs[0].mean(),
+            "fresh_regret": theirs[0].mean() - mine[0].mean(),
+            "fresh_regret_ci_low": ci[0],
+            "fresh_regret_ci_high": ci[1],
+            "grid_fresh_return": mine[1].mean(),
+            "grid_reference_fresh_return": theirs[1].mean(),
+            "grid_fresh_regret": theirs[1].mean() - mine[1].mean(),
+        }
+        assert {k: row[k] for k in expected} == pytest.approx(expected, abs=1e-4)
+        # its search score, reported as a regret: the reference's mean return minus the seed's
+        (at,) = np.flatnonzero(np.asarray(searched)[:, 0] == found[0][0])
+        assert row["search_regret"] == pytest.approx(-minus[at].mean(), abs=1e-4)
+        reference = (row["reference_run"], row["reference_algo"], row["reference_seeds"])
+        assert reference == ("runs/ref", "feedback", 3)
 
 
 def test_against_the_run_itself_every_regret_is_zero():
-    built, state = feedback_run([[0.3, 0.2, 0.0]])  # one seed: the reference's mean is it
-    reference = audit.Reference(built, state, "runs/self", "feedback")
-    (seed_audit,) = audit.audit_run(built, state, "CartPole", BOX, reference=reference,
+    algorithm, state = feedback_run([[0.3, 0.2, 0.0]])  # one seed: the reference's mean is it
+    reference = audit.Reference(algorithm, state, "runs/self", "feedback")
+    (seed_audit,) = audit.audit_run(algorithm, state, "CartPole", BOX, reference=reference,
                                     **SMALL).seeds  # fmt: skip
     assert (seed_audit.searched_returns == 0).all() and (seed_audit.progress[:, 1] == 0).all()
     assert seed_audit.search_return == seed_audit.validation_return == 0
@@ -130,11 +148,11 @@ def test_the_model_found_is_the_largest_regret_not_the_lowest_return(monkeypatch
     theirs = lambda state, values, keys: peak(values)[..., None] + noise(keys)
     monkeypatch.setattr(protocol, "returns_fn", lambda *args: agent)
     monkeypatch.setattr(protocol, "reference_returns_fn", lambda *args: theirs)
-    built, state = feedback_run(AGENT)
-    reference = audit.Reference(built, jnp.zeros(3), "runs/peak", "fake")  # 3 seeds
+    algorithm, state = feedback_run(AGENT)
+    reference = audit.Reference(algorithm, jnp.zeros(3), "runs/peak", "fake")  # 3 seeds
     settings = dict(SMALL, budget=64)
-    by_regret = audit.audit_run(built, state, "CartPole", BOX, reference=reference, **settings)
-    by_return = audit.audit_run(built, state, "CartPole", BOX, **settings)
+    by_regret = audit.audit_run(algorithm, state, "CartPole", BOX, reference=reference, **settings)
+    by_return = audit.audit_run(algorithm, state, "CartPole", BOX, **settings)
     on_fresh = noise(jax.random.split(audit.audit_keys(0).fresh, SMALL["fresh_episodes"])).mean()
     for s, (regret, lowest) in enumerate(zip(by_regret.seeds, by_return.seeds, strict=True)):
         assert abs(lowest.worst["length"] - LOWEST[s]) < 0.15  # the return audit's pick
@@ -151,14 +169,14 @@ def test_the_model_found_is_the_largest_regret_not_the_lowest_return(monkeypatch
 
 
 def test_an_audit_by_regret_refuses_halving_and_a_reference_without_the_task():
-    built, state = feedback_run(AGENT)
-    reference = audit.Reference(built, state, "runs/ref", "feedback")
+    algorithm, state = feedback_run(AGENT)
+    reference = audit.Reference(algorithm, state, "runs/ref", "feedback")
     with pytest.raises(ValueError, match="scores every model on every episode; got tie_mass=0.9"):
-        audit.audit_run(built, state, "CartPole", BOX, reference=reference, tie_mass=0.9)
+        audit.audit_run(algorithm, state, "CartPole", BOX, reference=reference, tie_mass=0.9)
     acrobot, acrobot_state = feedback_run(AGENT, task="Acrobot")
     other = audit.Reference(acrobot, acrobot_state, "runs/acro", "feedback")
     with pytest.raises(ValueError, match=r"reference run runs/acro learned \['Acrobot'\], not"):
-        audit.audit_run(built, state, "CartPole", BOX, reference=other)
+        audit.audit_run(algorithm, state, "CartPole", BOX, reference=other)
 
 
 @pytest.fixture(scope="module")

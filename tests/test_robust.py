@@ -126,7 +126,7 @@ def test_one_registry_of_reductions_serves_both_families():
         got = robust.reduce_models(backups, name, strength.get(name))
         np.testing.assert_allclose(got, want, rtol=1e-6)
     # The deep family's targets name every reduction (one Literal each side, kept in step).
-    from robust_options.deep import switches
+    from robust_options.qlearning import switches
 
     assert set(robust.REDUCTIONS) <= set(switches.TARGETS)
     with pytest.raises(ValueError, match="reduction must be one of .* got 'median'"):

@@ -16,10 +16,10 @@ import pytest
 from conftest import random_batch
 
 import train
-from robust_options import algorithms, deep
+from robust_options import algorithms, qlearning, runner
 from robust_options.checkpoint import Checkpoints
-from robust_options.deep import targets
 from robust_options.envs.sets import load as load_set
+from robust_options.qlearning import targets
 
 # Tiny runs of two chunks each (2 seeds, no final evaluation).
 FLAGS = {
@@ -37,20 +37,23 @@ def argv(algo, out, *extra):
 
 
 def trained(algo, out, *extra):
-    """``train.py``'s run of ``algo`` into ``out``; the ``Built`` (config, trainer) it ran."""
-    family, built = algorithms.ALGO_FAMILY[algo], []
-    spy = dataclasses.replace(
-        family, build=lambda a, o: built.append(family.build(a, o)) or built[0]
-    )
+    """``train.py``'s run of ``algo`` into ``out``; the ``Algorithm`` it ran."""
+    family, algorithm = algorithms.family_of(algo), []
+
+    def make_train(config, axis_name=None):
+        algorithm.append(family.make_train(config, axis_name))
+        return algorithm[-1]
+
+    spy = dataclasses.replace(family, make_train=make_train)
     with pytest.MonkeyPatch.context() as patch:
-        patch.setitem(algorithms.ALGO_FAMILY, algo, spy)
+        patch.setitem(algorithms.FAMILIES, family.name, spy)
         assert train.main(argv(algo, out, *extra)) == 0
-    return built[0]
+    return algorithm[0]
 
 
 @pytest.fixture(scope="module")
 def run_of(tmp_path_factory):
-    """``run_of(algo) -> (run directory, Built)``: each algo trained once for the module."""
+    """``run_of(algo) -> (run directory, Algorithm)``: each algo trained once for the module."""
     runs = {}
 
     def run(algo):
@@ -149,29 +152,29 @@ def assert_same_set(got, want):
 
 def constants_of(trainer):
     """The float32 arrays one seed's ``run_chunk`` closes over (the sets it steps, say)."""
-    state = jax.eval_shape(trainer.init, jax.random.key(0))
+    state = jax.eval_shape(trainer.start, jax.random.key(0))
     consts = jax.make_jaxpr(trainer.run_chunk)(state).consts
     return [np.asarray(c) for c in consts if getattr(c, "dtype", None) == np.float32]
 
 
 @pytest.mark.parametrize("algo", ["rodqn", "robust-asap", "ropi"])
 def test_the_saved_uncertainty_sets_are_the_ones_the_run_trained_on(algo, run_of):
-    out, built = run_of(algo)
+    out, algorithm = run_of(algo)
     saved = saved_sets(out)
-    assert set(saved) == set(built.trainer.tasks)
+    assert set(saved) == set(algorithm.tasks)
     restored, state, _ = algorithms.restore(out)
-    consts = constants_of(built.trainer)  # the run's own chunk, as it was compiled
+    consts = constants_of(algorithm)  # the run's own chunk, as it was compiled
     for task, model_set in saved.items():
-        assert_same_set(model_set, built.trainer.uncertainty[task])  # the run's own trainer
-        assert_same_set(model_set, restored.trainer.uncertainty[task])  # what restore rebuilds
+        assert_same_set(model_set, algorithm.sets[task])  # the run's own trainer
+        assert_same_set(model_set, restored.sets[task])  # what restore rebuilds
         for name, values in model_set.values.items():  # the models its chunks step
             want = values.astype(np.float32)
             found = [c for c in consts if c.shape == want.shape and np.array_equal(c, want)]
             assert found, (task, name, want, [c.shape for c in consts])
     if algo == "rodqn":  # the agent that ran, and its robust target on the saved models
-        sets = [saved[t] for t in built.trainer.tasks]
-        agent = built.trainer.run_chunk.__self__
-        assert isinstance(agent, deep.DQN)
+        sets = [saved[t] for t in algorithm.tasks]
+        agent = algorithm.run_chunk.__self__
+        assert isinstance(agent, qlearning.DQN)
         for mine, model_set in zip(agent.agent.uncertainty, sets, strict=True):
             assert_same_set(mine, model_set)
         params = jax.tree.map(lambda x: x[0], state.params)
@@ -182,23 +185,23 @@ def test_the_saved_uncertainty_sets_are_the_ones_the_run_trained_on(algo, run_of
             y = jax.jit(functools.partial(targets.td_target, a.agent), static_argnums=1)
             return np.asarray(y(params, 0, batch, hp, None))
 
-        np.testing.assert_array_equal(target(agent), target(deep.make_train(built.config, sets)))
+        np.testing.assert_array_equal(
+            target(agent), target(qlearning.make_dqn(algorithm.config, sets))
+        )
 
 
 def test_a_set_given_on_the_command_line_is_the_one_saved_and_trained_on(tmp_path):
     out = tmp_path / "spec"
-    built = trained("rodqn", out, "--uncertainty", "CartPole:length=1/2.5/4")
+    algorithm = trained("rodqn", out, "--uncertainty", "CartPole:length=1/2.5/4")
     (model_set,) = saved_sets(out).values()
     assert model_set.values["length"].tolist() == [0.5, 1.0, 2.5, 4.0]  # the nominal first
     assert model_set.provenance == {"kind": "spec", "spec": "CartPole:length=1/2.5/4",
                                     "nominal_included": True}  # fmt: skip
-    assert_same_set(model_set, built.trainer.uncertainty["CartPole"])
+    assert_same_set(model_set, algorithm.sets["CartPole"])
     want = model_set.values["length"].astype(np.float32)
-    assert any(
-        c.shape == want.shape and np.array_equal(c, want) for c in constants_of(built.trainer)
-    )
+    assert any(c.shape == want.shape and np.array_equal(c, want) for c in constants_of(algorithm))
     restored, _, _ = algorithms.restore(out)
-    assert_same_set(model_set, restored.trainer.uncertainty["CartPole"])
+    assert_same_set(model_set, restored.sets["CartPole"])
 
 
 @pytest.mark.parametrize(
@@ -230,23 +233,29 @@ def snapshot(folder):
 
 @pytest.mark.parametrize(
     "found, version",
-    [(None, "robust-options 0.1: no 'format' key"), (4, "a newer")],
+    [
+        (None, "robust-options 0.1: no 'format' key"),
+        (3, "robust-options 0.1: hyperparameters as a dict or step sizes"),
+        (runner.FORMAT_VERSION + 1, "a newer"),
+    ],
 )
 def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     found, version, run_of, tmp_path, capsys
 ):
-    """Format 1 (robust-options 0.1) wrote no ``format`` key; 4 is a future one."""
+    """Format 1 (robust-options 0.1) wrote no ``format`` key; format 3 an older state (no
+    reader of older formats: refused in one line, naming its version); 5 is a future one."""
     out, _ = run_of("asap")
     old = tmp_path / "old"
     shutil.copytree(out, old)
     record = json.loads((old / "config.json").read_text())
-    assert record.pop("format") == 3
+    assert record.pop("format") == runner.FORMAT_VERSION
     if found is not None:
         record["format"] = found
     (old / "config.json").write_text(json.dumps(record, indent=2))
     before = snapshot(old)
     number = 1 if found is None else found
-    message = rf"format {number} \({version}.*\); this version reads format 3: retrain it"
+    now = runner.FORMAT_VERSION
+    message = rf"format {number} \({version}.*\); this version reads format {now}: retrain it"
     with pytest.raises(ValueError, match=message):
         algorithms.restore(old)
     with pytest.raises(ValueError, match=message):
@@ -255,42 +264,5 @@ def test_a_run_directory_of_another_format_is_refused_and_left_as_it_was(
     assert train.main(argv("asap", old, "--resume")) == 2
     err = capsys.readouterr().err
     assert f"run-directory format {number} ({version}" in err
-    assert "reads format 3" in err
+    assert f"reads format {now}" in err
     assert snapshot(old) == before  # nothing written, moved or removed
-
-
-NEW_IN_FORMAT_3 = ("model_return", "model_episodes", "acting_task")
-
-
-def test_a_format_2_deep_run_is_read_with_the_new_leaves_initial_but_not_resumed(
-    run_of, tmp_path, capsys
-):
-    """A format-2 run, made from a format-3 one by saving its state without the leaves
-    format 3 added (and without the new traced hyperparameters), reads back equal to it
-    except those leaves, which take a fresh init's values."""
-    out, _ = run_of("rodqn")
-    built, state, record = algorithms.restore(out)
-    old = tmp_path / "old"
-    shutil.copytree(out, old, ignore=shutil.ignore_patterns("checkpoints"))
-    record = json.loads((old / "config.json").read_text())
-    record["format"] = 2
-    (old / "config.json").write_text(json.dumps(record, indent=2))
-    saved = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-    for name in NEW_IN_FORMAT_3:
-        del saved[name]
-    hp = dict(vars(saved.pop("hyperparams")))
-    del hp["worst_model_rate"], hp["acting_model"]
-    checkpoints = Checkpoints(old / "checkpoints")
-    checkpoints.save(2, {**saved, "hyperparams": hp})
-    checkpoints.close()
-    _, read, _ = algorithms.restore(old)
-    fresh = jax.vmap(built.trainer.init)(jax.random.split(jax.random.key(0), 2))
-    expected = state.replace(
-        **{n: getattr(fresh, n) for n in NEW_IN_FORMAT_3},
-        hyperparams=fresh.hyperparams,
-    )
-    chex.assert_trees_all_equal(plain(read), plain(expected))
-    capsys.readouterr()
-    assert train.main(argv("rodqn", old, "--resume")) == 2
-    err = capsys.readouterr().err
-    assert "format 2" in err and "resumes only format 3" in err and "evaluate and sweep" in err

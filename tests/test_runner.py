@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from robust_options import runner
+from robust_options import algorithms, runner
+from robust_options.algorithm import Algorithm
 from robust_options.devices import seed_groups
 from robust_options.envs.sets import paper_set
 from robust_options.staged import refuse_existing, staged_output
@@ -38,9 +39,9 @@ def toy_trainer(num_chunks=6, nan_at=None):
 
 
 def toy(init, run_chunk, num_chunks, tasks=()):
-    """A :class:`~robust_options.trainer.Trainer` of ``tasks`` (their paper sets), no policy."""
+    """A :class:`~robust_options.algorithm.Algorithm` of ``tasks`` (their paper sets), no policy."""
     sets = {task: paper_set(task) for task in tasks}
-    return runner.Trainer(init, run_chunk, num_chunks, policy=None, uncertainty=sets)
+    return Algorithm(None, sets, lambda key, hp: init(key), run_chunk, num_chunks, policy=None)
 
 
 def odd_key(key):
@@ -75,7 +76,10 @@ def read_csv(path):
 def test_fresh_run_writes_config_metrics_curves_and_checkpoints(tmp_path, capsys):
     out = tmp_path / "run"
     state = runner.run(toy_trainer(), out, seed=0, num_seeds=3, record=RECORD)
-    assert json.loads((out / "config.json").read_text()) == {"format": 3, **RECORD}
+    assert json.loads((out / "config.json").read_text()) == {
+        "format": runner.FORMAT_VERSION,
+        **RECORD,
+    }
     rows = read_csv(out / "metrics.csv")
     assert len(rows) == 6 * 3 and {r["seed"] for r in rows} == {"0", "1", "2"}
     assert (out / "curves.png").stat().st_size > 0
@@ -122,7 +126,7 @@ def test_resume_with_a_different_config_is_refused(tmp_path):
 def test_non_finite_loss_stops_naming_seed_and_chunk_and_keeps_last_good_checkpoint(tmp_path):
     out = tmp_path / "nan"
     keys = jax.random.split(jax.random.key(0), 4)
-    state = jax.vmap(toy_trainer().init)(keys)
+    state = jax.vmap(toy_trainer().start)(keys)
     for _ in range(2):  # the keys the seeds hold when chunk 3 runs
         state, _ = jax.vmap(toy_trainer().run_chunk)(state)
     bad = np.flatnonzero(np.asarray(jax.vmap(odd_key)(state["key"]))).tolist()
@@ -240,9 +244,7 @@ def test_seed_groups_are_contiguous_balanced_and_of_two_seeds_at_least():
 def test_seeds_split_over_two_devices_train_as_one_batch_and_resume(tmp_path):
     from conftest import SMALL_DEEP
 
-    from robust_options.deep import family
-
-    trainer = family.build("dr", dict(SMALL_DEEP)).trainer
+    trainer = algorithms.make_train("dr", dict(SMALL_DEEP))
     one, two = jax.devices()[:1], jax.devices()[:2]
     run = lambda out, devices, **kw: runner.run(
         trainer, tmp_path / out, seed=3, num_seeds=4, record=RECORD, devices=devices, **kw

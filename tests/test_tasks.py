@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from robust_options import envs, sweep
-from robust_options.deep.search import ranking
 from robust_options.envs import sets, tasks
+from robust_options.search import ranking
 
 # The paper's (Mankowitz et al. 2018) numbers, written out independently of the specs.
 PAPER = {

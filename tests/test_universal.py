@@ -8,10 +8,11 @@ import pytest
 from conftest import agent_of, random_batch, scaled_params, small_deep
 
 from robust_options import envs
-from robust_options.deep import acting, update
-from robust_options.deep.replay import ToldTransition
+from robust_options.algorithm import told
 from robust_options.envs import sets as model_sets
-from robust_options.evaluate import Privileged, evaluate_grid
+from robust_options.evaluate import evaluate_grid
+from robust_options.qlearning import acting, update
+from robust_options.qlearning.replay import ToldTransition
 
 BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
 
@@ -61,13 +62,13 @@ def test_a_privileged_policy_is_evaluated_in_each_settings_own_params(lanes):
     env = envs.make("CartPole")
     grid = model_sets.from_values(envs.CartPoleParams(), length=[0.5, 2.0, 5.0]).params
     rule = steering
-    privileged = Privileged(lambda key, obs, params: rule(obs, params.length))
+    privileged = told(lambda key, obs, params: rule(obs, params.length))
     key = jax.random.key(0)
     returns, _ = evaluate_grid(env, privileged, grid, key, 6, lanes=lanes)
     for i, length in enumerate([0.5, 2.0, 5.0]):
         one = jax.tree.map(lambda x, i=i: x[i : i + 1], grid)
-        told = lambda key, obs, length=length: rule(obs, length)
-        np.testing.assert_array_equal(returns[i], evaluate_grid(env, told, one, key, 6)[0][0])
+        fixed = lambda key, obs, length=length: rule(obs, length)
+        np.testing.assert_array_equal(returns[i], evaluate_grid(env, fixed, one, key, 6)[0][0])
     wrong = lambda key, obs: rule(obs, 0.5)  # told the nominal length everywhere
     assert np.ptp(returns) > 100
     assert not np.array_equal(returns, evaluate_grid(env, wrong, grid, key, 6, lanes=lanes)[0])
@@ -81,15 +82,23 @@ def test_the_universal_agent_acts_greedily_at_its_own_environments_omega():
     after = jax.jit(lambda r, k: acting.collect(agent, r, k, jnp.ones((1,), bool)))(
         runner, jax.random.key(1)
     )
-    models, _ = acting.acting_params(agent, 0, runner.model, runner.model_unit)
-    obs = agent.observe(0, runner.env_state.physics, models)
-    q_told = agent.q_values(runner.params, 0, jnp.concatenate([obs, agent.omega(0, models)], -1))
+    # By hand: every environment acts at its uniform draw from the box (model -1), whose
+    # unit coordinates are its omega, the box's fields scaled to [0, 1]; CartPole observes
+    # its state; the network's only head is task 0's.
+    assert (np.asarray(runner.model) == -1).all()
+    s, omega = runner.env_state.physics, runner.model_unit
+    lengths, masspoles = 0.5 + 4.5 * omega[:, 0], 0.05 + 0.45 * omega[:, 1]
+    q_told = agent.network.apply(runner.params, jnp.concatenate([s, omega], -1), 0)
     actions = after.buffer.data.action[0, :10]
     np.testing.assert_array_equal(actions, jnp.argmax(q_told, -1))
     stored = after.buffer.data.omega[0, :10]  # each transition told its own omega
-    np.testing.assert_allclose(stored, agent.omega(0, models), rtol=1e-6)
-    nominal = jnp.broadcast_to(agent.omega(0, agent.nominal(0)), (10, agent.omega_size))
-    q_nominal = agent.q_values(runner.params, 0, jnp.concatenate([obs, nominal], -1))
+    np.testing.assert_allclose(stored, omega, rtol=1e-5, atol=1e-6)
+    for j in range(10):  # ... the omega of the model it stepped in
+        model = envs.CartPoleParams(length=float(lengths[j]), masspole=float(masspoles[j]))
+        s_next = envs.cartpole.transition(s[j], actions[j], model)
+        np.testing.assert_allclose(after.buffer.data.next_state[0, j], s_next, rtol=1e-5, atol=1e-6)
+    nominal = jnp.broadcast_to(jnp.array([0.0, (0.1 - 0.05) / 0.45]), (10, 2))  # 0.5 m, 0.1 kg
+    q_nominal = agent.network.apply(runner.params, jnp.concatenate([s, nominal], -1), 0)
     assert np.any(actions != jnp.argmax(q_nominal, -1))  # the omega it is told matters
 
 

@@ -1,9 +1,12 @@
-"""The registry of algorithms that ``train.py``, ``eval_sweep.py`` and the scripts share.
+"""The registry of algorithms that ``train.py``, ``eval_sweep.py``, the audit and the search
+share, and the restore of a saved run.
 
-Each family (:mod:`robust_options.deep`; :mod:`robust_options.linear`: the actor-critic
-agents and batch ROPI) supplies a :class:`~robust_options.trainer.Family`: its config
-dataclass and a ``build`` that returns a :class:`~robust_options.trainer.Built`.
-:func:`restore` rebuilds a saved run from its ``config.json`` and its latest checkpoint.
+Each family (:mod:`robust_options.qlearning`: the Q-learners; :mod:`robust_options.actor_critic`;
+:mod:`robust_options.linear`: the online linear agents and batch ROPI) is a
+:class:`~robust_options.algorithm.Family`, registered here; :func:`register` adds one
+from elsewhere (a plugin, a test). :func:`make_train` builds any ``--algo`` from config
+overrides into an :class:`~robust_options.algorithm.Algorithm`; :func:`restore` rebuilds a
+saved run from its ``config.json`` and its latest checkpoint.
 
 A run whose plugins include files saves, for each, its path and the sha256 of the code it
 trained with (``config.json``'s ``plugin_files``) and a copy (``plugins/``), which a later
@@ -24,75 +27,91 @@ import jax
 
 from robust_options import config as cfg
 from robust_options import runner
-from robust_options.actor_critic.family import FAMILY as ACTOR_CRITIC_DEEP
+from robust_options.actor_critic.family import FAMILY as ACTOR_CRITIC
+from robust_options.algorithm import Algorithm, Family
 from robust_options.checkpoint import Checkpoints
-from robust_options.deep.family import FAMILY as DEEP
-from robust_options.linear.family import ACTOR_CRITIC, ROPI
-from robust_options.trainer import Built, Family
+from robust_options.linear.family import LINEAR, ROPI
+from robust_options.qlearning.family import FAMILY as Q_LEARNING
 
-FAMILIES: dict[str, Family] = {
-    "deep": DEEP,
-    "linear": ACTOR_CRITIC,
-    "ropi": ROPI,
-    "actor-critic": ACTOR_CRITIC_DEEP,
-}
-ALGO_FAMILY: dict[str, Family] = {a: f for f in FAMILIES.values() for a in f.algos}
+FAMILIES: dict[str, Family] = {}
+
+
+def register(family: Family) -> Family:
+    """Adds ``family`` to the registry; a family name or an ``--algo`` name taken already
+    is refused, naming it."""
+    if family.name in FAMILIES and FAMILIES[family.name] is not family:
+        raise ValueError(f"a family named {family.name!r} is registered already")
+    elsewhere = {a for name, f in FAMILIES.items() if name != family.name for a in f.algos}
+    taken = sorted(set(family.algos) & elsewhere)
+    if taken:
+        raise ValueError(f"family {family.name!r}: the algorithms {taken} are registered already")
+    FAMILIES[family.name] = family
+    return family
+
+
+for _family in (Q_LEARNING, LINEAR, ROPI, ACTOR_CRITIC):
+    register(_family)
+
+
+def algos() -> list[str]:
+    """Every registered ``--algo`` name, sorted."""
+    return sorted(a for f in FAMILIES.values() for a in f.algos)
+
+
+def family_of(algo: str) -> Family:
+    """The family that builds ``algo``; an unknown name raises, listing the known ones."""
+    for family in FAMILIES.values():
+        if algo in family.algos:
+            return family
+    raise ValueError(f"unknown algorithm {algo!r}; choose one of {algos()}")
 
 
 def config_fields(algo: str) -> set[str]:
     """Fields a user may set for ``algo`` (those its name fixes excluded)."""
-    family = ALGO_FAMILY[algo]
+    family = family_of(algo)
     return {f.name for f in dataclasses.fields(family.config_cls)} - set(family.fixed)
 
 
-def build(algo: str, overrides: dict[str, Any]) -> Built:
-    """The algorithm named ``algo`` with config ``overrides``; unknown names raise.
+def configure(algo: str, overrides: dict[str, Any]) -> Any:
+    """The validated config of ``algo`` under ``overrides``, prepared first
+    (:func:`robust_options.config.prepare_overrides`: plugins imported, ``Task=FILE.json``
+    sets read into the specs), as a config's own construction does neither."""
+    return family_of(algo).configure(algo, cfg.prepare_overrides(overrides))
 
-    The overrides are prepared first (:func:`robust_options.config.prepare_overrides`:
-    plugins imported, ``Task=FILE.json`` sets read into the specs), as a config's own
-    construction does neither.
-    """
-    if algo not in ALGO_FAMILY:
-        raise ValueError(f"unknown algorithm {algo!r}; choose one of {sorted(ALGO_FAMILY)}")
-    return ALGO_FAMILY[algo].build(algo, cfg.prepare_overrides(overrides))
+
+def make_train(algo: str, overrides: dict[str, Any], axis_name: str | None = None) -> Algorithm:
+    """The algorithm named ``algo`` with config ``overrides`` (:func:`configure`);
+    ``axis_name``: the ``vmap`` axis over a search's runs, if any."""
+    return family_of(algo).make_train(configure(algo, overrides), axis_name)
 
 
 def read_record(run_dir: str | os.PathLike) -> dict[str, Any]:
-    """A run directory's ``config.json``, refused when a format this version cannot read
-    (:data:`~robust_options.runner.READABLE_FORMATS`) wrote it."""
+    """A run directory's ``config.json``, refused when another format wrote it."""
     path = os.path.join(run_dir, runner.CONFIG_FILE)
     if not os.path.exists(path):
         raise FileNotFoundError(f"{run_dir} is not a run directory: {path} does not exist")
     with open(path) as f:
         record = json.load(f)
-    runner.check_format(record, run_dir, runner.READABLE_FORMATS)
+    runner.check_format(record, run_dir)
     return record
 
 
-def restore(run_dir: str | os.PathLike) -> tuple[Built, Any, dict[str, Any]]:
-    """A saved run: ``(built, state of every seed at its latest checkpoint, record)``.
-
-    A run of an older readable format is read into the current state structure: a leaf
-    added since takes its value in a fresh ``init`` of the run's seeds.
-    """
+def restore(run_dir: str | os.PathLike) -> tuple[Algorithm, Any, dict[str, Any]]:
+    """A saved run: ``(algorithm, state of every seed at its latest checkpoint, record)``."""
     record = read_record(run_dir)
     import_run_plugins(record, run_dir)
-    built = build(record["algo"], from_json(record["algo"], record["config"]))
+    algorithm = make_train(record["algo"], from_json(record["algo"], record["config"]))
     keys = jax.random.split(jax.random.key(record["seed"]), record["seeds"])
-    older = record.get("format", 1) != runner.FORMAT_VERSION
-    init = jax.vmap(built.trainer.init)
-    like = init(keys) if older else jax.eval_shape(init, keys)
+    like = jax.eval_shape(jax.vmap(algorithm.start), keys)
     checkpoints = Checkpoints(os.path.join(run_dir, "checkpoints"))
     try:
         latest = checkpoints.latest()
         if latest is None:
             raise FileNotFoundError(f"{run_dir} has no checkpoint yet")
-        state = (
-            checkpoints.restore_into(latest, like) if older else checkpoints.restore(latest, like)
-        )
+        state = checkpoints.restore(latest, like)
     finally:
         checkpoints.close()
-    return built, state, record
+    return algorithm, state, record
 
 
 def from_json(algo: str, saved: dict[str, Any]) -> dict[str, Any]:

@@ -25,11 +25,6 @@ def _is_empty(x: Any) -> bool:
     return math.prod(x.shape) == 0
 
 
-def _path_key(path: tuple) -> tuple[str, ...]:
-    """A pytree key path as names: attribute, dict key or index, each as a string."""
-    return tuple(str(getattr(k, "name", getattr(k, "key", getattr(k, "idx", k)))) for k in path)
-
-
 def _written(state: Any) -> Any:
     """What a checkpoint holds of ``state``: a dataclass state's fields by name (as orbax
     writes a dataclass), the ``None`` ones left out; another state as it is."""
@@ -72,27 +67,6 @@ class Checkpoints:
             ]
         )
         return dataclasses.replace(like, **state) if dataclasses.is_dataclass(like) else state
-
-    def restore_into(self, chunk: int, fresh: Any) -> Any:
-        """The state saved after ``chunk`` chunks by an older format, read into ``fresh``.
-
-        Each leaf of ``fresh`` (a state of the current structure, e.g. a fresh ``init``)
-        takes the saved value at the same path; a leaf the checkpoint lacks keeps
-        ``fresh``'s value. Saved leaves with no place in ``fresh`` are an error.
-        """
-        saved = self._manager.restore(chunk, args=ocp.args.StandardRestore())
-        found = {_path_key(p): x for p, x in jax.tree_util.tree_flatten_with_path(saved)[0]}
-        paths, treedef = jax.tree_util.tree_flatten_with_path(fresh)
-        wanted = {_path_key(p) for p, _ in paths}
-        unknown = sorted(set(found) - wanted)
-        if unknown:
-            raise ValueError(f"checkpoint {chunk} holds leaves this version lacks: {unknown}")
-        leaves = []
-        for path, x in paths:
-            value = found.get(_path_key(path))
-            keep = value is None or _is_empty(x)
-            leaves.append(x if keep else jnp.asarray(value, x.dtype).reshape(x.shape))
-        return treedef.unflatten(leaves)
 
     def close(self) -> None:
         """Waits for pending saves and releases the manager."""

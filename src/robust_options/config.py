@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import importlib
 import math
@@ -71,6 +72,33 @@ def field(default: Any, help: str, *, traced: bool = False) -> Any:
 def traced_fields(cls: type) -> tuple[str, ...]:
     """The fields of config dataclass ``cls`` declared with ``field(..., traced=True)``."""
     return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("traced", False))
+
+
+@functools.cache
+def hyperparams_class(cls: type) -> type:
+    """The pytree of ``cls``' traced fields (:func:`traced_fields`), in declaration order:
+    a ``flax.struct`` dataclass named ``<cls>Hyperparams`` whose fields are float32 arrays
+    (integer fields as floats, exact below 2**24). Generated, so it cannot drift from the
+    config."""
+    from flax import struct  # jax starts only where a run is built
+
+    name = f"{cls.__name__.removesuffix('Config')}Hyperparams"
+    body = {
+        "__annotations__": dict.fromkeys(traced_fields(cls), "jax.Array"),
+        "__module__": cls.__module__,
+        "__doc__": f"The traced hyperparameters of a {cls.__name__}, float32 arrays.",
+    }
+    return struct.dataclass(type(name, (), body))
+
+
+def hyperparams_of(config: Any) -> Any:
+    """``config``'s traced fields as float32 scalars (:func:`hyperparams_class`): what an
+    algorithm's ``init`` takes; stack several to ``vmap`` training over configs."""
+    import jax.numpy as jnp
+
+    cls = hyperparams_class(type(config))
+    names = traced_fields(type(config))
+    return cls(**{name: jnp.asarray(getattr(config, name), jnp.float32) for name in names})
 
 
 def _flag(name: str) -> str:

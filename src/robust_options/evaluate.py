@@ -28,8 +28,6 @@ program on one of several CPU devices runs slower than on a lone device (BENCHMA
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -37,33 +35,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
-
-@dataclasses.dataclass(frozen=True)
-class Privileged:
-    """A policy that is told the model it acts in: ``act(key, obs, params) -> action``.
-
-    Privileged information (UP-OSI's universal policy, Yu et al. 2017; TC-RMDP's "Oracle",
-    Zouitine et al. 2024): a reference for regret, not a deployable agent. Evaluation
-    hands it each episode's ``params``; a plain policy sees ``(key, obs)`` only.
-    """
-
-    act: Callable[[jax.Array, jax.Array, Any], jax.Array]
-
-
-Policy = Callable[[jax.Array, jax.Array], jax.Array] | Privileged  # (key, obs) -> action
-
-
-def action_of(policy: Policy, key: jax.Array, obs: jax.Array, params: Any) -> jax.Array:
-    """``policy``'s action at ``obs`` in model ``params`` (seen only by a :class:`Privileged`)."""
-    if isinstance(policy, Privileged):
-        return policy.act(key, obs, params)
-    return policy(key, obs)
+from robust_options.algorithm import Policy, as_policy
 
 
 def episode_return(
     env: Any, policy: Policy, params: Any, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """Undiscounted return and length of one episode of ``policy`` in model ``params``."""
+    policy = as_policy(policy)
     reset_key, policy_key = jax.random.split(key)
     obs, state = env.reset(reset_key, params)
 
@@ -71,13 +50,14 @@ def episode_return(
         return ~carry[3]
 
     def one_step(carry):
-        obs, state, ret, _ = carry
-        action = action_of(policy, jax.random.fold_in(policy_key, state.time), obs, params)
+        obs, state, ret, _, memory = carry
+        step_key = jax.random.fold_in(policy_key, state.time)
+        action, memory = policy.act(step_key, obs, memory)
         obs, state, reward, terminated, truncated = env.step_env(state, action, params)
-        return obs, state, ret + reward, terminated | truncated
+        return obs, state, ret + reward, terminated | truncated, memory
 
-    init = (obs, state, jnp.zeros((), jnp.float32), jnp.zeros((), bool))
-    _, state, ret, _ = jax.lax.while_loop(not_finished, one_step, init)
+    init = (obs, state, jnp.zeros((), jnp.float32), jnp.zeros((), bool), policy.start(params))
+    _, state, ret, _, _ = jax.lax.while_loop(not_finished, one_step, init)
     return ret, state.time
 
 
@@ -96,8 +76,8 @@ def evaluate_grid(
 
     Args:
       env: the environment.
-      policy: ``policy(key, obs) -> action`` (greedy policies ignore ``key``), or a
-        :class:`Privileged` one, handed each setting's params too.
+      policy: a :class:`~robust_options.algorithm.Policy` (its ``start`` is handed each
+        setting's params), or a plain ``policy(key, obs) -> action``.
       params_grid: batched params, leading axis = settings (``UncertaintySet.params``).
       key: drives initial states and policy noise, shared by every setting (CRN).
       num_episodes: episodes per setting.
@@ -210,6 +190,7 @@ def _queued(
     total = -(-episodes // parts)  # queue positions j
     valid = (episodes - part + parts - 1) // parts  # those that are episodes
     lanes = min(lanes, total)
+    policy = as_policy(policy)
 
     def episode_of(item: jax.Array) -> jax.Array:
         return jnp.minimum(part + parts * item, episodes - 1)
@@ -220,20 +201,22 @@ def _queued(
     def keys_of(item: jax.Array) -> tuple[jax.Array, jax.Array]:  # (reset, policy)
         return jax.random.split(episode_keys[episode_of(item) % num_episodes])
 
-    def begin(item: jax.Array) -> tuple[jax.Array, Any]:
-        return env.reset(keys_of(item)[0], params_of(item))
-
-    def step(item: jax.Array, obs: jax.Array, state: Any) -> tuple:
+    def begin(item: jax.Array) -> tuple[jax.Array, Any, Any]:
         params = params_of(item)
-        action = action_of(policy, jax.random.fold_in(keys_of(item)[1], state.time), obs, params)
-        return env.step_env(state, action, params)
+        return (*env.reset(keys_of(item)[0], params), policy.start(params))
+
+    def step(item: jax.Array, obs: jax.Array, state: Any, memory: Any) -> tuple:
+        params = params_of(item)
+        step_key = jax.random.fold_in(keys_of(item)[1], state.time)
+        action, memory = policy.act(step_key, obs, memory)
+        return (*env.step_env(state, action, params), memory)
 
     def not_finished(carry: tuple) -> jax.Array:
         return jnp.any(carry[0] < valid)
 
     def one_step(carry: tuple) -> tuple:
-        item, obs, state, ret, following, returns, lengths = carry
-        obs, state, reward, terminated, truncated = jax.vmap(step)(item, obs, state)
+        item, obs, state, memory, ret, following, returns, lengths = carry
+        obs, state, reward, terminated, truncated, memory = jax.vmap(step)(item, obs, state, memory)
         ret = ret + reward
         ended = (terminated | truncated) & (item < valid)
         slot = jnp.where(ended, item, total)  # out of range: dropped
@@ -246,13 +229,14 @@ def _queued(
         def restart(new: jax.Array, old: jax.Array) -> jax.Array:
             return jnp.where(ended.reshape(ended.shape + (1,) * (old.ndim - 1)), new, old)
 
-        obs, state = jax.tree.map(restart, jax.vmap(begin)(jnp.minimum(item, total - 1)),
-                                  (obs, state))  # fmt: skip
-        return item, obs, state, jnp.where(ended, 0.0, ret), following, returns, lengths
+        fresh = jax.vmap(begin)(jnp.minimum(item, total - 1))
+        obs, state, memory = jax.tree.map(restart, fresh, (obs, state, memory))
+        return item, obs, state, memory, jnp.where(ended, 0.0, ret), following, returns, lengths
 
     item = jnp.arange(lanes)
-    obs, state = jax.vmap(begin)(item)
-    init = (item, obs, state, jnp.zeros(lanes, jnp.float32), jnp.asarray(lanes),
-            jnp.zeros(total, jnp.float32), jnp.zeros(total, jnp.int32))  # fmt: skip
+    obs, state, memory = jax.vmap(begin)(item)
+    zeros = jnp.zeros(lanes, jnp.float32)
+    results = (jnp.zeros(total, jnp.float32), jnp.zeros(total, jnp.int32))
+    init = (item, obs, state, memory, zeros, jnp.asarray(lanes), *results)
     out = jax.lax.while_loop(not_finished, one_step, init)
-    return out[5], out[6]
+    return out[6], out[7]

@@ -28,9 +28,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import EngFormatter
 
+from robust_options.algorithm import METRICS
 from robust_options.envs import field_docs
 from robust_options.envs.tasks import TaskSpec
-from robust_options.trainer import METRICS
 
 # Columns of metrics.csv that index the rows, or that say only that a run has ended.
 _BOOKKEEPING = ("chunk", "seed", "done")
@@ -100,7 +100,7 @@ def _save(fig: Figure, out_png: str | os.PathLike, dpi: int) -> None:
 
 
 def _title(column: str) -> str:
-    """A panel's title: the metric's meaning (:data:`~robust_options.trainer.METRICS`), and
+    """A panel's title: the metric's meaning (:data:`~robust_options.algorithm.METRICS`), and
     its task where it is per task (``"episodes/CartPole"`` -> ``"episodes finished since
     the start, CartPole"``)."""
     name, _, label = column.partition("/")

@@ -1,7 +1,7 @@
 """The training driver shared by every algorithm: run directory, chunks, checkpoints, resume.
 
-An algorithm supplies a :class:`~robust_options.trainer.Trainer` (``init(key) -> state``
-and ``run_chunk(state) -> (state, metrics)``, pure and jittable). :func:`run` vmaps both over
+An :class:`~robust_options.algorithm.Algorithm` supplies ``init(key, hyperparams) ->
+state`` and ``run_chunk(state) -> (state, metrics)``, pure and jittable. :func:`run` vmaps both over
 seeds, jits them once, and runs ``num_chunks`` chunks; after each chunk it appends the
 metrics to ``metrics.csv``, checks the loss is finite, saves an orbax checkpoint and
 prints progress. ``resume=True`` restores the latest checkpoint and runs the remaining
@@ -30,44 +30,33 @@ from typing import Any, TextIO
 import jax
 import numpy as np
 
+from robust_options.algorithm import REQUIRED_METRICS, Algorithm
 from robust_options.checkpoint import Checkpoints
 from robust_options.devices import SeedSplit
 from robust_options.staged import refuse_existing, staged_output
-from robust_options.trainer import REQUIRED_METRICS, Trainer
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 CURVES_FILE = "curves.png"
 # The layout of run directories (config.json and the checkpointed state). A directory of
 # another layout is refused naming the layout, so that its user knows what can read it.
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 _WRITTEN_BY = {
     1: "robust-options 0.1: no 'format' key, the deep state's older field names",
     2: "robust-options 0.1: no per-model returns in the deep state",
+    3: "robust-options 0.1: hyperparameters as a dict or step sizes in the state",
 }
-# Formats whose runs this version still reads (evaluates, sweeps) but does not resume: a
-# state leaf added since takes its initial value (:meth:`Checkpoints.restore_into`).
-READABLE_FORMATS = (2, FORMAT_VERSION)
 
 
-def check_format(
-    record: Mapping[str, Any],
-    run_dir: str | os.PathLike,
-    accepted: tuple[int, ...] = (FORMAT_VERSION,),
-) -> None:
-    """Refuses a run directory written in a format not ``accepted``, naming both versions."""
+def check_format(record: Mapping[str, Any], run_dir: str | os.PathLike) -> None:
+    """Refuses a run directory written in another format, naming both versions."""
     found = record.get("format", 1)
-    if found not in accepted:
+    if found != FORMAT_VERSION:
         writer = _WRITTEN_BY.get(found, "a newer robust-options")
-        readable = found in READABLE_FORMATS
         raise ValueError(
-            f"{run_dir} was written in run-directory format {found} ({writer}); this "
-            f"version {'resumes only' if readable else 'reads'} format {FORMAT_VERSION}"
-            + (
-                " (it can still evaluate and sweep this run)"
-                if readable
-                else ": retrain it, or read it with the version that wrote it"
-            )
+            f"{run_dir} was written in run-directory format {found} ({writer}); this version "
+            f"reads format {FORMAT_VERSION}: retrain it, or read it with the version that "
+            "wrote it"
         )
 
 
@@ -193,7 +182,7 @@ def _check_metrics(chunk: int, metrics: Mapping[str, np.ndarray], seeds: np.ndar
     """Every required metric is there, and every seed's loss stayed finite."""
     missing = [name for name in REQUIRED_METRICS if name not in metrics]
     if missing:
-        raise ValueError(f"run_chunk's metrics lack {missing} (trainer.REQUIRED_METRICS)")
+        raise ValueError(f"run_chunk's metrics lack {missing} (algorithm.REQUIRED_METRICS)")
     bad = np.flatnonzero(metrics["nonfinite_loss"])
     if bad.size:
         steps = metrics.get("env_steps")
@@ -237,7 +226,7 @@ def _steps_per_second(
 
 
 def run(
-    trainer: Trainer,
+    algorithm: Algorithm,
     out: str | os.PathLike,
     *,
     seed: int,
@@ -258,10 +247,10 @@ def run(
     """
     out, log = os.fspath(out), log or sys.stdout
     prepare_directory(out, record, resume=resume, overwrite=overwrite, write_files=write_files)
-    for note in trainer.notes:
+    for note in algorithm.notes:
         print(note, file=log, flush=True)
-    init = jax.jit(jax.vmap(trainer.init))
-    run_chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    init = jax.jit(jax.vmap(algorithm.start))
+    run_chunk = jax.jit(jax.vmap(algorithm.run_chunk))
     seeds = np.arange(num_seeds)
     split = SeedSplit.over(num_seeds, devices or jax.devices())
     keys = split.split(jax.random.split(jax.random.key(seed), num_seeds))
@@ -270,26 +259,26 @@ def run(
     start = (checkpoints.latest() or 0) if resume else 0
     if start:
         parts = split.split(checkpoints.restore(start, split.gather(parts)))
-        print(f"resumed {out} after chunk {start}/{trainer.num_chunks}", file=log, flush=True)
+        print(f"resumed {out} after chunk {start}/{algorithm.num_chunks}", file=log, flush=True)
     state = split.gather(parts)
     metrics_path = os.path.join(out, METRICS_FILE)
     rows = _read_rows(metrics_path, start)
     try:
-        for chunk in range(start + 1, trainer.num_chunks + 1):
+        for chunk in range(start + 1, algorithm.num_chunks + 1):
             tic = time.perf_counter()
             parts, metrics = zip(*[run_chunk(part) for part in parts], strict=True)  # all at once
             per_group = jax.device_get(list(metrics))  # each a leading seed axis
             metrics = {k: np.concatenate([m[k] for m in per_group]) for k in per_group[0]}
             state = split.gather(parts)
             _check_metrics(chunk, metrics, seeds)
-            columns = _columns(metrics, trainer.tasks)
+            columns = _columns(metrics, algorithm.tasks)
             previous = rows[-num_seeds:] if rows else []
             rows += _rows_of(chunk, columns)
             _write_rows(metrics_path, rows)
             checkpoints.save(chunk, state)
-            shown = {k: v for k, v in columns.items() if _shown(k, trainer.progress)}
+            shown = {k: v for k, v in columns.items() if _shown(k, algorithm.progress)}
             rate = _steps_per_second(metrics, previous, time.perf_counter() - tic)
-            print(_progress(chunk, trainer.num_chunks, shown, rate), file=log, flush=True)
+            print(_progress(chunk, algorithm.num_chunks, shown, rate), file=log, flush=True)
             if "done" in metrics and np.all(metrics["done"]):
                 print(f"every seed has spent its budget after chunk {chunk}", file=log)
                 break

@@ -19,9 +19,9 @@ import jax
 import numpy as np
 
 from robust_options import envs, stats
+from robust_options.algorithm import Algorithm
 from robust_options.envs import sets, specs
 from robust_options.evaluate import evaluate_grid
-from robust_options.trainer import Built
 
 
 def paper_grid(task: str) -> dict[str, np.ndarray]:
@@ -67,7 +67,7 @@ def _chunks(num_settings: int, per_setting: int, max_batch: int) -> int:
 
 
 def evaluate_run(
-    built: Built,
+    algorithm: Algorithm,
     state: Any,
     task: str,
     axes: Mapping[str, Sequence[float]],
@@ -77,18 +77,18 @@ def evaluate_run(
     max_batch: int = 1 << 18,
 ) -> TaskSweep:
     """Evaluates every seed of a run on ``task`` over the product grid of ``axes``."""
-    if task not in built.trainer.tasks:
-        raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
-    index = built.trainer.tasks.index(task)
+    if task not in algorithm.tasks:
+        raise ValueError(f"this run learned {list(algorithm.tasks)}, not {task!r}")
+    index = algorithm.tasks.index(task)
     env = envs.make(task)
-    nominal = built.trainer.uncertainty[task].nominal
+    nominal = algorithm.sets[task].nominal
     grid = sets.grid(nominal, **{k: list(map(float, v)) for k, v in axes.items()})
     num_seeds = jax.tree.leaves(state)[0].shape[0]
     settings_per_call = _chunks(len(grid) + 1, num_seeds * episodes, max_batch)
     key = jax.random.key(seed)
 
     def one_seed(seed_state: Any, params: Any) -> jax.Array:
-        policy = built.trainer.policy(seed_state, index)
+        policy = algorithm.policy(seed_state, index)
         return evaluate_grid(env, policy, params, key, episodes)[0]
 
     sweep = jax.jit(jax.vmap(one_seed, in_axes=(0, None)))

@@ -26,6 +26,6 @@ Modules in reading order: :mod:`.config`, :mod:`.network` (option heads, distrib
 """
 
 from robust_options.actor_critic.config import ALGORITHMS, ACConfig
-from robust_options.actor_critic.ppo import PPO, make_train
+from robust_options.actor_critic.ppo import PPO, make_ppo
 
-__all__ = ["ALGORITHMS", "PPO", "ACConfig", "make_train"]
+__all__ = ["ALGORITHMS", "PPO", "ACConfig", "make_ppo"]

@@ -5,7 +5,7 @@ drawn at each reset by the algorithm's nature: the nominal model; a uniform draw
 set, or from the box a set of held points stands for (domain randomisation, EPOpt); or,
 with probability ``worst_model_rate``, the held model of lowest recent return (the
 episode-static adversary of the deep family's ``dr-worst``,
-:func:`robust_options.deep.acting.worst_model`). A reset after an episode starts in the
+:func:`robust_options.qlearning.acting.worst_model`). A reset after an episode starts in the
 newly drawn model.
 """
 
@@ -17,11 +17,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from robust_options.actor_critic.config import ACConfig
-from robust_options.deep.acting import record_returns, worst_model
+from robust_options.actor_critic.config import ACConfig, Hyperparams
 from robust_options.envs.boxes import box_of
 from robust_options.envs.environment import EnvState
 from robust_options.envs.sets import UncertaintySet
+from robust_options.qlearning.acting import record_returns, worst_model
 
 NORMALIZED_CLIP = 10.0  # normalised inputs are clipped to +- this
 
@@ -76,7 +76,7 @@ def _pick(tree: Any, i: jax.Array) -> Any:
 
 def draw(
     config: ACConfig, model_set: UncertaintySet, ts_models: tuple[jax.Array, jax.Array],
-    key: jax.Array, n: int, hp: dict[str, jax.Array],
+    key: jax.Array, n: int, hp: Hyperparams,
 ) -> tuple[Any, jax.Array]:  # fmt: skip
     """``n`` models for environments that reset: ``(params (n, ...), index (n,))``."""
     nature = config.switches.nature
@@ -94,7 +94,7 @@ def draw(
         params = made.at_unit(jax.random.uniform(unit_key, (n, made.dims)))
     if nature == "worst":
         worst = worst_model(*ts_models, worst_key)
-        coin = jax.random.bernoulli(coin_key, hp["worst_model_rate"], (n,))
+        coin = jax.random.bernoulli(coin_key, hp.worst_model_rate, (n,))
         index = jnp.where(coin, worst, index)
         worst_params = _pick(model_set.params, jnp.full((n,), worst))
         params = jax.tree.map(lambda w, p: jnp.where(_rows(coin, p), w, p), worst_params, params)
@@ -107,7 +107,7 @@ def _rows(mask: jax.Array, x: jax.Array) -> jax.Array:
 
 def init_task(
     config: ACConfig, env: Any, model_set: UncertaintySet, input_size: int, key: jax.Array,
-    hp: dict[str, jax.Array],
+    hp: Hyperparams,
 ) -> TaskState:  # fmt: skip
     """Every environment of a task reset in a model of its nature; ``input_size``: the
     padded observation's, which the normaliser tracks."""
@@ -132,7 +132,7 @@ def init_task(
 
 def step(
     config: ACConfig, env: Any, model_set: UncertaintySet, ts: TaskState, action: jax.Array,
-    key: jax.Array, hp: dict[str, jax.Array],
+    key: jax.Array, hp: Hyperparams,
 ) -> tuple[TaskState, tuple[jax.Array, ...]]:  # fmt: skip
     """One step of every environment; finished ones reset in a freshly drawn model.
 

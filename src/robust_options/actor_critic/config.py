@@ -14,6 +14,7 @@ from typing import Literal
 from robust_options import envs
 from robust_options.config import (
     field,
+    hyperparams_class,
     is_int,
     is_real,
     require,
@@ -185,6 +186,8 @@ class ACConfig:
 
 
 TRACED: tuple[str, ...] = traced_fields(ACConfig)
+# The traced fields as the run takes them (float32 arrays), generated from TRACED.
+Hyperparams = hyperparams_class(ACConfig)
 
 
 def _check_tasks(c: ACConfig) -> None:

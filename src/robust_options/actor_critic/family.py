@@ -1,30 +1,31 @@
-"""The actor-critic family as ``train.py`` drives it: config -> sets (once) -> Trainer."""
+"""The actor-critic family as an :class:`~robust_options.algorithm.Algorithm`: config ->
+uncertainty sets (once) -> the chunked run."""
 
 from __future__ import annotations
 
-from typing import Any
-
-from robust_options.actor_critic import ALGORITHMS, ACConfig, make_train
-from robust_options.trainer import Built, Family, Trainer
+from robust_options.actor_critic import ALGORITHMS, ACConfig, make_ppo
+from robust_options.algorithm import Algorithm, Family, default_configure
 
 PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "entropy")
 
 
-def build(algo: str, overrides: dict[str, Any]) -> Built:
+def make_train(config: ACConfig, axis_name: str | None = None) -> Algorithm:
     """PPO, its robust-critic variants (deep ROPI), DR, EPOpt or the worst-model nature."""
-    config = ACConfig(**{**overrides, "algo": algo})
+    del axis_name  # no cond whose predicate a search's runs could share
     sets = config.uncertainty_sets()
-    ppo = make_train(config, sets)
-    trainer = Trainer(
+    ppo = make_ppo(config, sets)
+    return Algorithm(
+        config=config,
+        sets=dict(zip(config.tasks, sets, strict=True)),
         init=ppo.init,
         run_chunk=ppo.run_chunk,
         num_chunks=config.num_chunks,
         policy=ppo.greedy_policy,
-        uncertainty=dict(zip(config.tasks, sets, strict=True)),
         progress=PROGRESS,
         notes=config.notes(),
     )
-    return Built(config, trainer)
 
 
-FAMILY = Family(ACConfig, tuple(ALGORITHMS), build, fixed=("algo",))
+FAMILY = Family(
+    "actor-critic", ACConfig, tuple(ALGORITHMS), default_configure(ACConfig), make_train, ("algo",)
+)

@@ -1,12 +1,12 @@
 """The actor-critic network: option heads over a shared trunk, and the action distributions.
 
-Laid out as Option-DQN's Q-network (:mod:`robust_options.deep.network`): the first two
+Laid out as Option-DQN's Q-network (:mod:`robust_options.qlearning.network`): the first two
 hidden layers are shared by every task and each task has its own head, the third hidden
 layer and the output layer. The actor and the critic are two such networks (PPO's usual
 split, as PureJaxRL and rejax write it: a shared actor-critic trunk lets the value loss's
 scale shape the policy's features). A head is chosen by a static ``int``, so the other
 heads get exactly zero gradient. Observations are padded to one input size
-(:func:`~robust_options.deep.network.pad_observation`).
+(:func:`~robust_options.qlearning.network.pad_observation`).
 
 A discrete head outputs logits; a continuous one the mean of a diagonal Gaussian with a
 state-independent log standard deviation per head. The environment is handed the sample

@@ -23,9 +23,10 @@ from robust_options import envs, robust
 from robust_options.actor_critic import acting, losses
 from robust_options.actor_critic import network as nets
 from robust_options.actor_critic.acting import Normalizer, TaskState
-from robust_options.actor_critic.config import TRACED, ACConfig
-from robust_options.deep.network import pad_observation
+from robust_options.actor_critic.config import ACConfig, Hyperparams
+from robust_options.algorithm import Policy, memoryless
 from robust_options.envs.sets import UncertaintySet
+from robust_options.qlearning.network import pad_observation
 
 
 @struct.dataclass
@@ -37,7 +38,7 @@ class ACState:
     tasks: tuple[TaskState, ...]
     iteration: jax.Array
     key: jax.Array  # raw key data (uint32), as the deep state keeps it
-    hyperparams: dict[str, jax.Array]
+    hyperparams: Hyperparams
 
 
 @struct.dataclass
@@ -80,25 +81,18 @@ class PPO:
         c = self.config
         return nets.ActorCritic(self.specs, c.hidden_size, c.activation, c.head_layers)
 
-    def optimizer(self, hp: dict[str, jax.Array]) -> optax.GradientTransformation:
+    def optimizer(self, hp: Hyperparams) -> optax.GradientTransformation:
         c = self.config
         total = c.num_iterations * c.num_epochs * c.num_minibatches
         rate = (
-            optax.linear_schedule(hp["learning_rate"], 0.0, total)
-            if c.anneal_lr
-            else hp["learning_rate"]
+            optax.linear_schedule(hp.learning_rate, 0.0, total) if c.anneal_lr else hp.learning_rate
         )
         return optax.chain(
-            optax.clip_by_global_norm(hp["max_grad_norm"]), optax.adam(rate, eps=hp["adam_eps"])
+            optax.clip_by_global_norm(hp.max_grad_norm), optax.adam(rate, eps=hp.adam_eps)
         )
 
-    def hyperparams(self) -> dict[str, jax.Array]:
-        """The traced fields (:data:`~.config.TRACED`) as float32 scalars."""
-        return {n: jnp.asarray(getattr(self.config, n), jnp.float32) for n in TRACED}
-
     # ---- init -----------------------------------------------------------------------
-    def init(self, key: jax.Array, hyperparams: dict[str, jax.Array] | None = None) -> ACState:
-        hp = self.hyperparams() if hyperparams is None else hyperparams
+    def init(self, key: jax.Array, hp: Hyperparams) -> ACState:
         net_key, task_key, run_key = jax.random.split(key, 3)
         params = self.network.init(
             net_key, jnp.zeros((self.input_size,)), method=nets.ActorCritic.all_heads
@@ -124,7 +118,7 @@ class PPO:
         return norm.apply(obs) if self.config.normalize_observations else obs
 
     def rollout(
-        self, params: Any, task: int, ts: TaskState, key: jax.Array, hp: dict[str, jax.Array]
+        self, params: Any, task: int, ts: TaskState, key: jax.Array, hp: Hyperparams
     ) -> tuple[TaskState, Rollout]:
         """``num_steps`` steps of task ``task``'s environments."""
         env, spec, model_set = self.envs[task], self.specs[task], self.sets[task]
@@ -168,7 +162,7 @@ class PPO:
             loss, info = losses.ppo_loss(
                 nets.log_prob(out, log_std, data.action, spec), data.logp, adv,
                 value, data.value, target, nets.entropy(out, log_std, spec), mask,
-                hp["clip_eps"], hp["vf_coef"], hp["ent_coef"],
+                hp.clip_eps, hp.vf_coef, hp.ent_coef,
             )  # fmt: skip
             total, stats = total + loss, [*stats, info]
         return total, jax.tree.map(lambda *x: jnp.stack(x), *stats)
@@ -232,18 +226,9 @@ class PPO:
         state, per = jax.lax.scan(self.iteration, state, None, self.config.chunk_iterations)
         return state, chunk_metrics(self.config, state, per)
 
-    def train(self, key: jax.Array, hyperparams: dict[str, jax.Array] | None = None):
-        """The whole run: ``init`` and every chunk; metrics have a chunk axis."""
-        return jax.lax.scan(
-            lambda s, _: self.run_chunk(s),
-            self.init(key, hyperparams),
-            None,
-            self.config.num_chunks,
-        )
-
     # ---- the learned policy ------------------------------------------------------------------
-    def greedy_policy(self, state: ACState, task: int):
-        """``policy(key, obs) -> action``: the most likely action, or the mean (clipped)."""
+    def greedy_policy(self, state: ACState, task: int) -> Policy:
+        """The most likely action, or the mean (clipped)."""
         spec, norm = self.specs[task], state.tasks[task].normalizer
 
         def policy(key: jax.Array, obs: jax.Array) -> jax.Array:
@@ -254,7 +239,7 @@ class PPO:
             )  # fmt: skip
             return nets.mode(out, spec)
 
-        return policy
+        return memoryless(policy)
 
 
 def targets(
@@ -266,7 +251,7 @@ def targets(
     c, env = ppo.config, ppo.envs[task]
     norm = ts_before.normalizer
     value = lambda obs: ppo.network.apply(params, ppo.inputs(obs, norm), task, method="value")
-    scale, gamma = hp["reward_scale"], hp["gamma"]
+    scale, gamma = hp.reward_scale, hp.gamma
     nominal = robust.backup(scale * data.reward, data.terminated, value(data.next_obs), gamma)
     critic = c.switches.critic
     if critic == "nominal":
@@ -276,21 +261,21 @@ def targets(
         def value_of(s_next: jax.Array, p: Any) -> jax.Array:
             return value(pad_observation(env.observation(s_next, p), ppo.input_size))
 
-        strength = {"cvar": hp["cvar_alpha"], "contamination": hp["contamination"]}.get(critic)
+        strength = {"cvar": hp.cvar_alpha, "contamination": hp.contamination}.get(critic)
         backups = losses.robust_backups(
             env, data.state, data.env_action, ppo.sets[task].params, value_of, gamma,
             critic, strength, nominal, scale,
         )  # fmt: skip
-    adv, target = losses.gae(backups, data.value, data.done, gamma, hp["gae_lambda"])
+    adv, target = losses.gae(backups, data.value, data.done, gamma, hp.gae_lambda)
     if not c.switches.epopt:
         return adv, target, jnp.ones_like(adv, bool)
     last = value(pad_observation(ts.obs, ppo.input_size)) / scale
     scores, closes = losses.episode_scores(data.reward, data.done, ts_before.running_return, last)
-    return adv, target, losses.epopt_mask(scores, closes, hp["epopt_epsilon"])
+    return adv, target, losses.epopt_mask(scores, closes, hp.epopt_epsilon)
 
 
 def chunk_metrics(c: ACConfig, state: ACState, per: dict[str, jax.Array]) -> dict[str, jax.Array]:
-    """A chunk's metrics (:data:`~robust_options.trainer.METRICS`; per-task ones have a task
+    """A chunk's metrics (:data:`~robust_options.algorithm.METRICS`; per-task ones have a task
     axis) from its iterations' ``per`` (a leading iteration axis)."""
     bad = ~jnp.isfinite(per["loss"])
     first = state.iteration - c.chunk_iterations + 1
@@ -317,7 +302,7 @@ def shuffled_minibatches(data: Any, key: jax.Array, num: int) -> Any:
     return jax.tree.map(lambda x: x[order].reshape(num, -1, *x.shape[1:]), data)
 
 
-def make_train(config: ACConfig, sets: tuple[UncertaintySet, ...]) -> PPO:
+def make_ppo(config: ACConfig, sets: tuple[UncertaintySet, ...]) -> PPO:
     """The training functions of ``config``'s agent over each task's set ``sets``."""
     if len(sets) != len(config.tasks):
         raise ValueError(f"need one uncertainty set per task {config.tasks}, got {len(sets)}")

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import stats
+from robust_options.algorithm import Algorithm
 from robust_options.audit.box_search import (
     POPULATION,
     STARTS,
@@ -67,7 +68,6 @@ from robust_options.audit.scoring import (
 from robust_options.audit.table import caption, found_table, markdown
 from robust_options.envs.boxes import Box
 from robust_options.evaluate import check_devices
-from robust_options.trainer import Built
 
 DEFAULT_BUDGET = 320  # models per seed: 10 batches of STARTS * POPULATION = 32
 # Episodes per candidate: with fewer, the search selects on episode noise (its worst
@@ -112,7 +112,7 @@ def grid_points(box: Box, budget: int) -> int:
 
 
 def _checked_devices(
-    built: Built,
+    algorithm: Algorithm,
     task: str,
     budget: int,
     lanes: int | None,
@@ -130,8 +130,8 @@ def _checked_devices(
     for name, n in stage_sizes.items():
         if n < 1:
             raise ValueError(f"{name} must be >= 1, got {n}")
-    if task not in built.trainer.tasks:
-        raise ValueError(f"this run learned {list(built.trainer.tasks)}, not {task!r}")
+    if task not in algorithm.tasks:
+        raise ValueError(f"this run learned {list(algorithm.tasks)}, not {task!r}")
     check_tie_mass(tie_mass)
     return devices
 
@@ -142,7 +142,7 @@ def _check_reference(reference: Reference | None, task: str, tie_mass: float | N
     difference of returns has not."""
     if reference is None:
         return
-    learned = list(reference.built.trainer.tasks)
+    learned = list(reference.algorithm.tasks)
     if task not in learned:
         raise ValueError(f"the reference run {reference.run} learned {learned}, not {task!r}")
     if tie_mass is not None:
@@ -306,7 +306,7 @@ def _log_race(
 
 
 def audit_run(
-    built: Built,
+    algorithm: Algorithm,
     state: Any,
     task: str,
     box: Box,
@@ -345,13 +345,13 @@ def audit_run(
     sizes = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
              "shortlist": shortlist, "validation_episodes": validation_episodes,
              "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
-    devices = _checked_devices(built, task, budget, lanes, devices, tie_mass, sizes)
+    devices = _checked_devices(algorithm, task, budget, lanes, devices, tie_mass, sizes)
     _check_reference(reference, task, tie_mass)
     tic = time.perf_counter()
     num_seeds, keys = jax.tree.leaves(state)[0].shape[0], audit_keys(seed)
-    returns = scores = returns_fn(built, task, box, lanes, devices)
+    returns = scores = returns_fn(algorithm, task, box, lanes, devices)
     if reference is not None:
-        theirs = reference_returns_fn(reference.built, task, box, lanes, devices)
+        theirs = reference_returns_fn(reference.algorithm, task, box, lanes, devices)
         scores = regret_scores(returns, theirs, reference.state)
         if log:
             log(f"by regret against {reference.run}: each score is the seed's return minus "

@@ -28,9 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import envs
+from robust_options.algorithm import Algorithm
 from robust_options.envs.boxes import Box
 from robust_options.evaluate import evaluate_episodes, replicated
-from robust_options.trainer import Built
 
 # Episodes stepped side by side per seed (evaluate_grid's work queue): a finished lane
 # starts the next episode, so a rare long episode (Acrobot's) does not hold a whole batch.
@@ -84,15 +84,15 @@ def queue_width(episodes: int, lanes: int | None) -> int | None:
 
 
 def _seed_returns(
-    built: Built, task: str, box: Box, lanes: int | None, devices: int
+    algorithm: Algorithm, task: str, box: Box, lanes: int | None, devices: int
 ) -> Callable[[Any, jax.Array, jax.Array], jax.Array]:
     """``f(seed_state, values, episode_keys) -> returns``: one seed's ``(models, episodes)``
     returns in the ``(models, d)`` models of ``values`` (:func:`returns_fn`'s, unjitted)."""
-    index = built.trainer.tasks.index(task)
+    index = algorithm.tasks.index(task)
     env = envs.make(task)
 
     def one_seed(seed_state: Any, values: jax.Array, episode_keys: jax.Array) -> jax.Array:
-        policy = built.trainer.policy(seed_state, index)
+        policy = algorithm.policy(seed_state, index)
         params = box.params_at(values)
         width = queue_width(values.shape[0] * episode_keys.shape[0], lanes)
         returns, _ = evaluate_episodes(
@@ -113,7 +113,7 @@ def _jitted(f: Returns, devices: int) -> Returns:
 
 
 def returns_fn(
-    built: Built,
+    algorithm: Algorithm,
     task: str,
     box: Box,
     lanes: int | None = LANES,
@@ -129,12 +129,12 @@ def returns_fn(
     stepped side by side at most (``None``: all of them; :func:`queue_width`), split over
     ``devices`` devices.
     """
-    one_seed = _seed_returns(built, task, box, lanes, devices)
+    one_seed = _seed_returns(algorithm, task, box, lanes, devices)
     return _jitted(jax.vmap(one_seed, in_axes=(0, 0, None)), devices)
 
 
 def reference_returns_fn(
-    built: Built,
+    algorithm: Algorithm,
     task: str,
     box: Box,
     lanes: int | None = LANES,
@@ -150,16 +150,16 @@ def reference_returns_fn(
     ``[s, m, e]`` is their mean at ``values[s, m]`` in episode ``e``. A policy told the
     model (:class:`~robust_options.evaluate.Privileged`) is handed each model's params.
     """
-    one_seed = _seed_returns(built, task, box, lanes, devices)
+    one_seed = _seed_returns(algorithm, task, box, lanes, devices)
     every = jax.vmap(jax.vmap(one_seed, in_axes=(None, 0, None)), in_axes=(0, None, None))
     return _jitted(lambda state, values, keys: every(state, values, keys).mean(axis=0), devices)
 
 
 class Reference(NamedTuple):
-    """A run an audit measures each seed's regret against: restored (``built``, ``state``
+    """A run an audit measures each seed's regret against: restored (``algorithm``, ``state``
     of every seed) and, as reported, its directory ``run`` and algorithm ``algo``."""
 
-    built: Built
+    algorithm: Algorithm
     state: Any
     run: str
     algo: str

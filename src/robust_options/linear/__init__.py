@@ -8,15 +8,16 @@ The paper's linear experiment (section "Linear ROPI: ASAP") and its Algorithm 1:
   ASAP, robust ASAP), one code path;
 * :mod:`~robust_options.linear.ropi`: batch ROPI, RPVI to its fixed point and the robust
   policy gradient with compatible features;
-* :mod:`~robust_options.linear.rollout`: acting in the nominal model, the trainer's shape;
+* :mod:`~robust_options.linear.rollout`: acting in the nominal model, the algorithm's shape;
 * :mod:`~robust_options.linear.model_set`: the set of models the robust backups use, from
   the config (the deep agents' set flags and spec grammar);
-* :mod:`~robust_options.linear.family`: the agents as ``train.py``'s families;
+* :mod:`~robust_options.linear.family`: the agents as families of the registry;
 * :mod:`~robust_options.linear.figures`: the learned partition (the paper's Figure 1b).
 
 ``benchmarks/linear_cartpole.py`` reproduces the paper's linear CartPole result with
 them; ``benchmarks/linear_step.py`` measures the cost of the robust TD error.
 
-Each algorithm has a frozen config and ``make_train(config, uncertainty_set, env=None)``
-returning a :class:`~robust_options.trainer.Trainer`.
+Each algorithm has a frozen config and a builder, ``make_actor_critic`` or ``make_ropi``
+``(config, uncertainty_set, env=None)``, returning an
+:class:`~robust_options.algorithm.Algorithm`.
 """

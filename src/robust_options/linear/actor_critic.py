@@ -32,6 +32,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from robust_options import envs
+from robust_options.algorithm import Algorithm
 from robust_options.config import field, is_int, is_real, require
 from robust_options.envs.sets import UncertaintySet
 from robust_options.linear import policies
@@ -49,12 +50,11 @@ from robust_options.linear.rollout import (
     check_set,
     chunk_flags,
     episode_metrics,
-    linear_trainer,
+    linear_algorithm,
     reset_actor,
 )
 from robust_options.linear.validation import validate_common
 from robust_options.robust import robust_target
-from robust_options.trainer import Trainer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,21 +117,13 @@ def agent_config(agent: str, **overrides: Any) -> ActorCriticConfig:
 
 
 @struct.dataclass
-class StepSizes:
-    """The traced hyperparameters, kept in the runner state so a sweep can vmap them."""
-
-    actor: jax.Array
-    critic: jax.Array
-
-
-@struct.dataclass
 class ActorCriticState:
     """Everything a run carries between chunks (a pytree: checkpoint it, vmap it)."""
 
     policy: policies.AsapParams
     critic: jax.Array  # w, V(s) = phi(s)^T w
     actor: Actor
-    step_sizes: StepSizes
+    hyperparams: Any  # the traced step sizes (hyperparams_class(ActorCriticConfig))
     key: jax.Array
     env_steps: jax.Array  # environment steps taken, all environments together
 
@@ -165,10 +157,10 @@ def td_error(
     return target - features(transition.obs) @ critic
 
 
-def make_train(
+def make_actor_critic(
     config: ActorCriticConfig, uncertainty_set: UncertaintySet, env: Any | None = None
-) -> Trainer:
-    """The online actor-critic as a :class:`~robust_options.trainer.Trainer`.
+) -> Algorithm:
+    """The online actor-critic as an :class:`~robust_options.algorithm.Algorithm`.
 
     Args:
       config: the agent.
@@ -177,7 +169,7 @@ def make_train(
         one it is evaluated and saved with) without using it.
       env: the environment (default CartPole).
 
-    Metrics per chunk (:data:`~robust_options.trainer.METRICS`): ``chunk_return`` (mean
+    Metrics per chunk (:data:`~robust_options.algorithm.METRICS`): ``chunk_return`` (mean
     over the episodes that ended in the chunk, NaN if none), ``chunk_episodes``,
     ``td_error_abs`` (mean ``|delta|``), ``value`` (mean ``V(s)``), ``entropy`` (mean
     policy entropy over visited states), ``env_steps`` and the flags ``nonfinite_loss``
@@ -190,7 +182,7 @@ def make_train(
     features, scale = config.features, config.partition_scale
     num_actions = env.num_actions(nominal)
 
-    def init(key: jax.Array) -> ActorCriticState:
+    def init(key: jax.Array, hp: Any) -> ActorCriticState:
         policy_key, env_key, run_key = jax.random.split(key, 3)
         policy = policies.init_params(
             policy_key, config.num_hyperplanes, len(scale) + 1, num_actions, config.init_scale
@@ -199,7 +191,7 @@ def make_train(
             policy=policy,
             critic=jnp.zeros(features.size, jnp.float32),
             actor=reset_actor(env, nominal, env_key, config.num_envs),
-            step_sizes=StepSizes(jnp.float32(config.actor_lr), jnp.float32(config.critic_lr)),
+            hyperparams=hp,
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
         )
@@ -215,9 +207,11 @@ def make_train(
         score = jax.vmap(policies.grad_log_prob, in_axes=(None, 0, 0))(
             state.policy, psi, transition.action
         )
-        critic = state.critic + state.step_sizes.critic * jnp.mean(delta[:, None] * phi, axis=0)
+        critic = state.critic + state.hyperparams.critic_lr * jnp.mean(delta[:, None] * phi, axis=0)
         policy = jax.tree.map(
-            lambda p, g: p + state.step_sizes.actor * jnp.tensordot(delta, g, 1) / delta.shape[0],
+            lambda p, g: (
+                p + state.hyperparams.actor_lr * jnp.tensordot(delta, g, 1) / delta.shape[0]
+            ),
             state.policy,
             score,
         )
@@ -247,4 +241,4 @@ def make_train(
         }
         return state, metrics
 
-    return linear_trainer(init, run_chunk, config.num_chunks, scale, env, uncertainty_set)
+    return linear_algorithm(config, init, run_chunk, scale, env, uncertainty_set)

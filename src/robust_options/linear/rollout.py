@@ -1,4 +1,4 @@
-"""What the linear algorithms share: acting in the nominal model, and their :class:`Trainer`.
+"""What the linear algorithms share: acting in the nominal model, and their Algorithm.
 
 Both the online actor-critic and batch ROPI act with the ASAP policy in the *nominal*
 model (the paper's section "Nominal Model": CartPole with pole half-length 0.5 m) and
@@ -18,13 +18,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from robust_options.algorithm import Algorithm, Policy, memoryless
 from robust_options.config import require
 from robust_options.envs import EnvState
 from robust_options.envs.sets import UncertaintySet
-from robust_options.evaluate import Policy
 from robust_options.linear import policies
 from robust_options.linear.features import partition_features
-from robust_options.trainer import Trainer
 
 
 @struct.dataclass
@@ -89,7 +88,7 @@ def act(
 def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
     """Mean return (NaN if none) and number of the episodes that ended within a batch of
     transitions: ``chunk_return`` and ``chunk_episodes`` for a chunk's
-    (:data:`~robust_options.trainer.METRICS`)."""
+    (:data:`~robust_options.algorithm.METRICS`)."""
     done = transitions.done.astype(jnp.float32)
     episodes = done.sum()
     mean_return = (done * transitions.episode_return).sum() / jnp.maximum(episodes, 1.0)
@@ -102,7 +101,7 @@ def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
 def asap_policy(
     policy: policies.AsapParams, scale: tuple[float, ...], greedy: bool = False
 ) -> Policy:
-    """``policy(key, obs) -> action``: a draw from the ASAP policy, or its most probable action."""
+    """A draw from the ASAP policy, or its most probable action."""
 
     def sample(key: jax.Array, obs: jax.Array) -> jax.Array:
         return policies.sample_action(key, policy, partition_features(obs, scale))
@@ -111,7 +110,7 @@ def asap_policy(
         del key
         return policies.greedy_action(policy, partition_features(obs, scale))
 
-    return argmax if greedy else sample
+    return memoryless(argmax if greedy else sample)
 
 
 def check_set(env: Any, uncertainty_set: UncertaintySet) -> None:
@@ -122,19 +121,20 @@ def check_set(env: Any, uncertainty_set: UncertaintySet) -> None:
 
 
 def chunk_flags(td_error_abs: jax.Array) -> dict[str, jax.Array]:
-    """The flags of ``trainer.REQUIRED_METRICS``: a non-finite TD error; never a spent budget."""
+    """The flags of ``algorithm.REQUIRED_METRICS``: a non-finite TD error; never a spent budget."""
     return {"nonfinite_loss": ~jnp.isfinite(td_error_abs), "done": jnp.zeros((), bool)}
 
 
-def linear_trainer(
-    init: Callable[[jax.Array], Any],
+def linear_algorithm(
+    config: Any,
+    init: Callable[[jax.Array, Any], Any],
     run_chunk: Callable[[Any], tuple[Any, Mapping[str, jax.Array]]],
-    num_chunks: int,
     scale: tuple[float, ...],
     env: Any,
     uncertainty_set: UncertaintySet,
-) -> Trainer:
-    """A linear agent as a :class:`~robust_options.trainer.Trainer`: one task, ``env.name``.
+) -> Algorithm:
+    """A linear agent as an :class:`~robust_options.algorithm.Algorithm`: one task,
+    ``env.name``, ``config.num_chunks`` chunks.
 
     Its policy is the ASAP policy's own draw (as trained) in the state's ``policy``.
     """
@@ -143,10 +143,11 @@ def linear_trainer(
         del task_index  # one task
         return asap_policy(state.policy, scale)
 
-    return Trainer(
+    return Algorithm(
+        config=config,
+        sets={env.name: uncertainty_set},
         init=init,
         run_chunk=run_chunk,
-        num_chunks=num_chunks,
+        num_chunks=config.num_chunks,
         policy=policy,
-        uncertainty={env.name: uncertainty_set},
     )

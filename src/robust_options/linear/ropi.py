@@ -47,6 +47,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from robust_options import envs
+from robust_options.algorithm import Algorithm
 from robust_options.config import field, is_int, is_real, require
 from robust_options.envs.sets import UncertaintySet
 from robust_options.linear import policies
@@ -64,12 +65,11 @@ from robust_options.linear.rollout import (
     check_set,
     chunk_flags,
     episode_metrics,
-    linear_trainer,
+    linear_algorithm,
     reset_actor,
 )
 from robust_options.linear.validation import validate_common
 from robust_options.robust import robust_target
-from robust_options.trainer import Trainer
 
 
 class RpviWarning(RuntimeWarning):
@@ -273,15 +273,15 @@ class RopiState:
     policy: policies.AsapParams
     critic: jax.Array  # the last RPVI fixed point, warm start of the next solve
     actor: Actor
-    actor_lr: jax.Array  # traced, so a sweep can vmap it
+    hyperparams: Any  # the traced step size (hyperparams_class(RopiConfig))
     key: jax.Array
     env_steps: jax.Array
 
 
-def make_train(
+def make_ropi(
     config: RopiConfig, uncertainty_set: UncertaintySet, env: Any | None = None
-) -> Trainer:
-    """Batch ROPI as a :class:`~robust_options.trainer.Trainer`.
+) -> Algorithm:
+    """Batch ROPI as an :class:`~robust_options.algorithm.Algorithm`.
 
     Args:
       config: the algorithm.
@@ -289,7 +289,7 @@ def make_train(
         trajectories are sampled in, and the non-robust backup's one model.
       env: the environment (default CartPole).
 
-    Metrics per chunk (:data:`~robust_options.trainer.METRICS`): ``chunk_return`` (mean
+    Metrics per chunk (:data:`~robust_options.algorithm.METRICS`): ``chunk_return`` (mean
     over the episodes that ended in the chunk), ``chunk_episodes``, ``td_error_abs``
     (mean ``|r + gamma sigma(Phi w) - phi^T w|`` at the fixed point), ``value`` (mean
     ``V(s)``), ``rpvi_iterations`` (mean), ``rpvi_residual`` and ``rpvi_contraction``
@@ -308,7 +308,7 @@ def make_train(
     num_actions = env.num_actions(nominal)
     batch = config.num_envs * config.rollout_steps
 
-    def init(key: jax.Array) -> RopiState:
+    def init(key: jax.Array, hp: Any) -> RopiState:
         policy_key, env_key, run_key = jax.random.split(key, 3)
         policy = policies.init_params(
             policy_key, config.num_hyperplanes, len(scale) + 1, num_actions, config.init_scale
@@ -317,7 +317,7 @@ def make_train(
             policy=policy,
             critic=jnp.zeros(features.size, jnp.float32),
             actor=reset_actor(env, nominal, env_key, config.num_envs),
-            actor_lr=jnp.float32(config.actor_lr),
+            hyperparams=hp,
             key=run_key,
             env_steps=jnp.zeros((), jnp.int32),
         )
@@ -358,7 +358,7 @@ def make_train(
             jax.vmap(compatible_features, in_axes=(None, None, 0)), in_axes=(None, 0, None)
         )(state.policy, psi, jnp.arange(num_actions))
         gradient = robust_policy_gradient(state.policy, psi, weights, all_scores @ w_c)
-        step = jnp.where(ok, state.actor_lr, 0.0)
+        step = jnp.where(ok, state.hyperparams.actor_lr, 0.0)
         policy = jax.tree.map(lambda p, g: p + step * g, state.policy, gradient)
         new_state = state.replace(
             policy=policy,
@@ -398,4 +398,4 @@ def make_train(
         }
         return state, metrics
 
-    return linear_trainer(init, run_chunk, config.num_chunks, scale, env, uncertainty_set)
+    return linear_algorithm(config, init, run_chunk, scale, env, uncertainty_set)

@@ -1,7 +1,7 @@
 """Search members: one config x seed trained and evaluated, vmapped and sharded.
 
-:func:`member_fn` trains one config x seed (a :class:`~.families.Learner`'s ``train``
-with its hyperparameters: the deep family's ``Hyperparams``, the actor-critic's dict) and
+:func:`member_fn` trains one config x seed (an
+:class:`~robust_options.algorithm.Algorithm`'s ``train`` with its traced hyperparameters) and
 evaluates the greedy policy of every task on its nominal model and on an evaluation grid
 of models (``evaluate_grid``, common random numbers for every member). ``vmap`` over
 members, then ``jit``; with several devices the member axis is sharded over a 1-D mesh
@@ -19,9 +19,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from robust_options.deep.search.families import AXIS, Learner
+from robust_options.algorithm import Algorithm
 from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
+
+AXIS = "members"  # the config x seed axis: the vmap axis name and the mesh axis
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,32 +35,32 @@ class Evaluation:
     seed: int
 
 
-def settings_of(learner: Learner, task: int, evaluation: Evaluation) -> Any:
-    """Task ``task``'s nominal model followed by its evaluation grid, one batched pytree."""
-    nominal = learner.sets[task].nominal
-    axes = evaluation.grids[learner.config.tasks[task]]
+def settings_of(algorithm: Algorithm, task: str, evaluation: Evaluation) -> Any:
+    """``task``'s nominal model followed by its evaluation grid, one batched pytree."""
+    nominal = algorithm.sets[task].nominal
+    axes = evaluation.grids[task]
     grid = sets.grid(nominal, **{k: [float(x) for x in v] for k, v in axes.items()})
     return jax.tree.map(
         lambda n, g: jnp.concatenate([jnp.asarray(n)[None], jnp.asarray(g)]), nominal, grid.params
     )
 
 
-def member_fn(learner: Learner, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
+def member_fn(algorithm: Algorithm, evaluation: Evaluation) -> Callable[[jax.Array, Any], dict]:
     """``member(key_data, hyperparams) -> {task: returns (1 + settings, episodes), ...}``.
 
     Trains one run and evaluates its greedy policy per task on the nominal model (row 0)
     and every grid setting; ``diverged`` flags a non-finite loss during training. To be
-    vmapped with ``axis_name=AXIS`` (:func:`vectorised`): the deep agent's conds then
-    share their predicates over the members (``DQN.shared``).
+    vmapped with ``axis_name=AXIS`` (:func:`vectorised`), the axis ``algorithm`` was built
+    with (the Q-learners' conds then share their predicates over the members).
     """
-    settings = [settings_of(learner, k, evaluation) for k in range(len(learner.envs))]
+    settings = [settings_of(algorithm, task, evaluation) for task in algorithm.tasks]
 
     def member(key_data: jax.Array, hp: Any) -> dict[str, jax.Array]:
-        state, metrics = learner.train(jax.random.wrap_key_data(key_data), hp)
+        state, metrics = algorithm.train(jax.random.wrap_key_data(key_data), hp)
         key = jax.random.key(evaluation.seed)
         out = {"diverged": jnp.any(metrics["nonfinite_loss"])}
-        for k, (task, env) in enumerate(zip(learner.config.tasks, learner.envs, strict=True)):
-            policy = learner.policy(state, k)
+        for k, (task, env) in enumerate(zip(algorithm.tasks, algorithm.envs, strict=True)):
+            policy = algorithm.policy(state, k)
             out[task] = evaluate_grid(env, policy, settings[k], key, evaluation.episodes)[0]
         return out
 

@@ -9,7 +9,7 @@ models are drawn from a box scores ``adversary_candidates`` models of the box
 and adds the ``adversary_found`` of lowest mean return to the task's found set. The
 ``"worst"`` nature's share of the episodes (``worst_model_rate``, traced) then acts in a
 model drawn uniformly from that set, not at the worst held point
-(:func:`~robust_options.deep.acting.found_draws`). The set only
+(:func:`~robust_options.qlearning.acting.found_draws`). The set only
 grows, and only with models of the box; it lives in the runner state, so it is saved,
 resumed and vmapped with the run. All of it is one jitted function of the state.
 """
@@ -21,12 +21,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from robust_options.deep.acting import draw_width, drawn_box
-from robust_options.deep.agent import Agent
-from robust_options.deep.layout import split_keys
-from robust_options.deep.state import RunnerState
 from robust_options.envs.boxes import Box, face_biased_units
 from robust_options.evaluate import evaluate_episodes
+from robust_options.qlearning.acting import draw_width, drawn_box
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.layout import split_keys
+from robust_options.qlearning.state import RunnerState
 
 
 def enabled(agent: Agent) -> bool:

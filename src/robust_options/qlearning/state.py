@@ -1,7 +1,7 @@
 """The state a deep run carries between steps and chunks: a pytree of arrays only.
 
 Per-task leaves have a leading task axis; per-environment leaves have
-``num_tasks * num_envs`` task-major rows (:mod:`~robust_options.deep.layout`). Being
+``num_tasks * num_envs`` task-major rows (:mod:`~robust_options.qlearning.layout`). Being
 arrays only, it checkpoints, resumes and ``vmap``s over seeds like any array pytree.
 """
 
@@ -13,8 +13,8 @@ import jax
 from flax import struct
 
 from robust_options import envs
-from robust_options.deep import replay
-from robust_options.deep.hyperparams import Hyperparams
+from robust_options.qlearning import replay
+from robust_options.qlearning.config import Hyperparams
 
 
 @struct.dataclass
@@ -22,7 +22,7 @@ class RunnerState:
     """Everything a run carries between steps and chunks: a pytree of arrays only.
 
     Leaves are per task (leading task axis) or per environment (``num_tasks * num_envs``
-    task-major rows, :mod:`~robust_options.deep.layout`). ``key`` is raw key data
+    task-major rows, :mod:`~robust_options.qlearning.layout`). ``key`` is raw key data
     (uint32), so the state checkpoints like any array pytree.
     """
 

@@ -3,7 +3,7 @@
 Hyperparameters come in two kinds (rejax's split), declared once per field with
 :func:`robust_options.config.field`. *Static* fields set array shapes, loop lengths or
 code paths and are baked into the compiled run. *Traced* ones (:data:`TRACED`) reach it
-as float32 arrays in a :class:`~robust_options.deep.hyperparams.Hyperparams`.
+as float32 arrays in a :data:`Hyperparams`, generated from them.
 
 Construction has no side effects: it imports no plugin and reads no file
 (:func:`robust_options.config.prepare_overrides` does both where the CLI builds a config).
@@ -19,6 +19,8 @@ from typing import Literal
 from robust_options import envs
 from robust_options.config import (
     field,
+    hyperparams_class,
+    hyperparams_of,
     is_int,
     is_real,
     require,
@@ -26,10 +28,9 @@ from robust_options.config import (
     require_positive_real,
     traced_fields,
 )
-from robust_options.deep.hyperparams import Hyperparams, hyperparams_of
-from robust_options.deep.switches import ALGORITHMS, BOX_TARGETS, GENERAL_DEFAULTS, Switches
 from robust_options.envs import specs
 from robust_options.envs.sets import UncertaintySet
+from robust_options.qlearning.switches import ALGORITHMS, BOX_TARGETS, GENERAL_DEFAULTS, Switches
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +187,8 @@ class DQNConfig:
 
 
 TRACED: tuple[str, ...] = traced_fields(DQNConfig)
+# The traced fields as the run takes them (float32 arrays), generated from TRACED.
+Hyperparams = hyperparams_class(DQNConfig)
 # A chunk chosen to divide max_steps is at least 1 / SHORTEST_CHUNK of chunk_steps: a run
 # has at most that many times the chunks (and checkpoints) asked for.
 SHORTEST_CHUNK = 4

@@ -15,8 +15,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from robust_options.deep.config import DQNConfig
-from robust_options.deep.state import RunnerState
+from robust_options.qlearning.config import DQNConfig
+from robust_options.qlearning.state import RunnerState
 
 
 def episodes_per_task(config: DQNConfig) -> int | None:

@@ -2,7 +2,7 @@
 
 The paper's deep experiment (section "Non-linear ROPI: RO-DQN") trains one network on two
 tasks, CartPole and Acrobot, acting in each task's nominal model. ``algo`` picks the
-switches (:data:`~robust_options.deep.switches.ALGORITHMS`):
+switches (:data:`~robust_options.qlearning.switches.ALGORITHMS`):
 
 ============  ============  ================  ===========================
 algo          option heads  target            acting models
@@ -20,26 +20,26 @@ and the further robust variants (CVaR, contamination and double-estimator target
 episode-static ``static-robust``, ``static-robust-dr`` and ``static-robust-worst``,
 ``odqn-adversary``, and ``universal``, the privileged reference of regret, told the model
 it acts in) listed in
-:data:`~robust_options.deep.switches.ALGORITHMS`.
+:data:`~robust_options.qlearning.switches.ALGORITHMS`.
 
 The modules, in reading order:
 
-* :mod:`~robust_options.deep.switches`: the algorithms by name, each a :class:`Switches`;
-* :mod:`~robust_options.deep.config`: :class:`DQNConfig` (traced fields marked once) and
-  :mod:`~robust_options.deep.hyperparams`: the traced ones as arrays;
-* :mod:`~robust_options.deep.network`: the Q-network, a shared trunk and option heads;
-* :mod:`~robust_options.deep.agent`: :class:`Agent`, what one config fixes (tasks, sets,
+* :mod:`~robust_options.qlearning.switches`: the algorithms by name, each a :class:`Switches`;
+* :mod:`~robust_options.qlearning.config`: :class:`DQNConfig` (traced fields marked once) and
+  :mod:`~robust_options.qlearning.hyperparams`: the traced ones as arrays;
+* :mod:`~robust_options.qlearning.network`: the Q-network, a shared trunk and option heads;
+* :mod:`~robust_options.qlearning.agent`: :class:`Agent`, what one config fixes (tasks, sets,
   network inputs, Q-values, acting);
-* :mod:`~robust_options.deep.targets`: the nominal and robust TD targets, free functions
-  over :mod:`robust_options.robust`; :mod:`~robust_options.deep.update`: the loss and the
+* :mod:`~robust_options.qlearning.targets`: the nominal and robust TD targets, free functions
+  over :mod:`robust_options.robust`; :mod:`~robust_options.qlearning.update`: the loss and the
   gradient step;
-* :mod:`~robust_options.deep.replay`, :mod:`~robust_options.deep.state`: the replay buffer
+* :mod:`~robust_options.qlearning.replay`, :mod:`~robust_options.qlearning.state`: the replay buffer
   and the runner state;
-* :mod:`~robust_options.deep.acting`, :mod:`~robust_options.deep.schedule`,
-  :mod:`~robust_options.deep.dqn`: acting, which tasks act, and the chunked run
+* :mod:`~robust_options.qlearning.acting`, :mod:`~robust_options.qlearning.schedule`,
+  :mod:`~robust_options.qlearning.dqn`: acting, which tasks act, and the chunked run
   (``init`` / ``run_chunk`` / ``train``);
-* :mod:`~robust_options.deep.family`: the :class:`~robust_options.trainer.Family` that
-  ``train.py`` drives; :mod:`~robust_options.deep.search`: hyperparameter search.
+* :mod:`~robust_options.qlearning.family`: the :class:`~robust_options.algorithm.Family` that
+  ``train.py`` drives; :mod:`~robust_options.search`: hyperparameter search.
 """
 
 from __future__ import annotations
@@ -48,16 +48,15 @@ from collections.abc import Sequence
 
 from robust_options import envs
 from robust_options.config import require
-from robust_options.deep.agent import Agent
-from robust_options.deep.config import TRACED, DQNConfig
-from robust_options.deep.dqn import DQN
-from robust_options.deep.hyperparams import Hyperparams, stack_hyperparams
-from robust_options.deep.network import QNetwork
-from robust_options.deep.replay import Transition
-from robust_options.deep.state import RunnerState
-from robust_options.deep.switches import ALGORITHMS, Switches
-from robust_options.deep.update import learning_rate
 from robust_options.envs.sets import UncertaintySet
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.config import TRACED, DQNConfig, Hyperparams
+from robust_options.qlearning.dqn import DQN
+from robust_options.qlearning.network import QNetwork
+from robust_options.qlearning.replay import Transition
+from robust_options.qlearning.state import RunnerState
+from robust_options.qlearning.switches import ALGORITHMS, Switches
+from robust_options.qlearning.update import learning_rate
 
 __all__ = [
     "ALGORITHMS",
@@ -70,12 +69,13 @@ __all__ = [
     "Switches",
     "Transition",
     "learning_rate",
-    "make_train",
-    "stack_hyperparams",
+    "make_dqn",
 ]
 
 
-def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) -> DQN:
+def make_dqn(
+    config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet], axis_name: str | None = None
+) -> DQN:
     """The training functions of ``config`` against ``uncertainty_sets``.
 
     Args:
@@ -119,4 +119,4 @@ def make_train(config: DQNConfig, uncertainty_sets: Sequence[UncertaintySet]) ->
         hidden_size=config.hidden_size,
         dueling=config.dueling,
     )
-    return DQN(Agent(config, task_envs, sets, network))
+    return DQN(Agent(config, task_envs, sets, network), axis_name)

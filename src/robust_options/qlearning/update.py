@@ -1,6 +1,6 @@
 """The gradient step of the deep agents: the optimiser, the TD loss and the update.
 
-The targets (:func:`~robust_options.deep.targets.td_targets`) are computed first, outside
+The targets (:func:`~robust_options.qlearning.targets.td_targets`) are computed first, outside
 the differentiated function: no gradient flows into them, and autodiff never traces the
 (robust) target computation.
 """
@@ -14,13 +14,12 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options.deep import targets
-from robust_options.deep.agent import Agent
-from robust_options.deep.config import DQNConfig
-from robust_options.deep.hyperparams import Hyperparams
-from robust_options.deep.layout import task_slice
-from robust_options.deep.network import keep_heads
-from robust_options.deep.replay import Transition
+from robust_options.qlearning import targets
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.config import DQNConfig, Hyperparams
+from robust_options.qlearning.layout import task_slice
+from robust_options.qlearning.network import keep_heads
+from robust_options.qlearning.replay import Transition
 
 
 def learning_rate(config: DQNConfig, rate: float | jax.Array) -> float | jax.Array | optax.Schedule:

@@ -4,12 +4,12 @@ By default training acts in every task *at once*, ``num_envs`` environments per 
 stepped in lockstep, and each update trains every head on a batch of its own task's
 transitions (``batch_size / num_tasks`` each), so no head's Adam moments go stale while
 another task plays. ``schedule="alternate"`` is the paper's alternating optimisation
-(:mod:`~robust_options.deep.schedule`).
+(:mod:`~robust_options.qlearning.schedule`).
 
-:meth:`DQN.init` builds a :class:`~robust_options.deep.state.RunnerState`,
+:meth:`DQN.init` builds a :class:`~robust_options.qlearning.state.RunnerState`,
 :meth:`DQN.run_chunk` is a ``lax.scan`` over ``chunk_length`` env steps, and
 :meth:`DQN.train` is ``init`` plus every chunk; all three jit and vmap over seeds (and
-configs: they take a traced :class:`~robust_options.deep.hyperparams.Hyperparams`), and a
+configs: they take a traced :class:`~robust_options.qlearning.hyperparams.Hyperparams`), and a
 run stopped between chunks resumes exactly from its runner state.
 """
 
@@ -21,20 +21,19 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options.deep import acting, adversary, replay, schedule
-from robust_options.deep.agent import Agent
-from robust_options.deep.config import DQNConfig
-from robust_options.deep.hyperparams import Hyperparams
-from robust_options.deep.layout import crossed, split_keys
-from robust_options.deep.network import QNetwork
-from robust_options.deep.replay import ToldTransition, Transition
-from robust_options.deep.state import RunnerState
-from robust_options.deep.update import make_optimizer, update
+from robust_options.qlearning import acting, adversary, replay, schedule
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.config import DQNConfig, Hyperparams
+from robust_options.qlearning.layout import crossed, split_keys
+from robust_options.qlearning.network import QNetwork
+from robust_options.qlearning.replay import ToldTransition, Transition
+from robust_options.qlearning.state import RunnerState
+from robust_options.qlearning.update import make_optimizer, update
 
 
 @dataclasses.dataclass(frozen=True)
 class DQN:
-    """The training functions of one agent; build with :func:`robust_options.deep.make_train`.
+    """The training functions of one agent; build with :func:`robust_options.qlearning.make_train`.
 
     ``axis_name`` names the ``vmap`` axis over runs, if any (see :meth:`shared`).
     """
@@ -66,7 +65,7 @@ class DQN:
         """``updates_per_step`` updates, each on a fresh batch (each task's share from its
         own buffer), against the same target network; their mean loss. When alternating,
         only the heads of the tasks whose turn it is now (:func:`~.schedule.acting`) learn:
-        after an episode ends, the next task's (:mod:`~robust_options.deep.schedule`)."""
+        after an episode ends, the next task's (:mod:`~robust_options.qlearning.schedule`)."""
         c = self.config
         training = schedule.acting(c, runner) if c.schedule == "alternate" else None
 
@@ -215,7 +214,7 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
 def chunk_metrics(
     dqn: DQN, runner: RunnerState, start: jax.Array, losses: jax.Array, updated: jax.Array
 ) -> dict[str, jax.Array]:
-    """A chunk's metrics (:data:`~robust_options.trainer.METRICS`; per-task entries have a
+    """A chunk's metrics (:data:`~robust_options.algorithm.METRICS`; per-task entries have a
     task axis).
 
     ``env_steps`` and ``episodes`` (cumulative, per task), ``episode_return`` (mean of the

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from robust_options import envs, sweep
+from robust_options import algorithms, envs, sweep
 
 # A view of the task specs: +1 per step (returns span [0, T]), -1 ([-T, 0]) or a cost
 # task's largest cost of a step, negated (Pendulum's about -16.27: [-16.27 T, 0]).
@@ -97,14 +97,15 @@ def markdown(rows: Sequence[Mapping[str, Any]], fields: Sequence[str], tasks: Se
     return "\n".join(lines) + "\n"
 
 
-def train_args(config: Any) -> list[str]:
-    """``train.py`` flags that rebuild ``config`` (a ``DQNConfig`` or an ``ACConfig``):
-    ``--algo`` and every field that differs from its class's default."""
-    default = type(config)()
-    args = ["--algo", config.algo]
+def train_args(config: Any, algo: str) -> list[str]:
+    """``train.py`` flags that rebuild ``config``, ``algo``'s: ``--algo`` and every field
+    that differs from ``algo``'s default config (the fields its name sets aside)."""
+    default = algorithms.configure(algo, {})
+    fixed = {"algo", *algorithms.family_of(algo).fixed}
+    args = ["--algo", algo]
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
-        if f.name == "algo" or value == getattr(default, f.name):
+        if f.name in fixed or value == getattr(default, f.name):
             continue
         flag = "--" + f.name.replace("_", "-")
         if isinstance(value, bool):

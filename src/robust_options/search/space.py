@@ -1,7 +1,7 @@
 """The search space: traced fields of a family's config and the values each may take.
 
-A *space* maps traced fields (those declared ``traced=True``: ``deep.TRACED`` of
-``DQNConfig``, ``actor_critic.config.TRACED`` of ``ACConfig``) to values: an explicit
+A *space* maps traced fields (those declared ``traced=True`` in the searched config
+class, :func:`~robust_options.config.traced_fields`) to values: an explicit
 list, or a log / linear range, continuous or with a point count. The candidates (a grid,
 or random draws, plus the base config) differ only in traced fields, so they share one
 compiled function.
@@ -22,7 +22,6 @@ import numpy as np
 import tomllib
 
 from robust_options.config import traced_fields
-from robust_options.deep.config import DQNConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +84,7 @@ def _number(name: str, text: str, spec: Any) -> float:
     return value
 
 
-def check_field(name: str, config_cls: type = DQNConfig) -> None:
+def check_field(name: str, config_cls: type) -> None:
     """``name`` is a field of ``config_cls`` that can be traced, or a ValueError says why."""
     fields = {f.name for f in dataclasses.fields(config_cls)}
     traced = ", ".join(traced_fields(config_cls))
@@ -102,9 +101,7 @@ def check_field(name: str, config_cls: type = DQNConfig) -> None:
         )
 
 
-def parse_dimension(
-    name: str, spec: str | Sequence[float], config_cls: type = DQNConfig
-) -> Dimension:
+def parse_dimension(name: str, spec: str | Sequence[float], config_cls: type) -> Dimension:
     """``v1,v2,...`` | ``log:lo:hi[:n]`` | ``linear:lo:hi[:n]`` (or a list) -> a Dimension
     of a traced field of ``config_cls``."""
     check_field(name, config_cls)
@@ -135,7 +132,7 @@ def parse_dimension(
     return Dimension(name, head, low=low, high=high, num=num)
 
 
-def parse_space(items: Sequence[str], config_cls: type = DQNConfig) -> dict[str, Dimension]:
+def parse_space(items: Sequence[str], config_cls: type) -> dict[str, Dimension]:
     """``["learning_rate=log:1e-4:1e-3", "exploration_steps=5000,10000"]`` -> the space
     (of ``config_cls``'s traced fields)."""
     space: dict[str, Dimension] = {}
@@ -150,7 +147,7 @@ def parse_space(items: Sequence[str], config_cls: type = DQNConfig) -> dict[str,
     return space
 
 
-def load_space(path: str | os.PathLike, config_cls: type = DQNConfig) -> dict[str, Dimension]:
+def load_space(path: str | os.PathLike, config_cls: type) -> dict[str, Dimension]:
     """A space file: a JSON or TOML table of ``field = "spec"`` or ``field = [values]``."""
     with open(path, "rb") as f:
         table = tomllib.load(f) if os.fspath(path).endswith(".toml") else json.load(f)

@@ -13,11 +13,10 @@ from typing import Any
 import jax
 import numpy as np
 
-from robust_options import runner
-from robust_options.deep.search.families import learner
-from robust_options.deep.search.members import Evaluation, member_fn, run_members, vectorised
-from robust_options.deep.search.ranking import markdown, return_range, summarise, train_args
-from robust_options.deep.search.space import Dimension, candidates, configs_of
+from robust_options import algorithms, runner
+from robust_options.search.members import AXIS, Evaluation, member_fn, run_members, vectorised
+from robust_options.search.ranking import markdown, return_range, summarise, train_args
+from robust_options.search.space import Dimension, candidates, configs_of
 
 RESULTS_CSV, RESULTS_MD = "results.csv", "results.md"
 BEST_JSON, BEST_ARGS = "best_config.json", "best_config.args"
@@ -28,9 +27,8 @@ class Search:
     """What a search is: everything that decides its results (saved in config.json).
 
     Attributes:
-      base: the config every candidate starts from (static fields shared); candidate 0.
-        A ``DQNConfig`` or an ``ACConfig``: its class picks the family
-        (:data:`~.families.LEARNERS`).
+      algo: the algorithm searched (any registered ``--algo``).
+      base: its config every candidate starts from (static fields shared); candidate 0.
       space: the searched fields.
       method: ``"grid"`` or ``"random"``.
       num_configs: random draws (``random`` only).
@@ -41,6 +39,7 @@ class Search:
       evaluation: the objective's grids and episodes.
     """
 
+    algo: str
     base: Any
     space: Mapping[str, Dimension]
     method: str
@@ -58,7 +57,7 @@ class Search:
         """The JSON-ready description of this search over the configs ``values``."""
         e = self.evaluation
         return {
-            "algo": self.base.algo,
+            "algo": self.algo,
             "base": dataclasses.asdict(self.base),
             "space": {n: d.spec() for n, d in self.space.items()},
             "method": self.method,
@@ -122,7 +121,7 @@ def run_search(
     out = os.fspath(out)
     values = search.candidates()
     configs = configs_of(search.base, values)
-    agent = learner(search.base)
+    agent = algorithms.family_of(search.algo).make_train(search.base, AXIS)
     member = member_fn(agent, search.evaluation)
     writer = jax.process_index() == 0
     if writer:
@@ -163,12 +162,11 @@ def run_search(
             f"{len(configs)} configs, {time.perf_counter() - tic:.0f} s")  # fmt: skip
     results = {k: np.stack([done[i][k] for i in range(len(configs))]) for k in done[0]}
     spans = {
-        t: return_range(t, int(agent.sets[k].nominal.max_steps_in_episode))
-        for k, t in enumerate(search.base.tasks)
+        t: return_range(t, int(agent.sets[t].nominal.max_steps_in_episode)) for t in agent.tasks
     }
     rows = summarise(values, results, spans)
     if writer:
-        write_outputs(out, rows, configs, list(search.space), search.base.tasks)
+        write_outputs(out, rows, configs, list(search.space), agent.tasks, search.algo)
     return rows
 
 
@@ -178,6 +176,7 @@ def write_outputs(
     configs: Sequence[Any],
     fields: Sequence[str],
     tasks: Sequence[str],
+    algo: str,
 ) -> None:
     """``results.csv`` / ``results.md`` (ranked) and the best config as JSON and flags."""
     with open(os.path.join(out, RESULTS_CSV), "w", newline="") as f:
@@ -190,4 +189,4 @@ def write_outputs(
     with open(os.path.join(out, BEST_JSON), "w") as f:
         json.dump(dataclasses.asdict(best), f, indent=2)
     with open(os.path.join(out, BEST_ARGS), "w") as f:
-        f.write(" ".join(train_args(best)) + "\n")
+        f.write(" ".join(train_args(best, algo)) + "\n")

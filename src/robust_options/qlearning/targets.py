@@ -32,10 +32,10 @@ import numpy as np
 import optax
 
 from robust_options import envs, robust
-from robust_options.deep.agent import Agent
-from robust_options.deep.hyperparams import Hyperparams
-from robust_options.deep.replay import Transition
 from robust_options.envs.boxes import Box, box_of
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.config import Hyperparams
+from robust_options.qlearning.replay import Transition
 
 Outcome = tuple[jax.Array, jax.Array, jax.Array]  # network inputs of s', reward, terminated
 

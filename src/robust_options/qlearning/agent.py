@@ -2,9 +2,9 @@
 
 An :class:`Agent` holds what one config fixes (environments, uncertainty sets, network)
 and turns arrays into arrays. Everything that changes during a run lives in the
-:class:`~robust_options.deep.state.RunnerState`; the TD targets
-(:mod:`~robust_options.deep.targets`), the update (:mod:`~robust_options.deep.update`),
-acting (:mod:`~robust_options.deep.acting`) and the run (:mod:`~robust_options.deep.dqn`)
+:class:`~robust_options.qlearning.state.RunnerState`; the TD targets
+(:mod:`~robust_options.qlearning.targets`), the update (:mod:`~robust_options.qlearning.update`),
+acting (:mod:`~robust_options.qlearning.acting`) and the run (:mod:`~robust_options.qlearning.dqn`)
 are free functions of an agent and arrays.
 """
 
@@ -18,16 +18,15 @@ import jax
 import jax.numpy as jnp
 
 from robust_options import envs
-from robust_options.deep.config import DQNConfig
-from robust_options.deep.hyperparams import Hyperparams
-from robust_options.deep.network import QNetwork, pad_observation
+from robust_options.algorithm import Policy, memoryless, told
 from robust_options.envs.sets import UncertaintySet
-from robust_options.evaluate import Policy, Privileged
+from robust_options.qlearning.config import DQNConfig, Hyperparams
+from robust_options.qlearning.network import QNetwork, pad_observation
 
 
 @dataclasses.dataclass(frozen=True)
 class Agent:
-    """Inputs, Q-values and acting of one config; built by :func:`robust_options.deep.make_train`.
+    """Inputs, Q-values and acting of one config; built by :func:`~.make_dqn`.
 
     Attributes:
       config: the hyperparameters.
@@ -144,8 +143,8 @@ class Agent:
         return jnp.where(jax.random.uniform(explore_key) < eps, random, greedy)
 
     def greedy_policy(self, params: Any, task: int) -> Policy:
-        """``policy(key, obs) -> action``: greedy in ``task``'s head, for evaluation; for a
-        privileged agent a :class:`~robust_options.evaluate.Privileged` one, told the model.
+        """The greedy policy of ``task``'s head, for evaluation; for a privileged agent one
+        told the model (:func:`~robust_options.algorithm.told`).
 
         ``obs`` is the task's own observation (unpadded), as ``evaluate_grid`` gives it.
         """
@@ -155,4 +154,4 @@ class Agent:
             q = self.policy_q(params, task, pad_observation(obs, self.input_size), model)
             return jnp.argmax(q, axis=-1)
 
-        return Privileged(act) if self.config.switches.privileged else act
+        return told(act) if self.config.switches.privileged else memoryless(act)

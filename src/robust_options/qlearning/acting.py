@@ -1,7 +1,7 @@
 """Acting: every task's environments, epsilon-greedy, in the nominal or a drawn model.
 
 Each task steps ``num_envs`` environments per scan step, in the model of its uncertainty
-set that the config's nature picks (:class:`~robust_options.deep.switches.Switches`): the
+set that the config's nature picks (:class:`~robust_options.qlearning.switches.Switches`): the
 nominal one, one drawn at every reset (uniformly, or the worst recent one), a fixed one,
 or the one a per-step adversary picks. Over a box the uniform draws come from the box
 itself, not its held points (:func:`draw_units`). Each step's transitions go to the task's
@@ -16,13 +16,13 @@ import jax
 import jax.numpy as jnp
 
 from robust_options import envs, robust
-from robust_options.deep import replay
-from robust_options.deep.agent import Agent
-from robust_options.deep.hyperparams import Hyperparams
-from robust_options.deep.layout import by_task, rows, split_keys, stack, task_slice
-from robust_options.deep.replay import ToldTransition, Transition
-from robust_options.deep.state import RunnerState
 from robust_options.envs.boxes import Box, box_of
+from robust_options.qlearning import replay
+from robust_options.qlearning.agent import Agent
+from robust_options.qlearning.config import Hyperparams
+from robust_options.qlearning.layout import by_task, rows, split_keys, stack, task_slice
+from robust_options.qlearning.replay import ToldTransition, Transition
+from robust_options.qlearning.state import RunnerState
 
 # The model index of an environment acting at its box draw (``RunnerState.model_unit``),
 # not at a held point: its episodes are credited to no held point (a one-hot of -1 is 0).
@@ -112,7 +112,7 @@ def found_draws(
 ) -> tuple[jax.Array, jax.Array]:
     """:func:`draw_models`' and :func:`draw_units`' draws (same ``key``) with the worst
     share (:func:`worst_share`) of each task whose adversary has found models
-    (:mod:`~robust_options.deep.adversary`) acting at one of them, drawn uniformly
+    (:mod:`~robust_options.qlearning.adversary`) acting at one of them, drawn uniformly
     (:data:`AT_DRAW`, at its unit coordinates); the others as drawn."""
     n, rate = agent.config.num_envs, runner.hyperparams.worst_model_rate
     picked, chosen = [], []
