@@ -27,7 +27,8 @@ import time
 
 import jax
 
-from robust_options.actor_critic import ACConfig, make_train
+from robust_options.actor_critic import ACConfig, make_ppo
+from robust_options.config import hyperparams_of
 
 VARIANTS = ("ppo", "deep-ropi", "deep-ropi-cvar", "epopt")
 
@@ -38,8 +39,8 @@ SMOKE = dict(num_envs=2, num_steps=16, num_epochs=1, num_minibatches=2, hidden_s
 def timed(algo: str, num_models: int, inner: int, **changes):
     """A function that times ``inner`` iterations of ``algo`` (seconds per iteration)."""
     config = ACConfig(algo=algo, num_models=num_models, **changes)
-    ppo = make_train(config, config.uncertainty_sets())
-    state = jax.jit(ppo.init)(jax.random.key(0))
+    ppo = make_ppo(config, config.uncertainty_sets())
+    state = jax.jit(ppo.init)(jax.random.key(0), hyperparams_of(config))
     many = jax.jit(lambda s: jax.lax.scan(ppo.iteration, s, None, inner)[0])  # the whole state
     many.lower(state).compile()
     jax.block_until_ready(many(state))

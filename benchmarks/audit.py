@@ -52,7 +52,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options.devices import request_cpu_devices
-from robust_options.evaluate import check_devices
 
 
 def cpu_devices_asked(argv: list[str]) -> int | None:
@@ -68,6 +67,7 @@ request_cpu_devices(cpu_devices_asked(sys.argv[1:]))
 
 from robust_options import algorithms, audit, stats  # noqa: E402
 from robust_options.envs import boxes, specs  # noqa: E402
+from robust_options.evaluate import check_devices  # noqa: E402
 
 # One 4-D box per task: four fields of the dynamics each (Acrobot's link_length_2 is not in
 # its dynamics, as gymnasium's, so the moment of inertia is the fourth).
@@ -97,18 +97,17 @@ def load() -> str:
     return f"load average {one:.2f} (1 min), {five:.2f} (5 min), {os.cpu_count()} CPUs"
 
 
-def box_of(spec: str, built: Any) -> tuple[str, boxes.Box]:
+def box_of(spec: str, algorithm: Any) -> tuple[str, boxes.Box]:
     task, b = specs.box_from_spec(spec)
-    return task, boxes.Box(
-        built.trainer.uncertainty[task].nominal, b.fields, b.lows, b.highs, b.provenance
-    )
+    return task, boxes.Box(algorithm.sets[task].nominal, b.fields, b.lows, b.highs, b.provenance)
 
 
-def scored(built: Any, state: Any, task: str, box: boxes.Box, values: np.ndarray,
+def scored(algorithm: Any, state: Any, task: str, box: boxes.Box, values: np.ndarray,
            episodes: int, key: jax.Array, devices: int,
            batch: int = 128) -> np.ndarray:  # fmt: skip
     """``(seeds, n)`` mean returns of the same ``n`` models for every seed, in batches."""
-    f, keys = audit.returns_fn(built, task, box, devices=devices), jax.random.split(key, episodes)
+    f = audit.returns_fn(algorithm, task, box, devices=devices)
+    keys = jax.random.split(key, episodes)
     seeds = jax.tree.leaves(state)[0].shape[0]
     out = []
     for start in range(0, len(values), batch):
@@ -118,14 +117,14 @@ def scored(built: Any, state: Any, task: str, box: boxes.Box, values: np.ndarray
     return np.concatenate(out, axis=1)
 
 
-def paired(built: Any, state: Any, task: str, box: boxes.Box, ours: np.ndarray,
+def paired(algorithm: Any, state: Any, task: str, box: boxes.Box, ours: np.ndarray,
            theirs: np.ndarray, episodes: int, devices: int) -> list[dict[str, Any]]:  # fmt: skip
     """Per seed, its audit's model ``ours[seed]`` and a reference's ``theirs[seed]`` on the
     same ``episodes`` comparison episodes (a stream neither search saw): each mean with a
     95% interval, the paired difference ``ours - theirs`` with its interval, and verdicts:
     ``in_ci`` (ours at or below the reference's upper end: the must-show's test),
     ``diff_ci`` (the difference's lower end at or below 0: not significantly better)."""
-    f = audit.returns_fn(built, task, box, devices=devices)
+    f = audit.returns_fn(algorithm, task, box, devices=devices)
     keys = jax.random.split(jax.random.fold_in(audit.audit_keys(0).fresh, 1), episodes)
     r = np.asarray(f(state, jnp.asarray(np.stack([ours, theirs], axis=1)), keys))
     out = []
@@ -141,7 +140,7 @@ def interval(m: tuple[float, float, float]) -> str:
     return f"{m[0]:.2f} [{m[1]:.2f}, {m[2]:.2f}]"
 
 
-def timed_audit(built: Any, state: Any, task: str, box: boxes.Box, args: Any,
+def timed_audit(algorithm: Any, state: Any, task: str, box: boxes.Box, args: Any,
                 devices: int) -> tuple[Any, float, float]:  # fmt: skip
     """The audit's result, its first time (after ``jax.clear_caches()``) and the median of
     its ``--repeats - 1`` warm ones, on ``devices`` of this process's devices."""
@@ -150,7 +149,7 @@ def timed_audit(built: Any, state: Any, task: str, box: boxes.Box, args: Any,
     for i in range(args.repeats):
         tic = time.perf_counter()
         result = audit.audit_run(
-            built, state, task, box, **protocol(args), lanes=args.lanes, devices=devices,
+            algorithm, state, task, box, **protocol(args), lanes=args.lanes, devices=devices,
             log=(lambda line: print(f"  {line}", flush=True)) if i == 0 else None,
         )  # fmt: skip
         times.append(time.perf_counter() - tic)
@@ -175,11 +174,11 @@ def timed_in_child(task: str, args: Any, devices: int) -> tuple[float, float]:
     return float(first), float(warm)
 
 
-def timed_audits(built: Any, state: Any, task: str, box: boxes.Box, args: Any) -> Any:
+def timed_audits(algorithm: Any, state: Any, task: str, box: boxes.Box, args: Any) -> Any:
     """The audit timed at each of ``--devices`` in turn: the first count in this process
     (its result returned), each further one in a child process with that many CPU devices;
     each count's times over the first's."""
-    result, first, warm = timed_audit(built, state, task, box, args, args.devices[0])
+    result, first, warm = timed_audit(algorithm, state, task, box, args, args.devices[0])
     for devices in args.devices:
         if devices != args.devices[0]:
             first_here, warm_here = timed_in_child(task, args, devices)
@@ -191,19 +190,21 @@ def timed_audits(built: Any, state: Any, task: str, box: boxes.Box, args: Any) -
     return result
 
 
-def random_comparison(built: Any, state: Any, task: str, box: boxes.Box, result: Any,
+def random_comparison(algorithm: Any, state: Any, task: str, box: boxes.Box, result: Any,
                       args: Any) -> None:  # fmt: skip
     keys = audit.audit_keys(0)
     u = np.asarray(jax.random.uniform(jax.random.key(args.random_key), (args.random, box.dims)))
     values = box.values_at_unit(u)  # as evaluated: the params' float32
     tic = time.perf_counter()
     scores = scored(
-        built, state, task, box, values, args.random_episodes, keys.search, args.devices[0]
+        algorithm, state, task, box, values, args.random_episodes, keys.search, args.devices[0]
     )
     print(f"  random: {args.random} models per seed in {time.perf_counter() - tic:.1f} s")
     worst = values[np.argmin(scores, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
-    compared = paired(built, state, task, box, ours, worst, args.compare_episodes, args.devices[0])
+    compared = paired(
+        algorithm, state, task, box, ours, worst, args.compare_episodes, args.devices[0]
+    )
     # The audit's cost: its search (the grid's models among them) and the validation of its
     # shortlist and of the grid's worst, its finalists' further episodes among them.
     models = result.budget + result.shortlist + 1
@@ -232,19 +233,19 @@ def random_comparison(built: Any, state: Any, task: str, box: boxes.Box, result:
     print(f"  audit in random's interval or below: {sum(beaten)}/{len(beaten)} seeds")
 
 
-def dense_comparison(built: Any, state: Any, task: str, line: str | None, args: Any) -> None:
-    nominal = built.trainer.uncertainty[task].nominal
-    box = box_of(line, built)[1] if line else boxes.paper_box(task, nominal)
+def dense_comparison(algorithm: Any, state: Any, task: str, line: str | None, args: Any) -> None:
+    nominal = algorithm.sets[task].nominal
+    box = box_of(line, algorithm)[1] if line else boxes.paper_box(task, nominal)
     devices = args.devices[0]
-    result = audit.audit_run(built, state, task, box, **protocol(args), lanes=args.lanes,
+    result = audit.audit_run(algorithm, state, task, box, **protocol(args), lanes=args.lanes,
                              devices=devices)  # fmt: skip
     keys = audit.audit_keys(0)
     dense = np.linspace(*box.bounds[box.fields[0]], 100)[:, None]
-    on_search = scored(built, state, task, box, dense, DENSE_EPISODES, keys.search, devices)
-    on_fresh = scored(built, state, task, box, dense, args.fresh_episodes, keys.fresh, devices)
+    on_search = scored(algorithm, state, task, box, dense, DENSE_EPISODES, keys.search, devices)
+    on_fresh = scored(algorithm, state, task, box, dense, args.fresh_episodes, keys.fresh, devices)
     picked = dense[np.argmin(on_search, axis=1)]
     ours = np.array([list(a.worst.values()) for a in result.seeds])
-    compared = paired(built, state, task, box, ours, picked, args.compare_episodes, devices)
+    compared = paired(algorithm, state, task, box, ours, picked, args.compare_episodes, devices)
     print(
         f"  1-D {box}: seed | audit model, fresh ({result.fresh_episodes} ep.) | dense worst "
         f"(picked on {DENSE_EPISODES} search episodes) | {args.compare_episodes} comparison "
@@ -330,8 +331,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         parser.error(f"--devices: {error}")
     if args.smoke:
-        built = algorithms.build("dqn", SMOKE_CONFIG)
-        state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
+        algorithm = algorithms.make_train("dqn", SMOKE_CONFIG)
+        state = jax.jit(jax.vmap(algorithm.start))(jax.random.split(jax.random.key(0), 2))
         record = {"algo": "dqn (fresh, --smoke)"}
         args.run, args.budget, args.random, args.fresh_episodes, args.repeats = (
             "--smoke",
@@ -344,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     elif not args.run:
         parser.error("give a run directory (or --smoke)")
     else:
-        built, state, record = algorithms.restore(args.run)
+        algorithm, state, record = algorithms.restore(args.run)
     seeds = jax.tree.leaves(state)[0].shape[0]
     print(
         f"{args.run}: {record['algo']}, {seeds} seeds; budget {args.budget} per seed, "
@@ -352,16 +353,16 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.lanes} lanes over {args.devices} device(s); "
         f"jax {jax.__version__}, {jax.devices()[0].platform}; {load()}"
     )
-    for task in args.tasks or built.trainer.tasks:
-        task, box = box_of(box_specs[task], built)
+    for task in args.tasks or algorithm.tasks:
+        task, box = box_of(box_specs[task], algorithm)
         print(f"{task} {box}", flush=True)
         if args.time_only:
-            _, first, warm = timed_audit(built, state, task, box, args, args.devices[0])
+            _, first, warm = timed_audit(algorithm, state, task, box, args, args.devices[0])
             print(f"first, warm: {first} {warm}")
             continue
-        result = timed_audits(built, state, task, box, args)
-        random_comparison(built, state, task, box, result, args)
-        dense_comparison(built, state, task, lines.get(task), args)
+        result = timed_audits(algorithm, state, task, box, args)
+        random_comparison(algorithm, state, task, box, result, args)
+        dense_comparison(algorithm, state, task, lines.get(task), args)
         print(f"  ({load()})", flush=True)
     return 0
 

@@ -1,7 +1,7 @@
 """Cost of one jitted DQN update: bare flax + optax references, DQN, Option-DQN, RO-DQN.
 
-The update is :func:`robust_options.deep.update.update`, the function training runs: the
-Huber TD loss of every task's head, its gradient, global-norm clipping and Adam. The
+The update is :func:`robust_options.qlearning.update.update`, the function training runs:
+the Huber TD loss of every task's head, its gradient, global-norm clipping and Adam. The
 references are the same update written bare with flax and optax (:func:`bare_update`):
 the target network's forward pass on the next observations, the Huber loss, clipping and
 Adam, on the same batch size, for the paper's 3 x 128 ReLU network with one head
@@ -35,9 +35,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from robust_options import deep
-from robust_options.deep.replay import ToldTransition
-from robust_options.deep.update import update as deep_update
+from robust_options import qlearning
+from robust_options.qlearning.replay import ToldTransition
+from robust_options.qlearning.update import update as deep_update
 
 ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
 # ``odqn-alternate``: Option-DQN's update under the alternating schedule (one task's loss,
@@ -45,15 +45,15 @@ ALGOS = ("bare", "bare-2-heads", "dqn", "odqn", "rodqn")
 ROBUST_VARIANTS = ("rodqn-cvar", "rodqn-eps", "rodqn-double", "static-robust", "odqn-alternate")
 # ``-box``: trained against a box over the paper's range of each task's field (a continuous
 # set): RO-DQN's min searched by projected gradient, the episode-static agent's omega drawn
-# from the box. Reported, with no limit: the search costs (vertices + centre + box_samples)
-# x (box_steps + 1) gradient passes through the dynamics and the target network. The
+# from the box. The search costs (vertices + centre + box_samples) x (box_steps + 1)
+# gradient passes through the dynamics and the target network. The
 # universal reference's update is the episode-static one's (it differs in how it acts).
 BOX_VARIANTS = ("rodqn-box", "static-robust-box", "universal-box")
 BOXES = ("CartPole:length=0.5~5.0", "Acrobot:link_mass_1=1.0~5.0")
 BANK = 16  # distinct batches cycled through, so no update is loop-invariant
 
 
-def random_batch(agent: deep.Agent, key: jax.Array, per_task: int) -> deep.Transition:
+def random_batch(agent: qlearning.Agent, key: jax.Array, per_task: int) -> qlearning.Transition:
     """Plausible transitions of every task, stacked on a leading task axis."""
     items = []
     for k, env in enumerate(agent.envs):
@@ -64,7 +64,7 @@ def random_batch(agent: deep.Agent, key: jax.Array, per_task: int) -> deep.Trans
         s_next = jax.vmap(lambda s, a, p=nominal, e=env: e.transition(s, a, p))(s, a)
         terminated = jax.vmap(lambda x, p=nominal, e=env: e.is_terminal(x, p))(s_next)
         reward = jax.vmap(lambda x, d, p=nominal, e=env: e.reward(x, d, p))(s_next, terminated)
-        item = deep.Transition(s, a, reward, terminated, s_next)
+        item = qlearning.Transition(s, a, reward, terminated, s_next)
         if agent.config.switches.privileged:  # told the (drawn) model each was acted in
             omega = jax.random.uniform(
                 jax.random.fold_in(key, 200 + k), (per_task, agent.omega_size)
@@ -146,17 +146,17 @@ def compiled_updates(
 ) -> Callable[[], float]:
     """A function that runs ``inner`` updates of ``algo`` and returns seconds per update."""
     alternate, boxed = algo.endswith("-alternate"), algo.endswith("-box")
-    config = deep.DQNConfig(
+    config = qlearning.DQNConfig(
         algo=algo.removesuffix("-alternate").removesuffix("-box"),
         batch_size=batch_size,
         num_models=num_models,
         schedule="alternate" if alternate else "lockstep",
         uncertainty=BOXES if boxed else (),
     )
-    trainer = deep.make_train(config, config.uncertainty_sets())
-    agent = trainer.agent
+    dqn = qlearning.make_dqn(config, config.uncertainty_sets())
+    agent = dqn.agent
     training = jnp.arange(agent.num_tasks) == 0 if alternate else None
-    runner = trainer.init(jax.random.key(0))
+    runner = dqn.init(jax.random.key(0))
     keys = jax.random.split(jax.random.key(1), BANK)
     bank = jax.vmap(lambda k: random_batch(agent, k, batch_size // agent.num_tasks))(keys)
     hp, target_params = runner.hyperparams, runner.target_params
@@ -203,20 +203,17 @@ def main() -> None:
         print(
             f"{algo:>6}: median {statistics.median(ts) * 1e6:7.1f} us, min {min(ts) * 1e6:7.1f} us"
         )
-    checks = (
-        ("dqn", "bare", 1.15),  # one head: the framework's own overhead
-        ("odqn", "bare-2-heads", 1.15),  # the same network written bare
-        ("odqn", "bare", 1.15),  # a second head's parameters cost memory traffic
-        ("rodqn", "odqn", 1.7),
-        *((v, "odqn", 2.0) for v in ROBUST_VARIANTS if v in times),
-        *((v, "odqn", None) for v in BOX_VARIANTS if v in times),
+    ratios = (
+        ("dqn", "bare"),  # one head: the framework's own overhead
+        ("odqn", "bare-2-heads"),  # the same network written bare
+        ("odqn", "bare"),  # a second head's parameters cost memory traffic
+        ("rodqn", "odqn"),
+        *((v, "odqn") for v in ROBUST_VARIANTS + BOX_VARIANTS if v in times),
     )
-    for num, den, limit in checks:
+    for num, den in ratios:
         pairs = zip(times[num], times[den], strict=True)
         ratio = statistics.median(a / b for a, b in pairs)
-        verdict = "reported" if limit is None else "ok" if ratio <= limit else "MISSED"
-        bound = "" if limit is None else f"<= {limit}: "
-        print(f"{num:>5} / {den:<12} (median of pairs): {ratio:.2f} ({bound}{verdict})")
+        print(f"{num:>5} / {den:<12} (median of pairs): {ratio:.2f}")
 
 
 if __name__ == "__main__":

@@ -21,12 +21,12 @@ import time
 import jax
 import numpy as np
 
-from robust_options import deep
+from robust_options import qlearning
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", default="odqn", choices=sorted(deep.ALGORITHMS))
+    parser.add_argument("--algo", default="odqn", choices=sorted(qlearning.ALGORITHMS))
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed chunks per config")
@@ -42,8 +42,8 @@ def main() -> None:
     keys = jax.random.split(jax.random.key(0), args.seeds)
     chunks, states = {}, {}
     for name, total in budgets.items():
-        config = deep.DQNConfig(total_episodes=total, **base)
-        agent = deep.make_train(config, config.uncertainty_sets())
+        config = qlearning.DQNConfig(total_episodes=total, **base)
+        agent = qlearning.make_dqn(config, config.uncertainty_sets())
         chunks[name] = jax.jit(jax.vmap(agent.run_chunk))
         states[name], _ = jax.block_until_ready(chunks[name](jax.vmap(agent.init)(keys)))
     times: dict[str, list[float]] = {name: [] for name in budgets}

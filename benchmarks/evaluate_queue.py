@@ -40,13 +40,13 @@ from robust_options.evaluate import evaluate_grid, replicated
 LANES = (None, 512, 256, 128, 64)  # on one device; then 256 split over every device
 
 
-def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None,
+def batch_fn(algorithm: Any, task: str, box: Any, episodes: int, lanes: int | None,
              devices: int = 1) -> Any:  # fmt: skip
     """``f(state, values, key) -> (returns, lengths)``, every seed's, jitted."""
-    index, env = built.trainer.tasks.index(task), envs.make(task)
+    index, env = algorithm.tasks.index(task), envs.make(task)
 
     def one_seed(seed_state: Any, values: jax.Array, key: jax.Array) -> Any:
-        policy = built.trainer.policy(seed_state, index)
+        policy = algorithm.policy(seed_state, index)
         params = box.params_at(values)
         return evaluate_grid(env, policy, params, key, episodes, lanes=lanes, devices=devices)
 
@@ -56,8 +56,8 @@ def batch_fn(built: Any, task: str, box: Any, episodes: int, lanes: int | None,
     return lambda *args: f(*jax.device_put(args, replicated(devices)))
 
 
-def measure(built: Any, state: Any, task: str, args: Any) -> None:
-    task, box = audit_benchmark.box_of(audit_benchmark.BOXES[task], built)
+def measure(algorithm: Any, state: Any, task: str, args: Any) -> None:
+    task, box = audit_benchmark.box_of(audit_benchmark.BOXES[task], algorithm)
     seeds = jax.tree.leaves(state)[0].shape[0]
     unit = jax.random.uniform(jax.random.key(7), (seeds, args.models, box.dims))
     values = jnp.asarray(box.values_at_unit(np.asarray(unit)))
@@ -69,7 +69,7 @@ def measure(built: Any, state: Any, task: str, args: Any) -> None:
     layouts = [(lanes, 1) for lanes in LANES]
     layouts += [(256, jax.device_count())] if jax.device_count() > 1 else []
     for lanes, devices in layouts:
-        f = batch_fn(built, task, box, args.episodes, lanes, devices)
+        f = batch_fn(algorithm, task, box, args.episodes, lanes, devices)
         out = jax.block_until_ready(f(state, values, key))
         times = []
         for _ in range(args.repeats):
@@ -108,19 +108,19 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.smoke:
-        built = algorithms.build("dqn", audit_benchmark.SMOKE_CONFIG)
-        state = jax.jit(jax.vmap(built.trainer.init))(jax.random.split(jax.random.key(0), 2))
-        loaded = [("--smoke", built, state)]
+        algorithm = algorithms.make_train("dqn", audit_benchmark.SMOKE_CONFIG)
+        state = jax.jit(jax.vmap(algorithm.start))(jax.random.split(jax.random.key(0), 2))
+        loaded = [("--smoke", algorithm, state)]
         args.models, args.episodes, args.repeats = 8, 4, 2
     elif not args.runs:
         parser.error("give run directories (or --smoke)")
     else:
         loaded = [(run, *algorithms.restore(run)[:2]) for run in args.runs]
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}; {audit_benchmark.load()}")
-    for run, built, state in loaded:
-        print(f"{run}: {built.trainer.tasks}", flush=True)
-        for task in built.trainer.tasks:
-            measure(built, state, task, args)
+    for run, algorithm, state in loaded:
+        print(f"{run}: {algorithm.tasks}", flush=True)
+        for task in algorithm.tasks:
+            measure(algorithm, state, task, args)
     print(f"({audit_benchmark.load()})")
     return 0
 

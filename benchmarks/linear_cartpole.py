@@ -29,33 +29,33 @@ import jax.numpy as jnp
 import numpy as np
 
 from robust_options import envs
+from robust_options.algorithm import Algorithm
 from robust_options.envs import sets
 from robust_options.evaluate import evaluate_grid
 from robust_options.linear import actor_critic, ropi
 from robust_options.linear.figures import partition_plot
-from robust_options.trainer import Trainer
 
 SOLVED = 195.0
 ACTOR_LRS = (0.02, 0.05, 0.1, 0.2, 0.5)
 CRITIC_LRS = (0.05, 0.1, 0.2, 0.5)
 
 
-def evaluate(env: Any, trainer: Trainer, states: Any, grid: Any, episodes: int) -> np.ndarray:
+def evaluate(env: Any, algorithm: Algorithm, states: Any, grid: Any, episodes: int) -> np.ndarray:
     """Mean return per (seed, length); seed ``i`` is evaluated with key ``10_000 + i``."""
     seeds = jax.tree.leaves(states)[0].shape[0]
     keys = jax.vmap(jax.random.key)(10_000 + jnp.arange(seeds))
 
     def one(state: Any, key: jax.Array) -> jax.Array:
-        returns, _ = evaluate_grid(env, trainer.policy(state, 0), grid, key, episodes)
+        returns, _ = evaluate_grid(env, algorithm.policy(state, 0), grid, key, episodes)
         return returns.mean(-1)
 
     return np.asarray(jax.jit(jax.vmap(one))(states, keys))
 
 
-def train_seeds(trainer: Trainer, seeds: int) -> tuple[Any, dict[str, np.ndarray], float]:
+def train_seeds(algorithm: Algorithm, seeds: int) -> tuple[Any, dict[str, np.ndarray], float]:
     """``train(key(i))`` for seeds ``i = 0 .. seeds - 1`` in one vmapped call, and its time."""
     start = time.perf_counter()
-    states, metrics = jax.jit(jax.vmap(lambda i: trainer.train(jax.random.key(i))))(
+    states, metrics = jax.jit(jax.vmap(lambda i: algorithm.train(jax.random.key(i))))(
         jnp.arange(seeds)
     )
     jax.block_until_ready(states)
@@ -84,24 +84,24 @@ def step_size_grid(
 ) -> dict[str, Any]:
     """Every (actor_lr, critic_lr) pair for ASAP and robust ASAP, vmapped over pairs and seeds.
 
-    The step sizes live in the runner state (``StepSizes``), so the whole grid is one
-    compiled call per agent: ``init``, overwrite the step sizes, run every chunk, evaluate.
+    The step sizes live in the runner state (its ``hyperparams``), so the whole grid is one
+    compiled call per agent: ``init`` with the pair's step sizes, run every chunk, evaluate.
     """
     pairs = np.array(list(itertools.product(ACTOR_LRS, CRITIC_LRS)), np.float32)
     out = {}
     for agent in ("asap", "robust-asap"):
         config = actor_critic.agent_config(agent, **overrides(args))
-        trainer = actor_critic.make_train(config, model_set, env)
+        algorithm = actor_critic.make_actor_critic(config, model_set, env)
 
-        def run(seed: jax.Array, lr: jax.Array, trainer: Trainer = trainer) -> jax.Array:
-            state = trainer.init(jax.random.key(seed))
-            state = state.replace(step_sizes=actor_critic.StepSizes(lr[0], lr[1]))
+        def run(seed: jax.Array, lr: jax.Array, algorithm: Algorithm = algorithm) -> jax.Array:
+            hp = algorithm.hyperparams.replace(actor_lr=lr[0], critic_lr=lr[1])
+            state = algorithm.init(jax.random.key(seed), hp)
             state, _ = jax.lax.scan(
-                lambda s, _: trainer.run_chunk(s), state, length=trainer.num_chunks
+                lambda s, _: algorithm.run_chunk(s), state, length=algorithm.num_chunks
             )
             returns, _ = evaluate_grid(
                 env,
-                trainer.policy(state, 0),
+                algorithm.policy(state, 0),
                 grid,
                 jax.random.key(10_000 + seed),
                 args.episodes,
@@ -168,11 +168,11 @@ def main() -> None:
         total = 0.0
         for agent in actor_critic.AGENTS:
             config = actor_critic.agent_config(agent, **overrides(args))
-            trainer = actor_critic.make_train(config, model_set, env)
-            states, metrics, seconds = train_seeds(trainer, args.seeds)
+            algorithm = actor_critic.make_actor_critic(config, model_set, env)
+            states, metrics, seconds = train_seeds(algorithm, args.seeds)
             total += seconds
             results[agent] = report(
-                agent, lengths, evaluate(env, trainer, states, grid, args.episodes), seconds
+                agent, lengths, evaluate(env, algorithm, states, grid, args.episodes), seconds
             )
             results[agent]["config"] = repr(config)
             results[agent]["final_chunk_return"] = metrics["chunk_return"][:, -1].tolist()
@@ -181,11 +181,11 @@ def main() -> None:
         if args.ropi:
             for robust in (False, True):
                 config = ropi.RopiConfig(robust=robust)
-                trainer = ropi.make_train(config, model_set, env)
-                states, metrics, seconds = train_seeds(trainer, args.seeds)
+                algorithm = ropi.make_ropi(config, model_set, env)
+                states, metrics, seconds = train_seeds(algorithm, args.seeds)
                 name = f"ROPI ({'robust' if robust else 'non-robust'})"
                 results[name] = report(
-                    name, lengths, evaluate(env, trainer, states, grid, args.episodes), seconds
+                    name, lengths, evaluate(env, algorithm, states, grid, args.episodes), seconds
                 )
                 results[name]["rpvi_failures"] = int(metrics["rpvi_failures"].sum())
                 results[name]["rpvi_max_contraction"] = float(metrics["rpvi_contraction"].max())

@@ -1,9 +1,10 @@
 """Cost of one online actor-critic step: robust ASAP (5 models) vs ASAP, and their ratio.
 
-A step is what training runs (:func:`robust_options.linear.actor_critic.make_train`): draw
-an action from the ASAP policy, step CartPole (with auto-reset), compute the TD error
-(ASAP) or the robust TD error over the paper's 5 pole lengths (robust ASAP: 5 extra
-transitions and feature lookups), and update critic and actor.
+A step is what training runs
+(:func:`robust_options.linear.actor_critic.make_actor_critic`): draw an action from the
+ASAP policy, step CartPole (with auto-reset), compute the TD error (ASAP) or the robust
+TD error over the paper's 5 pole lengths (robust ASAP: 5 extra transitions and feature
+lookups), and update critic and actor.
 
 Each timing is one jitted ``run_chunk`` (a ``lax.scan`` of ``--steps`` steps, the
 training loop itself, no per-step dispatch), for one seed and for ``--seeds`` seeds
@@ -35,9 +36,9 @@ AGENTS = ("asap", "robust-asap")
 def compiled_chunk(agent: str, steps: int, seeds: int) -> tuple[Callable[[Any], Any], Any]:
     """A jitted ``run_chunk`` over ``seeds`` vmapped seeds, and a state to start it from."""
     config = actor_critic.agent_config(agent, chunk_steps=steps)
-    trainer = actor_critic.make_train(config, sets.paper_set("CartPole", 0))
-    state = jax.vmap(lambda i: trainer.init(jax.random.key(i)))(jnp.arange(seeds))
-    chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    algorithm = actor_critic.make_actor_critic(config, sets.paper_set("CartPole", 0))
+    state = jax.vmap(lambda i: algorithm.start(jax.random.key(i)))(jnp.arange(seeds))
+    chunk = jax.jit(jax.vmap(algorithm.run_chunk))
     jax.block_until_ready(chunk(state))  # compile
     return chunk, state
 

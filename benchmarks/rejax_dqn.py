@@ -150,9 +150,9 @@ def run_rejax(
 
 
 def our_config(hidden: int, variant: str = "rejax", smoke: bool = False) -> Any:
-    """rejax's config in our :class:`robust_options.deep.DQNConfig` (single task), with the
+    """rejax's config in our :class:`robust_options.qlearning.DQNConfig` (single task), with the
     changes of ``variant`` (:data:`VARIANTS`) and of ``smoke`` (:data:`OURS_SMOKE`)."""
-    from robust_options.deep import DQNConfig
+    from robust_options.qlearning import DQNConfig
 
     config = DQNConfig(
         algo="dqn",
@@ -191,13 +191,13 @@ def run_ours(
     import jax
     import jax.numpy as jnp
 
-    from robust_options import deep, envs
+    from robust_options import envs, qlearning
     from robust_options.envs.sets import paper_set
     from robust_options.evaluate import evaluate_grid
 
     config = our_config(hidden, variant, smoke)
     nominal = envs.cartpole.GYMNASIUM_V1
-    dqn = deep.make_train(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
+    dqn = qlearning.make_dqn(config, (paper_set("CartPole", 0, 1, nominal=nominal),))
     (runner, metrics), compile_s, run_s = timed_train(jax.jit(dqn.train), jax.random.key(seed))
     grid = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
     returns, _ = jax.jit(evaluate_grid, static_argnums=(0, 1, 4))(

@@ -193,16 +193,19 @@ def ours_worker(seeds: list[int], eval_episodes: int, smoke: bool) -> dict[str, 
     import jax
     import jax.numpy as jnp
 
-    from robust_options.actor_critic import make_train
+    from robust_options.actor_critic import make_ppo
+    from robust_options.algorithm import Algorithm
     from robust_options.envs import cartpole, sets
     from robust_options.evaluate import evaluate_grid
 
     config = our_config(smoke)
     nominal = cartpole.GYMNASIUM_V1
     model_set = sets.from_values(nominal, length=[float(nominal.length)])
-    ppo = make_train(config, (model_set,))
+    ppo = make_ppo(config, (model_set,))
+    algorithm = Algorithm(config, {"CartPole": model_set}, ppo.init, ppo.run_chunk,
+                          config.num_chunks, ppo.greedy_policy)  # fmt: skip
     keys = jax.vmap(jax.random.key)(jnp.asarray(seeds))
-    (state, metrics), compile_s, run_s = timed_train(jax.jit(jax.vmap(ppo.train)), keys)
+    (state, metrics), compile_s, run_s = timed_train(jax.jit(jax.vmap(algorithm.train)), keys)
 
     env = ppo.envs[0]
     grid = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)

@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 
 try:
-    from robust_options.deep import replay
+    from robust_options.qlearning import replay
 except ImportError:
     from robust_options import replay
 

@@ -26,7 +26,7 @@ request_cpu_devices()  # before jax starts: one CPU device per core
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from robust_options import deep  # noqa: E402
+from robust_options import qlearning  # noqa: E402
 
 ALGOS = ("odqn", "dr-worst", "static-robust-worst")
 
@@ -44,11 +44,11 @@ SMOKE = dict(tasks=("CartPole",), hidden_size=16, buffer_size=200, batch_size=8,
 
 def compare(algo: str, seeds: int, chunk_steps: int, repeats: int, **small) -> dict:
     """One algorithm's chunk on one device and split over every device, interleaved."""
-    config = deep.DQNConfig(
+    config = qlearning.DQNConfig(
         algo=algo, max_steps=100 * chunk_steps, chunk_steps=chunk_steps,
         learning_starts=min(1000, chunk_steps), **small,
     )  # fmt: skip
-    dqn = deep.make_train(config, config.uncertainty_sets())
+    dqn = qlearning.make_dqn(config, config.uncertainty_sets())
     init, run_chunk = jax.jit(jax.vmap(dqn.init)), jax.jit(jax.vmap(dqn.run_chunk))
     keys = jax.random.split(jax.random.key(0), seeds)
     split = SeedSplit.over(seeds, jax.devices())
@@ -84,7 +84,9 @@ def chunk_args(description: str, algos: tuple[str, ...]) -> tuple[argparse.Names
     """The flags of a benchmark of 5-seed training chunks, and the config fields of its
     agent (``--smoke``: a small one, odqn, 4 seeds, tiny chunks); prints what it runs."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--algos", nargs="+", default=list(algos), choices=list(deep.ALGORITHMS))
+    parser.add_argument(
+        "--algos", nargs="+", default=list(algos), choices=list(qlearning.ALGORITHMS)
+    )
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--repeats", type=int, default=3)

@@ -1,9 +1,10 @@
 """The paper's robustness sweeps for the deep agents, end to end, against two references.
 
-The workload of issue 5: DQN, Option-DQN and RO-DQN x 5 seeds, over the paper's grids
-(10 pole half-lengths 0.5-5.0 m for CartPole, 10 link-1 masses 1.0-5.5 kg for Acrobot,
-plus each task's nominal model) x 100 episodes, greedy actions. Three ways, timed end to
-end with compilation included (``jax.clear_caches()`` before each):
+The workload, the paper's sweep of its deep agents: DQN, Option-DQN and RO-DQN x 5 seeds,
+over the paper's grids (10 pole half-lengths 0.5-5.0 m for CartPole, 10 link-1 masses
+1.0-5.5 kg for Acrobot, plus each task's nominal model) x 100 episodes, greedy actions.
+Three ways, timed end to end with compilation included (``jax.clear_caches()`` before
+each):
 
 - ``ours``: ``robust_options.sweep.evaluate_run``, what ``eval_sweep.py`` runs: one jitted
   ``vmap`` over seeds x settings x episodes per (agent, task).
@@ -52,16 +53,16 @@ SMOKE_CONFIG = {"hidden_size": 16, "buffer_size": 200, "batch_size": 8, "learnin
 def load_agents(
     runs: str | None, seeds: int, agents: tuple[str, ...] = AGENTS, config: dict | None = None
 ) -> dict[str, tuple[Any, Any]]:
-    """``agent -> (built, batched state)``: saved runs, or fresh networks of ``seeds`` seeds."""
+    """``agent -> (algorithm, batched state)``: saved runs, or fresh networks of ``seeds`` seeds."""
     out = {}
     for agent in agents:
         if runs:
-            built, state, _ = algorithms.restore(os.path.join(runs, agent))
+            algorithm, state, _ = algorithms.restore(os.path.join(runs, agent))
         else:
-            built = algorithms.build(agent, dict(config or {}))
+            algorithm = algorithms.make_train(agent, dict(config or {}))
             keys = jax.random.split(jax.random.key(0), seeds)
-            state = jax.jit(jax.vmap(built.trainer.init))(keys)
-        out[agent] = (built, state)
+            state = jax.jit(jax.vmap(algorithm.start))(keys)
+        out[agent] = (algorithm, state)
     return out
 
 
@@ -78,17 +79,17 @@ def ours(
 ) -> dict[str, np.ndarray]:
     """``eval_sweep.py``'s computation; ``(agent, task) -> returns (seeds, settings, episodes)``."""
     out = {}
-    for agent, (built, state) in agents.items():
+    for agent, (algorithm, state) in agents.items():
         for task in TASKS:
-            s = sweep.evaluate_run(built, state, task, sweep.paper_grid(task),
+            s = sweep.evaluate_run(algorithm, state, task, sweep.paper_grid(task),
                                    episodes=episodes, seed=0, max_batch=max_batch)  # fmt: skip
             out[f"{agent}/{task}"] = np.concatenate([s.nominal[:, None], s.returns], axis=1)
     return out
 
 
-def grid_params(built: Any, task: str) -> Any:
+def grid_params(algorithm: Any, task: str) -> Any:
     """The nominal model followed by the paper's grid, batched (as ``evaluate_run`` orders it)."""
-    nominal = built.trainer.uncertainty[task].nominal
+    nominal = algorithm.sets[task].nominal
     grid = sets.grid(nominal, **{k: list(v) for k, v in sweep.paper_grid(task).items()})
     return jax.tree.map(
         lambda n, g: np.concatenate([np.asarray(n)[None], np.asarray(g)]), nominal, grid.params
@@ -98,12 +99,14 @@ def grid_params(built: Any, task: str) -> Any:
 def per_setting(agents: dict[str, tuple[Any, Any]], episodes: int) -> dict[str, np.ndarray]:
     """The same returns, one jitted call per (agent, task, seed, setting)."""
     out = {}
-    for agent, (built, state) in agents.items():
+    for agent, (algorithm, state) in agents.items():
         for index, task in enumerate(TASKS):
-            env, params = envs.make(task), grid_params(built, task)
+            env, params = envs.make(task), grid_params(algorithm, task)
 
-            def one(seed_state: Any, setting: Any, env=env, index=index, built=built) -> Any:
-                policy = built.trainer.policy(seed_state, index)
+            def one(
+                seed_state: Any, setting: Any, env=env, index=index, algorithm=algorithm
+            ) -> Any:
+                policy = algorithm.policy(seed_state, index)
                 grid = jax.tree.map(lambda x: x[None], setting)
                 return evaluate_grid(env, policy, grid, jax.random.key(0), episodes)[0][0]
 
@@ -133,12 +136,13 @@ def gymnasium_env(task: str, setting: dict[str, float]) -> gymnasium.Env:
     return env
 
 
-def gymnasium_loop(built: Any, state: Any, episodes: int) -> tuple[float, int]:
+def gymnasium_loop(algorithm: Any, state: Any, episodes: int) -> tuple[float, int]:
     """Seconds and episode steps of seed 0 in gymnasium at each task's first and last setting."""
     seconds, steps = 0.0, 0
     seed_state = jax.tree.map(lambda x: x[0], state)
     for index, task in enumerate(TASKS):
-        act = jax.jit(built.trainer.policy(seed_state, index))
+        policy = algorithm.policy(seed_state, index)
+        act = jax.jit(policy.act)
         field, values = next(iter(sweep.paper_grid(task).items()))
         for value in (values[0], values[-1]):
             env = gymnasium_env(task, {field: float(value)})
@@ -146,9 +150,11 @@ def gymnasium_loop(built: Any, state: Any, episodes: int) -> tuple[float, int]:
             tic = time.perf_counter()
             for episode in range(episodes):
                 obs, _ = env.reset(seed=episode)
+                carry = policy.start(None)  # the agents are memoryless: no model to tell
                 done = False
                 while not done:
-                    obs, _, terminated, truncated, _ = env.step(int(act(key, obs)))
+                    action, carry = act(key, obs, carry)
+                    obs, _, terminated, truncated, _ = env.step(int(action))
                     done, steps = terminated or truncated, steps + 1
             seconds += time.perf_counter() - tic
     return seconds, steps

@@ -24,15 +24,15 @@ import time
 import jax
 import numpy as np
 
-from robust_options import deep
+from robust_options import qlearning
 
 ALGOS = ("odqn", "dr", "dr-worst", "static-robust", "static-robust-dr", "odqn-alternate")
 
 
-def config_of(name: str, chunk_steps: int) -> deep.DQNConfig:
+def config_of(name: str, chunk_steps: int) -> qlearning.DQNConfig:
     """The benchmarked config of ``name`` (``odqn-alternate``: odqn, alternating tasks)."""
     alternate = name.endswith("-alternate")
-    return deep.DQNConfig(
+    return qlearning.DQNConfig(
         algo=name.removesuffix("-alternate"),
         schedule="alternate" if alternate else "lockstep",
         uncertainty_kind="even",
@@ -43,7 +43,7 @@ def config_of(name: str, chunk_steps: int) -> deep.DQNConfig:
     )
 
 
-def env_steps_per_chunk(config: deep.DQNConfig) -> int:
+def env_steps_per_chunk(config: qlearning.DQNConfig) -> int:
     """Env steps a chunk takes, over tasks: one task's per scan step when alternating."""
     tasks = 1 if config.schedule == "alternate" else len(config.tasks)
     return config.chunk_steps * tasks
@@ -66,7 +66,7 @@ def main() -> None:
     chunks, states, configs = {}, {}, {}
     for name in names:
         config = configs[name] = config_of(name, args.chunk_steps)
-        agent = deep.make_train(config, config.uncertainty_sets())
+        agent = qlearning.make_dqn(config, config.uncertainty_sets())
         chunks[name] = jax.jit(agent.run_chunk)
         state, _ = jax.block_until_ready(chunks[name](agent.init(jax.random.key(0))))
         states[name] = state  # compiled, and past learning_starts

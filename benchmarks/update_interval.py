@@ -8,7 +8,8 @@ PureJaxRL's DQN does with its many environments). Both run the same algorithm's
 jitted chunk of ``--chunk-steps`` env steps per task on 5 seeds split over the CPU devices
 (as ``train.py`` runs them), interleaved; the medians of env steps/s over ``--repeats``
 and their ratio are printed. Compilation and the first chunk (before
-``learning_starts``) are excluded. Returns at the two layouts: REPRODUCTION.md.
+``learning_starts``) are excluded. Returns at the two layouts:
+docs/benchmark-details.md#update-interval-the-returns.
 
     python benchmarks/update_interval.py
     python benchmarks/update_interval.py --algos odqn rodqn --repeats 5
@@ -23,7 +24,7 @@ import time
 import jax
 from seed_split import chunk_args  # one CPU device per core, before jax starts its backend
 
-from robust_options import deep
+from robust_options import qlearning
 from robust_options.devices import SeedSplit
 
 ALGOS = ("dqn", "odqn", "rodqn", "dr", "soft-robust")
@@ -33,11 +34,11 @@ LAYOUTS = {"1 env, every step": (1, 1), "2 envs, every 2 steps": (2, 2)}
 def split_chunk(algo: str, num_envs: int, train_every: int, seeds: int, chunk_steps: int,
                 **small) -> tuple:  # fmt: skip
     """``(run, env steps per call)``: ``run()`` trains one chunk of every seed group."""
-    config = deep.DQNConfig(
+    config = qlearning.DQNConfig(
         algo=algo, num_envs=num_envs, train_every=train_every, max_steps=100 * chunk_steps,
         chunk_steps=chunk_steps, learning_starts=min(1000, chunk_steps), **small,
     )  # fmt: skip
-    dqn = deep.make_train(config, config.uncertainty_sets())
+    dqn = qlearning.make_dqn(config, config.uncertainty_sets())
     init, run_chunk = jax.jit(jax.vmap(dqn.init)), jax.jit(jax.vmap(dqn.run_chunk))
     split = SeedSplit.over(seeds, jax.devices())
     keys = jax.random.split(jax.random.key(0), seeds)

@@ -1,13 +1,13 @@
 """N configs in one vmapped call vs N sequential ``train`` calls (compile time counted).
 
 The configs differ only in traced hyperparameters (learning rate, epsilon schedule,
-gamma; ``robust_options.deep.TRACED``). Four ways to train all N, one seed each:
+gamma; ``robust_options.qlearning.TRACED``). Four ways to train all N, one seed each:
 
 - ``sequential``: what one would do without traced hyperparameters: for each config,
   ``jax.jit(make_train(config).train)(key)``, a fresh compilation per config;
-- ``sequential-shared``: one ``jax.jit(agent.train)`` compiled once and called N times
-  with each config's :class:`~robust_options.deep.Hyperparams`;
-- ``vmapped``: ``jax.jit(jax.vmap(agent.train, axis_name=...))`` over the N configs, one
+- ``sequential-shared``: one ``jax.jit(algorithm.train)`` compiled once and called N times
+  with each config's :class:`~robust_options.qlearning.Hyperparams`;
+- ``vmapped``: ``jax.jit(jax.vmap(algorithm.train, axis_name=...))`` over the N configs, one
   call, the agent's conds sharing their predicates over the configs (``DQN.shared``, as
   ``hparam_search.py`` runs);
 - ``vmapped-plain``: the same without the shared predicates (every ``lax.cond`` becomes a
@@ -36,12 +36,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options import deep
+from robust_options import qlearning
+from robust_options.algorithm import Algorithm
+from robust_options.config import hyperparams_of
+from robust_options.qlearning import family
 
 
-def configs_of(args: argparse.Namespace) -> list[deep.DQNConfig]:
+def configs_of(args: argparse.Namespace) -> list[qlearning.DQNConfig]:
     """N configs spread over learning rate, exploration length and gamma."""
-    base = deep.DQNConfig(
+    base = qlearning.DQNConfig(
         algo=args.algo,
         total_episodes=None,
         max_steps=args.max_steps,
@@ -71,30 +74,32 @@ def compile_then_run(fn: Callable, *args: Any) -> tuple[float, Callable]:
     return seconds, compiled
 
 
-def agent_of(config: deep.DQNConfig) -> deep.DQN:
+def agent_of(config: qlearning.DQNConfig, axis_name: str | None = None) -> Algorithm:
     """The agent of ``config`` against its own (the paper's) uncertainty sets."""
-    return deep.make_train(config, config.uncertainty_sets())
+    return family.make_train(config, axis_name)
 
 
-def sequential(configs: list[deep.DQNConfig], key: jax.Array) -> float:
+def sequential(configs: list[qlearning.DQNConfig], key: jax.Array) -> float:
     return sum(compile_then_run(agent_of(c).train, key)[0] for c in configs)
 
 
-def sequential_shared(configs: list[deep.DQNConfig], key: jax.Array) -> float:
-    seconds, train = compile_then_run(agent_of(configs[0]).train, key, configs[0].hyperparams())
+def sequential_shared(configs: list[qlearning.DQNConfig], key: jax.Array) -> float:
+    seconds, train = compile_then_run(agent_of(configs[0]).train, key, hyperparams_of(configs[0]))
     for c in configs[1:]:  # the same compiled function (a fresh jit would compile again)
-        jax.device_get(train(key, c.hyperparams())[0].params)
+        jax.device_get(train(key, hyperparams_of(c))[0].params)
     return seconds
 
 
-def vmapped(configs: list[deep.DQNConfig], key: jax.Array, axis_name: str | None = "runs") -> float:
-    agent = dataclasses.replace(agent_of(configs[0]), axis_name=axis_name)
+def vmapped(
+    configs: list[qlearning.DQNConfig], key: jax.Array, axis_name: str | None = "runs"
+) -> float:
+    algorithm = agent_of(configs[0], axis_name)
     keys = jnp.stack([key] * len(configs))  # the same seed as the sequential runs
-    train = jax.vmap(agent.train, axis_name=axis_name)
-    return compile_then_run(train, keys, deep.stack_hyperparams(configs))[0]
+    train = jax.vmap(algorithm.train, axis_name=axis_name)
+    return compile_then_run(train, keys, algorithm.stack(configs))[0]
 
 
-def vmapped_plain(configs: list[deep.DQNConfig], key: jax.Array) -> float:
+def vmapped_plain(configs: list[qlearning.DQNConfig], key: jax.Array) -> float:
     return vmapped(configs, key, axis_name=None)
 
 
@@ -108,7 +113,7 @@ def timed(fn: Callable, *args: Any) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--algo", default="rodqn", choices=sorted(deep.ALGORITHMS))
+    parser.add_argument("--algo", default="rodqn", choices=sorted(qlearning.ALGORITHMS))
     parser.add_argument("--configs", type=int, default=8)
     parser.add_argument("--max-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--hidden-size", type=int, default=128)

@@ -39,8 +39,8 @@ import numpy as np
 from deep_runs import restore_deep, smoke_run
 from rodqn_sets import make_set
 
-from robust_options import deep
-from robust_options.deep.targets import greedy_value
+from robust_options import qlearning
+from robust_options.qlearning.targets import greedy_value
 from robust_options.robust import per_model_backups
 
 # chooser(params, key, state, action) -> index of the model nature uses for this step
@@ -48,7 +48,7 @@ Chooser = Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 def rollout(
-    agent: deep.Agent, task: int, choose: Chooser, params, key: jax.Array
+    agent: qlearning.Agent, task: int, choose: Chooser, params, key: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
     """Undiscounted return of one greedy episode with nature's model chosen by ``choose``,
     and whether it terminated before the time limit (Acrobot: reached the goal)."""
@@ -74,7 +74,7 @@ def rollout(
 
 
 def mean_returns(
-    agent: deep.Agent, task: int, choose: Chooser, params, keys: jax.Array
+    agent: qlearning.Agent, task: int, choose: Chooser, params, keys: jax.Array
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean :func:`rollout` return and terminated fraction per seed (``params`` have a
     leading seed axis), one compiled call for every seed and episode."""
@@ -83,7 +83,7 @@ def mean_returns(
     return np.asarray(returns, np.float64).mean(axis=1), np.asarray(ended).mean(axis=1)
 
 
-def choosers(agent: deep.Agent, task: int) -> dict[str, Chooser]:
+def choosers(agent: qlearning.Agent, task: int) -> dict[str, Chooser]:
     """Nature's strategies (see the module docstring)."""
     env, model_set = agent.envs[task], agent.uncertainty[task]
     n = len(model_set)
@@ -109,7 +109,7 @@ def describe(run_dir: str, episodes: int, set_name: str | None) -> None:
         sets = config.uncertainty_sets()
     else:
         sets = [make_set(set_name, t) for t in config.tasks]
-    agent = deep.make_train(config, sets).agent
+    agent = qlearning.make_dqn(config, sets).agent
     print(f"{run_dir} ({record['algo']}), greedy, {episodes} episodes per row")
     keys = jax.random.split(jax.random.key(1), episodes)
     for k, model_set in enumerate(agent.uncertainty):

@@ -6,7 +6,7 @@ import os
 import sys
 from typing import Any
 
-from robust_options import algorithms, deep
+from robust_options import algorithms, qlearning
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # train.py flags of a run small enough to train in seconds (both tasks, 2 seeds; the
@@ -17,12 +17,12 @@ SMOKE_FLAGS = ["--seeds=2", "--total-episodes=3000", "--max-steps=200", "--chunk
                "--hidden-size=16", "--num-models=2", "--eval-episodes=2"]  # fmt: skip
 
 
-def restore_deep(run_dir: str) -> tuple[deep.DQNConfig, Any, dict[str, Any]]:
+def restore_deep(run_dir: str) -> tuple[qlearning.DQNConfig, Any, dict[str, Any]]:
     """``(config, state of every seed, record)`` of a train.py deep run; exits otherwise."""
-    built, state, record = algorithms.restore(run_dir)
-    if not isinstance(built.config, deep.DQNConfig):
+    algorithm, state, record = algorithms.restore(run_dir)
+    if not isinstance(algorithm.config, qlearning.DQNConfig):
         raise SystemExit(f"error: {run_dir} is not a deep run (algo {record['algo']!r})")
-    return built.config, state, record
+    return algorithm.config, state, record
 
 
 def smoke_run(directory: str, algo: str = "rodqn") -> str:

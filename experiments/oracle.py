@@ -32,7 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from robust_options import deep, envs
+from robust_options import envs, qlearning
+from robust_options.config import hyperparams_of
 from robust_options.envs import specs
 from robust_options.envs.sets import UncertaintySet, from_values
 from robust_options.evaluate import evaluate_grid
@@ -117,18 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.box:
         task, points = box_points(args.box, args.point)
         fields["tasks"], sets = (task,), (points,)
-    config = deep.DQNConfig(**fields)
+    config = qlearning.DQNConfig(**fields)
     sets = sets if args.box else grid_sets(config.tasks)
     settings = parse_settings(args.settings, len(sets[0]))
-    trainer = deep.make_train(config, sets)
+    dqn = qlearning.make_dqn(config, sets)
     runs = [(i, s) for i in settings for s in range(args.seeds)]
-    configs = [deep.DQNConfig(**{**fields, "acting_model": i}) for i, _ in runs]
-    hyperparams = deep.stack_hyperparams(configs)
+    configs = [qlearning.DQNConfig(**{**fields, "acting_model": i}) for i, _ in runs]
+    hyperparams = jax.tree.map(lambda *x: jnp.stack(x), *map(hyperparams_of, configs))
     keys = jnp.stack([jax.random.key(s) for _, s in runs])
     print(f"oracle: {len(settings)} settings x {args.seeds} seeds = {len(runs)} runs in one call")
     start = time.perf_counter()
-    runner = jax.jit(jax.vmap(trainer.init))(keys, hyperparams)
-    chunk = jax.jit(jax.vmap(trainer.run_chunk))
+    runner = jax.jit(jax.vmap(dqn.init))(keys, hyperparams)
+    chunk = jax.jit(jax.vmap(dqn.run_chunk))
     for n in range(config.num_chunks):
         runner, metrics = chunk(runner)
         recent = np.asarray(metrics["episode_return"])  # (runs, tasks)
@@ -141,11 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         spec = envs.TASKS[task]
         grid = sets[k].params
 
-        def score(r: deep.RunnerState, index: jax.Array, k: int = k, grid=grid) -> jax.Array:
-            policy = trainer.agent.greedy_policy(r.params, k)
+        def score(r: qlearning.RunnerState, index: jax.Array, k: int = k, grid=grid) -> jax.Array:
+            policy = dqn.agent.greedy_policy(r.params, k)
             setting = jax.tree.map(lambda x: x[index][None], grid)
             returns, _ = evaluate_grid(
-                trainer.agent.envs[k], policy, setting, jax.random.key(0), args.episodes
+                dqn.agent.envs[k], policy, setting, jax.random.key(0), args.episodes
             )
             return returns.mean()
 

@@ -21,13 +21,13 @@ import jax.numpy as jnp
 import numpy as np
 from deep_runs import restore_deep, smoke_run
 
-from robust_options import deep
-from robust_options.deep import replay
-from robust_options.deep.targets import greedy_value, td_target
+from robust_options import qlearning
+from robust_options.qlearning import replay
+from robust_options.qlearning.targets import greedy_value, td_target
 from robust_options.robust import per_model_backups
 
 
-def worst_model_shares(agent: deep.Agent, target_params, task: int, batch) -> np.ndarray:
+def worst_model_shares(agent: qlearning.Agent, target_params, task: int, batch) -> np.ndarray:
     """Fraction of ``batch``'s transitions for which each model's backup is the lowest."""
     env, models = agent.envs[task], agent.uncertainty[task].params
 
@@ -45,7 +45,7 @@ def worst_model_shares(agent: deep.Agent, target_params, task: int, batch) -> np
 def describe(run_dir: str, samples: int) -> None:
     """One line per (seed, task) of a saved deep run."""
     config, state, record = restore_deep(run_dir)
-    agent = deep.make_train(config, config.uncertainty_sets()).agent
+    agent = qlearning.make_dqn(config, config.uncertainty_sets()).agent
     print(f"{run_dir} ({record['algo']}, gamma {config.gamma})")
     for task, model_set in zip(agent.config.tasks, agent.uncertainty, strict=True):
         print(f"  {task} models: {model_set}")

@@ -38,7 +38,7 @@ def settings_of(task: str, entry: dict) -> tuple[list[str], np.ndarray]:
     return [entry["field"]], np.asarray(entry["values"], np.float64)[:, None]
 
 
-def check(built, state, tasks: tuple, table: dict) -> list[dict]:
+def check(algorithm, state, tasks: tuple, table: dict) -> list[dict]:
     """One row per (task, setting) of ``table`` the run learnt: the oracle's mean, each
     seed's return and fraction of it."""
     rows = []
@@ -51,7 +51,7 @@ def check(built, state, tasks: tuple, table: dict) -> list[dict]:
         floor = envs.TASKS[task].return_range(int(env.default_params.max_steps_in_episode))[0]
 
         def score(seed_state, index=index, env=env, grid=grid):
-            policy = built.trainer.policy(seed_state, index)
+            policy = algorithm.policy(seed_state, index)
             return evaluate_grid(env, policy, grid.params, jax.random.key(0), table["episodes"])[0]
 
         returns = np.asarray(jax.jit(jax.vmap(score))(state), np.float64).mean(axis=2)
@@ -101,11 +101,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("give a reference run and at least one oracle table (or --smoke)")
     if args.out and os.path.exists(args.out):
         raise SystemExit(f"error: {args.out} exists; remove it or give another --out")
-    built, state, _ = algorithms.restore(args.run)
+    algorithm, state, _ = algorithms.restore(args.run)
     rows = []
     for path in args.tables:
         with open(path) as f:
-            rows += [dict(row, table=path) for row in check(built, state, built.trainer.tasks,
+            rows += [dict(row, table=path) for row in check(algorithm, state, algorithm.tasks,
                                                             json.load(f))]  # fmt: skip
     if not rows:
         raise SystemExit(f"error: no table holds a task that {args.run} learnt")

@@ -1,6 +1,6 @@
 """RO-DQN against different uncertainty sets: greedy returns over a few models per task.
 
-The experiment behind REPRODUCTION.md's "What we tried for RO-DQN": the same RO-DQN
+The experiment behind docs/deep-agents.md's "What we tried for RO-DQN": the same RO-DQN
 config trained against each of several sets (the paper's samples with or without the
 nominal model, samples from a normal centred on the nominal instead of the range), then
 every seed's greedy policy evaluated on 5 pole half-lengths and 5 link-1 masses.
@@ -23,7 +23,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from robust_options import deep, envs
+from robust_options import envs, qlearning
 from robust_options.config import prepare_overrides
 from robust_options.envs.sets import UncertaintySet, from_values, paper_set, sample
 from robust_options.envs.tasks import TruncatedNormal
@@ -116,24 +116,24 @@ def main() -> None:
         fields.update(SMOKE)
         args.seeds, args.episodes = 1, 2
     fields.update(parse_flag(f) for f in args.flag)
-    config = deep.DQNConfig(**prepare_overrides(fields))  # plugins, Task=FILE.json sets
+    config = qlearning.DQNConfig(**prepare_overrides(fields))  # plugins, Task=FILE.json sets
     sets = tuple(
         make_set(args.set, task, config.num_models, config.uncertainty_seed)
         for task in config.tasks
     )
     for u in sets:
         print(u)
-    trainer = deep.make_train(config, sets)
+    dqn = qlearning.make_dqn(config, sets)
     start = time.perf_counter()
     keys = jax.random.split(jax.random.key(0), args.seeds)
-    runner, _ = jax.block_until_ready(jax.jit(jax.vmap(trainer.train))(keys))
+    runner, _ = jax.block_until_ready(jax.jit(jax.vmap(dqn.train))(keys))
     print(f"trained {args.seeds} seeds in {time.perf_counter() - start:.0f} s")
-    for k, env in enumerate(trainer.agent.envs):
+    for k, env in enumerate(dqn.agent.envs):
         field, values = FIELDS[env.name], EVALUATION[env.name]
-        grid = from_values(trainer.agent.nominal(k), **{field: values}).params
+        grid = from_values(dqn.agent.nominal(k), **{field: values}).params
 
-        def returns(r: deep.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
-            policy = trainer.agent.greedy_policy(r.params, k)
+        def returns(r: qlearning.RunnerState, env=env, k=k, grid=grid) -> jax.Array:
+            policy = dqn.agent.greedy_policy(r.params, k)
             return evaluate_grid(env, policy, grid, jax.random.key(1), args.episodes)[0].mean(-1)
 
         table = np.asarray(jax.jit(jax.vmap(returns))(runner))

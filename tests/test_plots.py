@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 from matplotlib.collections import QuadMesh
 
-import eval_sweep
-from robust_options import envs, plots, sweep
-from robust_options.trainer import METRICS
+from robust_options import envs, plots, sweep, sweep_report
+from robust_options.algorithm import METRICS
 
 CARTPOLE, ACROBOT = envs.TASKS["CartPole"], envs.TASKS["Acrobot"]
 LENGTHS, MASSES = np.linspace(0.5, 5.0, 19), np.array([0.05, 0.2, 0.35, 0.5])
@@ -214,7 +213,7 @@ def test_eval_sweep_draws_each_task_on_its_runs_return_range(tmp_path, monkeypat
             a_sweep("Acrobot", {"link_mass_1": np.array([1.0, 2.0])}, -90.0),
         ]
     }
-    eval_sweep.figures(str(tmp_path), sweeps, None, {"asap": {"CartPole": 300, "Acrobot": 400}})
+    sweep_report.figures(str(tmp_path), sweeps, None, {"asap": {"CartPole": 300, "Acrobot": 400}})
     args, kw = got["heat"]
     assert args[3] == (plots.axis_label(CARTPOLE, "length"), "masspole [kg]: mass of the pole")
     assert args[6] == (0.0, 300.0) and kw["solved"] == CARTPOLE.solved
@@ -223,7 +222,7 @@ def test_eval_sweep_draws_each_task_on_its_runs_return_range(tmp_path, monkeypat
     assert args[1] == ACROBOT.axis_label + ": mass of link 1" and args[4] == (-400.0, 0.0)
     assert kw["ylabel"] == "mean return over 3 episodes"
     longer = a_sweep("CartPole", {"max_steps_in_episode": np.array([100.0, 500.0])}, 0.0)
-    assert eval_sweep.return_range(longer, 200) == (0.0, 500.0)
+    assert sweep_report.return_range(longer, 200) == (0.0, 500.0)
 
 
 def test_ropis_non_converged_rpvi_counter_is_a_failure_signal():

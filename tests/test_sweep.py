@@ -13,8 +13,8 @@ import pytest
 
 import eval_sweep
 import train
-from robust_options import envs, sweep
-from robust_options.trainer import Built, Trainer
+from robust_options import envs, sweep, sweep_report
+from robust_options.algorithm import Algorithm
 
 
 def angle_feedback(key, obs):
@@ -29,8 +29,8 @@ def hand_written_built(gain_per_seed):
         return lambda key, obs: (obs[2] + state * obs[3] > 0).astype(jnp.int32)
 
     sets = {"CartPole": envs.sets.paper_set("CartPole")}
-    trainer = Trainer(lambda k: None, lambda s: (s, {}), 1, policy=policy, uncertainty=sets)
-    return Built(None, trainer), jnp.asarray(gain_per_seed)
+    fake = Algorithm(None, sets, lambda k, hp: None, lambda s: (s, {}), 1, policy=policy)
+    return fake, jnp.asarray(gain_per_seed)
 
 
 def python_loop_return(env, params, gain, episode_key):
@@ -46,9 +46,9 @@ def python_loop_return(env, params, gain, episode_key):
 
 
 def test_sweep_of_a_hand_written_policy_equals_a_python_loop():
-    built, state = hand_written_built([0.0, 0.3])
+    algorithm, state = hand_written_built([0.0, 0.3])
     axes = {"length": [0.5, 2.0, 5.0]}
-    result = sweep.evaluate_run(built, state, "CartPole", axes, episodes=4, seed=3, max_batch=5)
+    result = sweep.evaluate_run(algorithm, state, "CartPole", axes, episodes=4, seed=3, max_batch=5)
     assert result.returns.shape == (2, 3, 4) and result.nominal.shape == (2, 4)
     env = envs.make("CartPole")
     keys = jax.random.split(jax.random.key(3), 4)
@@ -63,10 +63,12 @@ def test_sweep_of_a_hand_written_policy_equals_a_python_loop():
 
 
 def test_chunking_does_not_change_the_result():
-    built, state = hand_written_built([0.1, 0.5, 1.0])
+    algorithm, state = hand_written_built([0.1, 0.5, 1.0])
     axes = {"length": np.linspace(0.5, 5.0, 7)}
-    whole = sweep.evaluate_run(built, state, "CartPole", axes, episodes=3, seed=0)
-    chunked = sweep.evaluate_run(built, state, "CartPole", axes, episodes=3, seed=0, max_batch=9)
+    whole = sweep.evaluate_run(algorithm, state, "CartPole", axes, episodes=3, seed=0)
+    chunked = sweep.evaluate_run(
+        algorithm, state, "CartPole", axes, episodes=3, seed=0, max_batch=9
+    )
     np.testing.assert_array_equal(whole.returns, chunked.returns)
 
 
@@ -162,13 +164,13 @@ def test_a_reference_table_adds_each_settings_reference_and_fraction(tiny_run, t
     table = {"tasks": {"CartPole": cartpole, "Acrobot": acrobot}}
     path = tmp_path / "oracle.json"
     path.write_text(json.dumps(table))
-    reference = eval_sweep.read_reference(str(path))
+    reference = sweep_report.read_reference(str(path))
     rows = [
         {"task": "CartPole", "length": 2.0, "mean_return": 120.0},
         {"task": "CartPole", "length": 3.0, "mean_return": 120.0},  # not in the table
         {"task": "Acrobot", "link_mass_1": 5.5, "mean_return": -144.0},
     ]
-    got = eval_sweep.with_reference(rows, reference)
+    got = sweep_report.with_reference(rows, reference)
     assert got[0]["reference_return"] == 160 and got[0]["fraction_of_reference"] == 0.75
     assert got[1] == rows[1]
     assert got[2]["fraction_of_reference"] == pytest.approx(126 / 144)
@@ -181,7 +183,7 @@ def test_a_reference_table_adds_each_settings_reference_and_fraction(tiny_run, t
     assert swept[1.0]["reference_return"] == ""  # the paper grid's 1.0 m is not in the table
     path.write_text("{}")
     with pytest.raises(ValueError, match="oracle.json is not a reference table"):
-        eval_sweep.read_reference(str(path))
+        sweep_report.read_reference(str(path))
 
 
 def length_sweep(returns, values=(0.5, 1.0)):

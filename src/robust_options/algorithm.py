@@ -18,15 +18,16 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 
 from robust_options.config import hyperparams_of
-from robust_options.envs import make as make_env
-from robust_options.envs.environment import Environment
-from robust_options.envs.sets import UncertaintySet
+
+if TYPE_CHECKING:  # importing the environments starts jax's backends: evaluate.py must not
+    from robust_options.envs.environment import Environment
+    from robust_options.envs.sets import UncertaintySet
 
 # What each metric a ``run_chunk`` may report counts: one meaning per name in every
 # family, so that metrics.csv, the progress line and curves.png (the panels' titles) read
@@ -133,7 +134,9 @@ class Algorithm:
     @property
     def envs(self) -> tuple[Environment, ...]:
         """Each task's environment, in :attr:`tasks` order."""
-        return tuple(make_env(task) for task in self.tasks)
+        from robust_options.envs import make
+
+        return tuple(make(task) for task in self.tasks)
 
     @property
     def hyperparams(self) -> Any:
