@@ -60,8 +60,8 @@ FULL = {
 QUICK = {
     "seeds": 2,
     "episodes": 3,
-    "linear": ["--chunk-steps", "1000", "--num-chunks", "1"],
-    "ropi": ["--chunk-iterations", "1", "--num-chunks", "1", "--rollout-steps", "50"],
+    "linear": ["--max-steps", "1000", "--chunk-steps", "1000"],
+    "ropi": ["--max-steps", "800", "--chunk-steps", "800", "--rollout-steps", "50"],
     "deep": ["--total-episodes", "none", "--max-steps", "400", "--chunk-steps", "200",
              "--learning-starts", "100", "--buffer-size", "400"],
 }  # fmt: skip

@@ -128,8 +128,8 @@ def step_size_grid(
 
 def overrides(args: argparse.Namespace) -> dict[str, Any]:
     chosen = {
+        "max_steps": args.max_steps,
         "chunk_steps": args.chunk_steps,
-        "num_chunks": args.num_chunks,
         "actor_lr": args.actor_lr,
         "critic_lr": args.critic_lr,
     }
@@ -141,8 +141,12 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--lengths", type=int, default=10, help="pole half-lengths in 0.5-5.0")
     parser.add_argument("--episodes", type=int, default=100, help="per half-length")
-    parser.add_argument("--chunk-steps", type=int, default=None)
-    parser.add_argument("--num-chunks", type=int, default=None)
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="env steps per run (the config's default)"
+    )
+    parser.add_argument(
+        "--chunk-steps", type=int, default=None, help="env steps per chunk (the config's default)"
+    )
     parser.add_argument("--actor-lr", type=float, default=None)
     parser.add_argument("--critic-lr", type=float, default=None)
     parser.add_argument("--grid", action="store_true", help="the step-size grid instead")
@@ -153,7 +157,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.smoke:
         args.seeds, args.lengths, args.episodes = 2, 2, 2
-        args.chunk_steps, args.num_chunks = 200, 1
+        args.max_steps, args.chunk_steps = 200, 200
 
     env = envs.make("CartPole")
     lengths = np.linspace(0.5, 5.0, args.lengths)

@@ -35,7 +35,7 @@ AGENTS = ("asap", "robust-asap")
 
 def compiled_chunk(agent: str, steps: int, seeds: int) -> tuple[Callable[[Any], Any], Any]:
     """A jitted ``run_chunk`` over ``seeds`` vmapped seeds, and a state to start it from."""
-    config = actor_critic.agent_config(agent, chunk_steps=steps)
+    config = actor_critic.agent_config(agent, max_steps=steps, chunk_steps=steps)
     algorithm = actor_critic.make_actor_critic(config, sets.paper_set("CartPole", 0))
     state = jax.vmap(lambda i: algorithm.start(jax.random.key(i)))(jnp.arange(seeds))
     chunk = jax.jit(jax.vmap(algorithm.run_chunk))

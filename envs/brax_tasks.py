@@ -40,34 +40,12 @@ subtree masses, the inverse weights at ``qpos0`` (``body_invweight0`` / ``link.i
 ``stat.meaninertia`` and the light's ``light_poscom0``. tests/test_brax_task.py checks
 every leaf of the ``System`` against ``mjcf.loads`` of the edited xml, and the steps too.
 
-**Backends** (``InvertedPendulumParams.backend``, static). Measured on the development CPU
-(2 cores, shared: speeds vary by up to 2x from run to run; best of 5 interleaved rounds),
-one control step of 256 vmapped models and states. Errors: RMS over 224 free states and 32
-at the slider's end moving into it, relative to the RMS change of each variable over the
-step, against MuJoCo itself (mjx) at a 0.001 s timestep; rollouts: RMS angle error over
-256 episodes of random actions from the reset distribution.
-
-===========  ========  =======  ==========================  ===============  ===========
-backend      timestep  steps/s  free: x, theta, x', theta'  limit: x', th'   rollout
-===========  ========  =======  ==========================  ===============  ===========
-mjx          0.02      ~87k     22%, 33%, 0.5%, 2%          23%, 24%         0.03 rad
-generalized  0.02      ~69k     23%, 37%, 0.5%, 2%          164%, 170%       NaN by 50
-generalized  0.01      ~41k     11%, 18%, 0.3%, 1%          9%, 10%          0.03 rad
-generalized  0.005     ~18k     5%, 8%, 0.2%, 0.6%          2%, 2%           0.01 rad
-spring       0.005     ~92k     6%, 62%, 6%, 68%            77%, 110%        ~1 rad
-positional   0.005     ~27k     2%, 45%, 13%, 58%           12%, 65%         ~0.5 rad
-===========  ========  =======  ==========================  ===============  ===========
-
-The default, ``"mjx"`` at 0.02 s x 2 (the xml's own timestep), is the cheapest accurate
-one. Away from the slider's ends it matches generalized at the same timestep (the
-position errors are semi-implicit Euler's at 0.02 s, on the small position increments
-of one step, as in brax's environment; gymnasium's xml integrates by RK4); at the ends, where
-random actions drive the cart all the time, MuJoCo's constraint solver holds the joint
-limit while generalized at 0.02 s (brax's default for this env) blows up. generalized is
-stable from 0.01 s, at about half mjx's speed, and more accurate at 0.005 s, at a fifth.
-spring and positional are fast but wrong for this model (spring keeps every link's
-rotational inertia at 1, the xml's ``spring_inertia_scale = 1``, so the pole's inertia
-and its mass's share in it never reach the dynamics); they are offered to compare only.
+**Backends** (``InvertedPendulumParams.backend``, static): ``"mjx"`` at 0.02 s x 2 (the
+xml's own timestep), the default, and ``"generalized"`` at 0.01 s x 4, brax's own
+pipeline, stable at that timestep (at 0.02 s it blows up at the slider's ends). brax's
+spring and positional pipelines are not offered: spring keeps every link's rotational
+inertia at 1, so the pole's mass never reaches its inertia. The speeds and errors of each
+are in docs/benchmark-details.md ("The brax task's backends").
 ``mj_model`` (a static field, read by brax only to validate the model) stays the xml's.
 """
 
@@ -90,8 +68,6 @@ try:
     from brax.generalized.base import State as GeneralizedState
     from brax.io import mjcf
     from brax.mjx import pipeline as mjx_pipeline
-    from brax.positional import pipeline as positional_pipeline
-    from brax.spring import pipeline as spring_pipeline
     from etils import epath
 except ImportError as err:  # the core does not need brax; say how to get it
     raise ImportError(
@@ -107,14 +83,9 @@ from robust_options.envs.tasks import TaskSpec, Uniform, linspace
 XML_PATH = "envs/assets/inverted_pendulum.xml"  # inside brax's package
 CONTROL_PERIOD = 0.04  # seconds per step, whatever the backend (gymnasium: 0.02 s x 2)
 # The physics timestep of each backend (see the module docstring for the measurements).
-TIMESTEPS = {"mjx": 0.02, "generalized": 0.01, "spring": 0.005, "positional": 0.005}
+TIMESTEPS = {"mjx": 0.02, "generalized": 0.01}
 BACKENDS = tuple(TIMESTEPS)
-_PIPELINES = {
-    "mjx": mjx_pipeline,
-    "generalized": generalized_pipeline,
-    "spring": spring_pipeline,
-    "positional": positional_pipeline,
-}
+_PIPELINES = {"mjx": mjx_pipeline, "generalized": generalized_pipeline}
 
 # The xml's masses as MuJoCo computes them (inertiafromgeom, density 1000 kg/m^3): the cart
 # a capsule of radius 0.1 m and half-length 0.1 m, the pole a capsule of radius 0.049 m

@@ -1,13 +1,14 @@
 """Our functional environments as ``gymnasium.Env`` objects, registered with gymnasium.
 
-One gymnasium id per environment is registered as soon as both ``robust_options.envs``
-and gymnasium are imported, in either order (``robust_options.envs`` itself does not
-import gymnasium; importing this module registers them too). Physical parameters are
-keyword arguments of ``gymnasium.make``, with the names of the params dataclass:
+Importing this module registers one gymnasium id per environment (``robust_options.envs``
+itself does not import gymnasium); gymnasium's ``module:id`` form imports it for you.
+Physical parameters are keyword arguments of ``gymnasium.make``, with the names of the
+params dataclass:
 
 >>> import gymnasium
->>> import robust_options.envs
->>> env = gymnasium.make("robust_options/CartPole-v0", length=2.0)  # half-pole length [m]
+>>> env = gymnasium.make(
+...     "robust_options.envs.gymnasium_adapter:robust_options/CartPole-v0", length=2.0
+... )  # half-pole length [m]
 >>> obs, info = env.reset(seed=0)
 >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 

@@ -163,3 +163,8 @@ def random_batch(trainer: qlearning.DQN, key: jax.Array, n: int) -> qlearning.Tr
     step = jax.vmap(lambda s, a: env.step_env(envs.EnvState(s, jnp.int32(0)), a, nominal))
     _, next_state, reward, terminated, _ = step(s, a)
     return qlearning.Transition(s, a, reward, terminated, next_state.physics)
+
+
+def head_params(params: dict, head: int) -> dict:
+    """Head ``head``'s slice of a :class:`~robust_options.qlearning.QNetwork`'s ``params``."""
+    return jax.tree.map(lambda x: x[head], params["heads"])

@@ -16,8 +16,8 @@ from scipy import stats
 
 import eval_sweep
 import train
-from robust_options import algorithms, envs
-from robust_options.actor_critic import ACConfig, acting, losses, make_ppo
+from robust_options import algorithms, envs, nature
+from robust_options.actor_critic import ACConfig, losses, make_ppo
 from robust_options.actor_critic import network as nets
 from robust_options.actor_critic.ppo import targets as ppo_targets
 from robust_options.config import hyperparams_of
@@ -341,17 +341,16 @@ BOX = "CartPole:length=0.5~5,masscart=0.5~2"
 @pytest.mark.parametrize("algo", ["ppo-dr", "ppo-dr-worst", "deep-ropi"])
 def test_over_a_box_the_acting_models_are_drawn_inside_it_or_at_its_held_points(algo):
     config = ACConfig(algo=algo, uncertainty=(BOX,), **{**SMALL, "num_envs": 16, "max_steps": 512})
-    (held,) = config.uncertainty_sets()
-    hp = hyperparams_of(config)
-    counts = (jnp.zeros(len(held)), jnp.zeros(len(held), jnp.int32))
-    params, index = acting.draw(config, held, counts, jax.random.key(0), 16, hp)
-    lengths, carts = np.asarray(params.length), np.asarray(params.masscart)
-    index = np.asarray(index)
+    ppo = make_ppo(config, config.uncertainty_sets())
+    ((held,), (task,), hp) = ppo.sets, ppo.natures, hyperparams_of(config)
+    drawn = jax.jit(lambda key: nature.start(task, key, hp))(jax.random.key(0))  # none visited
+    lengths, carts = np.asarray(drawn.params.length), np.asarray(drawn.params.masscart)
+    index = np.asarray(drawn.index)
     if algo == "deep-ropi":  # acts in the nominal model (its backups: over the held points)
-        assert (index == -1).all() and np.allclose(lengths, 0.5) and np.allclose(carts, 1)
+        assert (index == nature.DRAWN).all() and np.allclose(lengths, 0.5) and np.allclose(carts, 1)
         return
     assert (np.clip(lengths, 0.5, 5) == lengths).all() and (np.clip(carts, 0.5, 2) == carts).all()
-    uniform = index == -1  # a uniform draw from the box itself, not a held point
+    uniform = index == nature.DRAWN  # a uniform draw from the box itself, not a held point
     assert uniform.any() and len(np.unique(lengths[uniform])) == uniform.sum()
     if algo == "ppo-dr-worst":  # the rest act at the held point of lowest recent return
         worst = index[~uniform]

@@ -15,7 +15,7 @@ from brax.envs.wrappers import training
 from gymnasium.utils.env_checker import check_env
 
 from robust_options import envs
-from robust_options.envs import sets
+from robust_options.envs import gymnasium_adapter, sets  # noqa: F401  (registers the ids)
 from robust_options.envs.brax_adapter import BraxEnv
 from robust_options.envs.environment import EnvState
 
@@ -69,20 +69,20 @@ def test_importing_envs_imports_neither_gymnasium_nor_brax():
 
 
 @pytest.mark.parametrize(
-    "imports",
+    "imports, prefix",
     [
-        "import gymnasium; import robust_options.envs",
-        "import robust_options.envs; import gymnasium",
+        ("import gymnasium; import robust_options.envs.gymnasium_adapter", ""),
+        ("import gymnasium", "robust_options.envs.gymnasium_adapter:"),  # gymnasium imports it
     ],
 )
-def test_gymnasium_ids_are_registered_whichever_is_imported_first(imports):
+def test_gymnasium_ids_are_registered_by_the_adapter(imports, prefix):
     out = run_python(f"""
         {imports}
         import sys
-        env = gymnasium.make("{CARTPOLE}", length=2.0)
+        env = gymnasium.make("{prefix}{CARTPOLE}", length=2.0)
         print("result:", float(env.unwrapped.params.length))
         print("result:", gymnasium.make("{ACROBOT}").action_space.n)
-        adapter = sys.modules["robust_options.envs"].gymnasium_adapter
+        adapter = sys.modules["robust_options.envs.gymnasium_adapter"]
         print("result:", adapter.GymnasiumEnv is type(env.unwrapped))
     """)
     assert out == ["2.0", "2", "True"]

@@ -430,7 +430,7 @@ def test_best_distinct_keeps_apart_and_fills_when_too_few_are():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "asap"
-    flags = "--algo asap --seeds 2 --chunk-steps 2000 --num-chunks 1 --eval-episodes 0"
+    flags = "--algo asap --seeds 2 --max-steps 2000 --chunk-steps 2000 --eval-episodes 0"
     assert train.main([*flags.split(), "--out", str(out)]) == 0
     return out
 

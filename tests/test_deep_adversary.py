@@ -11,10 +11,10 @@ import pytest
 from conftest import agent_of, small_deep
 
 import train
-from robust_options import algorithms
+from robust_options import algorithms, nature
 from robust_options.envs.boxes import face_biased_units
 from robust_options.evaluate import evaluate_grid
-from robust_options.qlearning import acting, adversary
+from robust_options.qlearning import adversary
 
 BOX = "CartPole:length=0.5~5,masspole=0.05~0.5"
 
@@ -31,24 +31,26 @@ def test_the_found_set_only_grows_and_only_with_models_of_the_box():
     trainer = adversary_agent()
     chunk = jax.jit(trainer.run_chunk)
     runner = jax.jit(trainer.init)(jax.random.key(0))
-    assert runner.found_unit.shape == (1, 8, 2)  # (5 chunks - 1) x 2 found, 2 fields
-    before = runner
+    assert trainer.agent.natures[0].found == 8  # (5 chunks - 1) x 2 found
+    assert runner.nature[0].found_unit.shape == (8, 2)  # its rows, 2 fields
+    before = runner.nature[0]
     for n in range(5):
-        runner, _ = chunk(before)
-        count, old = int(runner.found_count[0]), int(before.found_count[0])
+        runner, _ = chunk(runner)
+        after = runner.nature[0]
+        count, old = int(after.found_count), int(before.found_count)
         assert count == 2 * n  # none before the first chunk, 2 before each later one
-        np.testing.assert_array_equal(runner.found_unit[0, :old], before.found_unit[0, :old])
-        assert np.all((runner.found_unit >= 0) & (runner.found_unit <= 1))
-        assert not np.any(runner.found_unit[0, count:])  # the rest still empty
-        before = runner
-    assert len({tuple(u) for u in np.asarray(runner.found_unit[0])}) == 8
+        np.testing.assert_array_equal(after.found_unit[:old], before.found_unit[:old])
+        assert np.all((after.found_unit >= 0) & (after.found_unit <= 1))
+        assert not np.any(after.found_unit[count:])  # the rest still empty
+        before = after
+    assert len({tuple(u) for u in np.asarray(before.found_unit)}) == 8
 
 
 def test_the_search_adds_the_candidates_of_lowest_greedy_return():
     trainer = adversary_agent(adversary_candidates=16, adversary_found=3)
     agent = trainer.agent
     runner, _ = jax.jit(trainer.run_chunk)(jax.jit(trainer.init)(jax.random.key(1)))
-    made, key = acting.drawn_box(agent, 0), jax.random.key(4)
+    made, key = agent.natures[0].box, jax.random.key(4)
     found, means = adversary.worst_candidates(agent, runner.params, 0, made, key)
     # brute force: every candidate on its own, on the same episodes
     unit_key, episode_key = jax.random.split(key)
@@ -67,19 +69,14 @@ def test_the_search_adds_the_candidates_of_lowest_greedy_return():
 
 @pytest.mark.parametrize(("rate", "share"), [(0.0, 0.0), (1.0, 1.0), (0.5, None)])
 def test_the_worst_share_acts_at_found_models_at_its_rate(rate, share):
-    trainer = adversary_agent(worst_model_rate=rate)
-    runner = jax.jit(trainer.init)(jax.random.key(0))
+    agent = adversary_agent(worst_model_rate=rate).agent
+    (task,), hp = agent.natures, agent.config.hyperparams()
+    state = jax.jit(lambda key: nature.start(task, key, hp))(jax.random.key(0))  # room for 8
     found = jnp.array([[0.1, 0.9], [0.7, 0.2], [0.3, 0.3]])
-    runner = runner.replace(found_unit=runner.found_unit.at[0, :3].set(found),
-                            found_count=jnp.array([3]))  # fmt: skip
-    agent, n = trainer.agent, 4
-
-    def draws(key):
-        model = jnp.full((n,), acting.AT_DRAW, jnp.int32)
-        unit = acting.draw_units(agent, key)
-        return acting.found_draws(agent, key, model, unit, runner)[1]
-
-    units = np.asarray(jax.vmap(draws)(jax.random.split(jax.random.key(2), 256))).reshape(-1, 2)
+    state = state.replace(found_unit=state.found_unit.at[:3].set(found), found_count=jnp.int32(3))
+    draws = jax.jit(jax.vmap(lambda key: nature.draw(task, state, key, hp)))
+    drawn = draws(jax.random.split(jax.random.key(2), 256))  # 256 x 4 environments
+    units, index = np.asarray(drawn.unit).reshape(-1, 2), np.asarray(drawn.index).ravel()
     at_found = (units[:, None, :] == np.asarray(found)[None]).all(-1)  # (draws, 3)
     got = at_found.any(1).mean()
     if share is None:
@@ -87,12 +84,19 @@ def test_the_worst_share_acts_at_found_models_at_its_rate(rate, share):
         assert at_found.sum(0).min() > 0.2 * at_found.sum()  # each found model drawn
     else:
         assert got == share
-    empty = runner.replace(found_count=jnp.array([0]))  # nothing found yet: as drawn
-    key = jax.random.key(3)
-    drawn = acting.draw_units(agent, key)
-    model, unit = acting.found_draws(agent, key, jnp.zeros(n, jnp.int32), drawn, empty)
-    np.testing.assert_array_equal(unit, drawn)
-    assert not np.any(np.asarray(model) == acting.AT_DRAW)
+    assert (index == nature.DRAWN).all()  # found or drawn in the box: never a held point
+    lengths = np.asarray(drawn.params.length).ravel()  # each acts in the model of its unit
+    np.testing.assert_allclose(lengths, 0.5 + 4.5 * units[:, 0], rtol=1e-6)
+    # nothing found yet: the draw of the same nature without an adversary (its worst
+    # share at the worst held point)
+    key, empty = jax.random.key(3), state.replace(found_count=jnp.int32(0))
+    plain = nature.Nature.of(task.kind, task.models, task.num_envs)  # found=0
+    draw = lambda t: jax.jit(lambda s: nature.draw(t, s, key, hp))(empty)
+    drawn, alone = draw(task), draw(plain)
+    for name in ("index", "unit", "params"):
+        chex.assert_trees_all_equal(getattr(drawn, name), getattr(alone, name))
+    if share is not None:  # the share at the worst held point, the rest in the box
+        assert np.mean(np.asarray(drawn.index) != nature.DRAWN) == share
 
 
 @pytest.mark.parametrize(
@@ -126,7 +130,7 @@ def test_an_adversary_run_resumes_bit_for_bit(tmp_path):
     assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
     _, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
-    assert resumed.found_count.tolist() == [[4], [4]]
+    assert resumed.nature[0].found_count.tolist() == [4, 4]  # per seed
     is_key = lambda x: jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
     plain = lambda t: jax.tree.map(lambda x: jax.random.key_data(x) if is_key(x) else x, t)
     chex.assert_trees_all_equal(plain(resumed), plain(expected))

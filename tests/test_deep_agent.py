@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from conftest import (
     agent_of,
+    head_params,
     random_batch,
     random_transitions,
     small_deep,
@@ -21,9 +22,14 @@ from robust_options import envs, qlearning
 from robust_options.envs import sets as model_sets
 from robust_options.evaluate import evaluate_grid
 from robust_options.qlearning import acting, replay, schedule, targets, update
-from robust_options.qlearning.network import head_params
 
 # Acting ----------------------------------------------------------------------------------
+
+
+def task_loss(agent, params, task, batch, target, hp):
+    """Mean Huber TD loss of ``task``'s head alone on a batch of that task's transitions."""
+    q = agent.q_values(params, task, agent.observe(task, batch.state, agent.nominal(task)))
+    return targets.huber_td_loss(q, batch.action, target, hp.huber_delta)
 
 
 def test_domain_randomisation_acts_in_models_of_the_set():
@@ -248,7 +254,7 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     )
     hp = trainer.config.hyperparams()
     target = targets.td_target(trainer.agent, runner.target_params, 0, batch, hp, runner.params)
-    loss = jax.grad(functools.partial(update.task_loss, trainer.agent))
+    loss = jax.grad(functools.partial(task_loss, trainer.agent))
     grads = jax.jit(loss, static_argnums=1)(runner.params, 0, batch, target, hp)
     assert all(np.all(g == 0) for g in head_leaves(grads, 1))
     assert all(np.any(g != 0) for g in head_leaves(grads, 0))
@@ -269,7 +275,7 @@ def test_a_cartpole_only_batch_leaves_the_acrobot_head_unchanged():
     # The single-head DQN has no such protection: CartPole moves the head Acrobot uses.
     single = two_task_trainer("dqn")
     params = jax.jit(single.init)(jax.random.key(0)).params
-    single_loss = jax.grad(functools.partial(update.task_loss, single.agent))
+    single_loss = jax.grad(functools.partial(task_loss, single.agent))
     grads = jax.jit(single_loss, static_argnums=1)(params, 0, batch, target, hp)
     assert single.agent.head(1) == 0 and all(np.any(g != 0) for g in head_leaves(grads, 0))
 

@@ -1,7 +1,7 @@
 """Deep agents acting in a box: each environment's model drawn uniformly from the box at
-every reset and held in the runner state, stepped in its own params, and resumed exactly."""
+every reset and held in the runner state's nature, stepped in its own params, and resumed
+exactly."""
 
-import dataclasses
 import itertools
 import shutil
 
@@ -9,14 +9,12 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
-import orbax.checkpoint as ocp
 import pytest
 from conftest import agent_of, small_deep
 
 import eval_sweep
 import train
-from robust_options import algorithms
-from robust_options.checkpoint import Checkpoints
+from robust_options import algorithms, nature
 from robust_options.envs.boxes import box_of
 from robust_options.qlearning import acting
 
@@ -38,10 +36,9 @@ def box_agent(algo="dr", **changes):
     return agent_of(small_deep(**{**config, **changes}))
 
 
-def env_params(agent, model, unit, j):
-    """The params environment ``j`` acts in, for the runner's ``model`` and ``unit``."""
-    params, _ = acting.acting_params(agent, 0, model, unit)
-    return jax.tree.map(lambda x: x[j], params)
+def env_params(state, j):
+    """The params environment ``j`` acts in, as its nature ``state`` holds them."""
+    return jax.tree.map(lambda x: x[j], state.params)
 
 
 def collected(trainer, steps, seed=0):
@@ -58,10 +55,10 @@ def collected(trainer, steps, seed=0):
 def test_uniform_draws_land_inside_the_box_and_are_not_its_held_points():
     agent = box_agent().agent
     keys = jax.random.split(jax.random.key(0), 64)
-    unit = jax.vmap(lambda k: acting.draw_units(agent, k))(keys).reshape(-1, 2)
-    model = jax.vmap(lambda k: acting.draw_models(agent, k, *no_returns(agent)))(keys).ravel()
-    assert (np.asarray(model) == acting.AT_DRAW).all()  # every uniform draw is in the box
-    params, _ = acting.acting_params(agent, 0, model, unit)
+    state = jax.jit(jax.vmap(lambda k: start(agent, k)))(keys)  # each environment's, 64 times
+    unit = state.unit.reshape(-1, 2)
+    assert (np.asarray(state.index) == nature.DRAWN).all()  # every uniform draw is in the box
+    params = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), state.params)
     nominal, held = agent.uncertainty[0].nominal, agent.uncertainty[0].values
     for name, (lo, hi) in BOUNDS.items():
         values = np.asarray(getattr(params, name))
@@ -79,18 +76,17 @@ def test_uniform_draws_land_inside_the_box_and_are_not_its_held_points():
     np.testing.assert_allclose(static.omega(0, params), unit, atol=1e-6)
 
 
-def no_returns(agent):
-    """Per-model returns and counts of a fresh run (every held model unvisited)."""
-    k = len(agent.uncertainty[0])
-    return jnp.zeros((1, k)), jnp.zeros((1, k), jnp.int32), agent.config.hyperparams()
+def start(agent, key):
+    """Task 0's nature after its first draw (every held model unvisited)."""
+    return nature.start(agent.natures[0], key, agent.config.hyperparams())
 
 
 @pytest.mark.parametrize(("rate", "held"), [(0.0, 0.0), (1.0, 1.0), (0.5, None)])
 def test_the_worst_nature_in_a_box_acts_at_a_held_point_at_its_rate_else_at_a_draw(rate, held):
     agent = box_agent("dr-worst", worst_model_rate=rate).agent
     keys = jax.random.split(jax.random.key(1), 128)
-    model = jax.vmap(lambda k: acting.draw_models(agent, k, *no_returns(agent)))(keys)
-    share = float(np.mean(np.asarray(model) != acting.AT_DRAW))  # 1024 draws
+    model = jax.jit(jax.vmap(lambda k: start(agent, k).index))(keys)
+    share = float(np.mean(np.asarray(model) != nature.DRAWN))  # 1024 draws
     if held is None:
         assert 0.4 < share < 0.6
     else:
@@ -102,10 +98,9 @@ def test_each_environment_steps_its_own_drawn_params():
     trainer = box_agent()
     env = trainer.agent.envs[0]
     *_, before, after = collected(trainer, 12)
-    model, unit = before.model, before.model_unit
     n = int(after.buffer.size[0])
     items = jax.tree.map(lambda x: x[0, n - NUM_ENVS : n], after.buffer.data)
-    own = [env_params(trainer.agent, model, unit, j) for j in range(NUM_ENVS)]
+    own = [env_params(before.nature[0], j) for j in range(NUM_ENVS)]
     assert len({float(p.length) for p in own}) == NUM_ENVS  # every env a model of its own
 
     def stepped(j, params):
@@ -126,19 +121,20 @@ def test_each_environment_steps_its_own_drawn_params():
 
 @pytest.mark.parametrize("algo", ["dr", "dr-worst"])
 def test_an_environments_model_changes_only_when_its_episode_ends(algo):
-    states = collected(box_agent(algo), 120)
+    states = collected(box_agent(algo), 200)  # 21-27 resets over seeds 0-2
     resets = acted_at_held = 0
     for before, after in itertools.pairwise(states):
-        ended = np.asarray(after.env_state.time) == 0  # auto-reset: a new episode
-        same = np.asarray(after.model_unit == before.model_unit).all(1)
-        same &= np.asarray(after.model == before.model)
+        old, new = before.nature[0], after.nature[0]
+        ended = np.asarray(after.env_state.time) == 0  # reset: a new episode
+        same = np.asarray(new.unit == old.unit).all(1) & np.asarray(new.index == old.index)
+        same &= np.asarray(new.params.length == old.params.length)
         np.testing.assert_array_equal(same, ~ended)  # kept within, redrawn at the end
         resets += ended.sum()
-        acted_at_held += (ended & (np.asarray(before.model) != acting.AT_DRAW)).sum()
+        acted_at_held += (ended & (np.asarray(old.index) != nature.DRAWN)).sum()
     final = states[-1]
     assert resets >= 2 * NUM_ENVS and int(final.episodes[0]) == resets
     # only episodes acted at a held point count toward the held points' returns
-    assert int(final.model_episodes.sum()) == acted_at_held
+    assert int(final.nature[0].model_episodes.sum()) == acted_at_held
     assert (acted_at_held == 0) == (algo == "dr")
 
 
@@ -168,7 +164,7 @@ def test_a_box_run_resumes_bit_for_bit_and_sweeps(tmp_path):
     assert train.main(["--out", str(killed), "--resume", "--eval-episodes", "0"]) == 0
     algorithm, resumed, _ = algorithms.restore(killed)
     _, expected, _ = algorithms.restore(whole)
-    assert resumed.model_unit.shape == (2, 4, 2)  # seeds, envs, box fields
+    assert resumed.nature[0].unit.shape == (2, 4, 2)  # seeds, envs, box fields
     assert box_of(algorithm.sets["CartPole"]) is not None
     chex.assert_trees_all_equal(plain(resumed), plain(expected))  # bit for bit
     assert (killed / "metrics.csv").read_text() == (whole / "metrics.csv").read_text()
@@ -177,31 +173,22 @@ def test_a_box_run_resumes_bit_for_bit_and_sweeps(tmp_path):
     assert len((out / "sweep.csv").read_text().splitlines()) > 2
 
 
+def no_box_draws(state, n):
+    """Whether a task's nature ``state`` holds no box draws (and no found set) for ``n``
+    environments: no unit coordinates at all."""
+    return state.unit.shape == (n, 0) and state.found_unit.shape == (0, 0)
+
+
 def test_finite_sets_and_the_oracle_hold_no_box_draws():
     for algo in ("dr", "dr-worst", "odqn"):
-        runner = jax.jit(agent_of(small_deep(algo=algo, hidden_size=16)).init)(jax.random.key(0))
-        assert runner.model_unit is None
+        trainer = agent_of(small_deep(algo=algo, hidden_size=16))
+        assert all(task.box is None for task in trainer.agent.natures)
+        runner = jax.eval_shape(trainer.init, jax.random.key(0))  # shapes: nothing to run
+        n = trainer.agent.config.num_envs
+        assert all(no_box_draws(state, n) for state in runner.nature)
     oracle = box_agent("oracle", acting_model=1)  # every env at held point 1 of the box
-    runner = jax.jit(oracle.init)(jax.random.key(0))
-    assert runner.model_unit is None and (np.asarray(runner.model) == 1).all()
-    params, _ = acting.acting_params(oracle.agent, 0, runner.model)
+    assert oracle.agent.natures[0].box is None
+    (state,) = jax.jit(oracle.init)(jax.random.key(0)).nature
+    assert no_box_draws(state, NUM_ENVS) and (np.asarray(state.index) == 1).all()
     for name, values in oracle.agent.uncertainty[0].values.items():
-        np.testing.assert_array_equal(getattr(params, name), np.float32(values[1]))
-
-
-def test_a_checkpoint_written_before_the_box_draws_existed_still_restores(tmp_path):
-    trainer = agent_of(small_deep(algo="dr", hidden_size=16))
-    state = jax.jit(trainer.init)(jax.random.key(0))
-    fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
-    for added in ("model_unit", "found_unit", "found_count"):  # box draws, the adversary
-        assert fields.pop(added) is None
-    old = Checkpoints(tmp_path / "old")  # a finite run's state as orbax wrote it before
-    old.save(1, fields)
-    restored = old.restore(1, jax.eval_shape(trainer.init, jax.random.key(0)))
-    old.close()
-    chex.assert_trees_all_equal(plain(restored), plain(state))
-    new = Checkpoints(tmp_path / "new")  # and a finite run writes no box draws
-    new.save(1, state)
-    written = new._manager.restore(1, args=ocp.args.StandardRestore())
-    new.close()
-    assert sorted(written) == sorted(fields)
+        np.testing.assert_array_equal(getattr(state.params, name), np.float32(values[1]))

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import sys
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +15,6 @@ import train
 from robust_options import algorithms, qlearning
 from robust_options import config as cfg
 from robust_options.envs import sets as model_sets
-from robust_options.qlearning.config import chunk_notes
 
 
 @pytest.mark.parametrize(
@@ -29,7 +29,6 @@ from robust_options.qlearning.config import chunk_notes
         ({"tasks": ("CartPole", "Pendulum")}, "tasks"),
         ({"tasks": ()}, "tasks"),
         ({"gamma": 1.5}, "gamma"),
-        ({"max_steps": 1009, "chunk_steps": 300}, "max_steps"),  # 1009 is prime
         ({"max_steps": 1001, "chunk_steps": 500, "num_envs": 2}, "max_steps"),
         ({"total_episodes": 3001}, "total_episodes"),
         ({"target_tau": 0.0}, "target_tau"),
@@ -47,7 +46,7 @@ def test_bad_config_values_fail_naming_the_field(changes, field):
     [
         ({"num_envs": 0}, "num_envs"),
         ({"num_envs": 3, "chunk_steps": 40}, "chunk_steps"),
-        ({"num_envs": 40, "return_window": 20}, "num_envs"),
+        ({"num_envs": 400, "chunk_steps": 400, "max_steps": 400}, "num_envs"),
         ({"updates_per_step": 0}, "updates_per_step"),
         ({"dueling": "yes"}, "dueling"),
         ({"double_dqn": 1}, "double_dqn"),
@@ -59,30 +58,29 @@ def test_bad_feature_values_fail_naming_the_field(changes, field):
 
 
 @pytest.mark.parametrize(
-    "max_steps, chunk_steps, num_envs, length",
+    "max_steps, chunk_steps, num_envs, chunks, last",
     [
-        (150_000, 15_000, 1, 15_000),  # divides: the chunks asked for, nothing said
-        (20_000, 15_000, 1, 10_000),  # a first small run: 2 chunks of 10k
-        (25_000, 15_000, 1, 12_500),
-        (20_001, 15_000, 1, 6_667),  # 3 x 59 x 113: 3 chunks
-        (12_345, 15_000, 1, 12_345),  # less than a chunk: one chunk
-        (1_000, 300, 4, 200),  # multiples of num_envs: 250 would not be
+        (150_000, 15_000, 1, 10, 15_000),  # divides: the chunks asked for, nothing said
+        (20_000, 15_000, 1, 2, 5_000),  # the last chunk shorter
+        (20_003, 15_000, 1, 2, 5_003),  # a prime: refused before, now its last chunk
+        (12_345, 15_000, 1, 1, 12_345),  # less than a chunk: one chunk
+        (1_000, 300, 4, 4, 100),  # multiples of num_envs
     ],
 )
-def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_does(
-    max_steps, chunk_steps, num_envs, length
+def test_a_run_is_chunks_of_chunk_steps_and_the_last_may_be_shorter(
+    max_steps, chunk_steps, num_envs, chunks, last
 ):
     config = qlearning.DQNConfig(
         "odqn", max_steps=max_steps, chunk_steps=chunk_steps, num_envs=num_envs
     )
-    assert config.chunk_length == length and config.num_chunks * length == max_steps
-    assert config.scan_steps * num_envs == length and config.chunk_steps == chunk_steps
-    if length == chunk_steps:
-        assert chunk_notes(config) == ()
+    assert config.num_chunks == chunks and config.chunk_length == min(chunk_steps, max_steps)
+    assert (chunks - 1) * config.chunk_length + last == max_steps
+    assert config.total_scan_steps * num_envs == max_steps
+    if last == config.chunk_length:
+        assert config.notes() == ()
     else:
-        (note,) = chunk_notes(config)
-        assert f"max_steps {max_steps} is not a multiple of chunk_steps {chunk_steps}" in note
-        assert f"of {length} env steps per task instead" in note
+        (note,) = config.notes()
+        assert f"{chunks} chunks of {chunk_steps} env steps per task, the last of {last}" in note
     # What train.py builds, and what a resume rebuilds from the saved config.json.
     argv = ["--algo", "odqn", "--max-steps", str(max_steps), "--chunk-steps", str(chunk_steps),
             "--num-envs", str(num_envs)]  # fmt: skip
@@ -95,11 +93,20 @@ def test_max_steps_that_chunk_steps_does_not_divide_run_the_longest_chunk_that_d
     )
 
 
-def test_a_max_steps_that_splits_only_into_short_chunks_is_refused_naming_two_that_do():
-    with pytest.raises(ValueError, match=r"^max_steps must be .* as 20002 and 20004 are, got"):
-        qlearning.DQNConfig(max_steps=20_003)  # 83 x 241: chunks of at most 241 steps
-    with pytest.raises(ValueError, match=r"num_envs \(4\), as 4032 and 4048 are, got 4036"):
-        qlearning.DQNConfig(max_steps=4_036, chunk_steps=300, num_envs=4)  # 4 x 1009
+def test_the_last_shorter_chunk_steps_only_up_to_max_steps():
+    """A run of 3 chunks of 40 steps, the last of 20, ends as a run of 2 chunks of 50."""
+    short = small_two_models(max_steps=100, chunk_steps=40, tasks=("CartPole",))
+    whole = small_two_models(max_steps=100, chunk_steps=50, tasks=("CartPole",))
+    states, metrics = [], []
+    for config in (short, whole):
+        algorithm = algorithms.family_of("rodqn").make_train(config)
+        state, m = jax.jit(algorithm.train)(jax.random.key(0))
+        states.append(state)
+        metrics.append(m)
+    assert metrics[0]["env_steps"][:, 0].tolist() == [40, 80, 100]
+    assert bool(metrics[0]["done"][-1]) and not bool(metrics[0]["done"][-2])
+    chex.assert_trees_all_close(states[0].params, states[1].params, rtol=1e-6, atol=1e-7)
+    assert int(states[0].step) == int(states[1].step) == 100
 
 
 def test_the_paper_budget_is_one_field():

@@ -5,10 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import agent_of
+from conftest import agent_of, head_params
 
 from robust_options import qlearning
-from robust_options.qlearning.network import QNetwork, head_params, pad_observation
+from robust_options.qlearning.network import QNetwork, pad_observation
 
 
 def test_option_heads_duplicate_the_last_hidden_and_output_layers():

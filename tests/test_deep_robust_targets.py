@@ -219,18 +219,10 @@ def test_the_per_step_adversary_steps_the_model_that_minimises_the_agents_backup
     runner = runner.replace(params=params)
     state = jax.tree.map(lambda x: x[0], runner.env_state)
     state = state.replace(physics=jnp.array([0.3, -0.2, 2.0, -3.0], jnp.float32))
-    env_key = jax.random.key(6)
+    act_key = jax.random.key(6)
     step = jax.jit(
         lambda: qlearning.acting.env_step(
-            agent.agent,
-            0,
-            params,
-            jnp.float32(0.0),
-            state,
-            agent.agent.nominal(0),
-            env_key,
-            env_key,
-            GAMMA,
+            agent.agent, 0, params, jnp.float32(0.0), state, agent.agent.nominal(0), act_key, GAMMA
         )
     )
     item = step()[0]

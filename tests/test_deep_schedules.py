@@ -5,15 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import small_deep
+from conftest import head_params, small_deep
 from scipy import stats
 
-from robust_options import envs, qlearning
+from robust_options import envs, nature, qlearning
 from robust_options.envs import sets as model_sets
-from robust_options.qlearning import acting
-from robust_options.qlearning.config import chunk_notes
 from robust_options.qlearning.layout import task_slice
-from robust_options.qlearning.network import head_params
 
 CARTPOLE_SET = (model_sets.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 3.0, 4.5]),)
 
@@ -21,29 +18,33 @@ CARTPOLE_SET = (model_sets.from_values(envs.CartPoleParams(), length=[0.5, 1.5, 
 
 
 def test_record_returns_is_the_exact_mean_then_an_average_of_rate_one_over_window():
-    mean, count = jnp.zeros((1, 3)), jnp.zeros((1, 3), jnp.int32)
-    record = lambda m, c, model, ret, done: acting.record_returns(
-        m, c, jnp.array([model]), jnp.array([ret], jnp.float32), jnp.array([done]), window=2
+    mean, count = jnp.zeros(3), jnp.zeros(3, jnp.int32)
+    record = lambda m, c, model, ret, done: nature.record_returns(
+        m, c, jnp.array(model), jnp.array(ret, jnp.float32), jnp.array(done), window=2
     )
     mean, count = record(mean, count, [1], [10.0], [True])
-    np.testing.assert_allclose(mean, [[0, 10, 0]])
+    np.testing.assert_allclose(mean, [0, 10, 0])
     mean, count = record(mean, count, [1], [99.0], [False])  # unfinished: no change
-    np.testing.assert_allclose(mean, [[0, 10, 0]])
+    np.testing.assert_allclose(mean, [0, 10, 0])
     mean, count = record(mean, count, [1], [20.0], [True])
-    np.testing.assert_allclose(mean, [[0, 15, 0]])  # the exact mean of two
+    np.testing.assert_allclose(mean, [0, 15, 0])  # the exact mean of two
     mean, count = record(mean, count, [1], [30.0], [True])
-    np.testing.assert_allclose(mean, [[0, 22.5, 0]])  # then 15 + (30 - 15) / 2
+    np.testing.assert_allclose(mean, [0, 22.5, 0])  # then 15 + (30 - 15) / 2
     # Two environments finishing together in models 0 and 2, and two in model 2.
     mean, count = record(mean, count, [0, 2], [4.0, 8.0], [True, True])
-    np.testing.assert_allclose(mean, [[4, 22.5, 8]])
+    np.testing.assert_allclose(mean, [4, 22.5, 8])
     mean, count = record(mean, count, [2, 2], [2.0, 6.0], [True, True])
-    np.testing.assert_allclose(mean, [[4, 22.5, 8 + (4 - 8) * 2 / 2]])
-    np.testing.assert_array_equal(count, [[1, 3, 3]])
+    np.testing.assert_allclose(mean, [4, 22.5, 8 + (4 - 8) * 2 / 2])
+    np.testing.assert_array_equal(count, [1, 3, 3])
+    # An episode at a box point or a found model (DRAWN) is credited to no held model.
+    same = record(mean, count, [nature.DRAWN], [-50.0], [True])
+    np.testing.assert_array_equal(same[0], mean)
+    np.testing.assert_array_equal(same[1], count)
 
 
 def test_the_worst_model_is_an_unvisited_one_else_the_lowest_with_ties_broken_at_random():
     keys = jax.random.split(jax.random.key(0), 200)
-    pick = jax.vmap(acting.worst_model, in_axes=(None, None, 0))
+    pick = jax.vmap(nature.worst_model, in_axes=(None, None, 0))
     unvisited = pick(jnp.array([1.0, -5.0, 3.0, 2.0]), jnp.array([1, 1, 0, 0]), keys)
     assert set(np.asarray(unvisited).tolist()) == {2, 3}  # both, never a visited one
     lowest = pick(jnp.array([1.0, -5.0, 3.0]), jnp.array([4, 4, 4]), keys)
@@ -55,9 +56,9 @@ def test_the_worst_model_is_an_unvisited_one_else_the_lowest_with_ties_broken_at
 # The natures' draws -------------------------------------------------------------------
 
 
-def draws(algo, n=64, **changes):
-    """The models drawn for ``n`` environments, for stats where model 2 has the lowest
-    return (one draw per environment, each independent of the others)."""
+def drawn(algo, n=64, **changes):
+    """The nature state of ``n`` environments after one draw by the agent's nature, for
+    stats where model 2 has the lowest return (each draw independent of the others)."""
     config = small_deep(
         algo=algo,
         num_envs=n,
@@ -67,12 +68,18 @@ def draws(algo, n=64, **changes):
         chunk_steps=n,
         **changes,
     )
-    agent = qlearning.make_dqn(config, CARTPOLE_SET)
-    mean = jnp.array([[200.0, 150.0, 20.0, 90.0]])
-    count = jnp.full((1, 4), 5, jnp.int32)
-    return np.asarray(
-        acting.draw_models(agent.agent, jax.random.key(1), mean, count, config.hyperparams())
+    agent = qlearning.make_dqn(config, CARTPOLE_SET).agent
+    (task,), hp = agent.natures, config.hyperparams()
+    state = nature.start(task, jax.random.key(0), hp).replace(
+        model_return=jnp.array([200.0, 150.0, 20.0, 90.0]),
+        model_episodes=jnp.full((4,), 5, jnp.int32),
     )
+    return nature.draw(task, state, jax.random.key(1), hp)
+
+
+def draws(algo, n=64, **changes):
+    """The held model index each of ``n`` environments draws (:func:`drawn`)."""
+    return np.asarray(drawn(algo, n, **changes).index)
 
 
 def test_dr_worst_at_rate_zero_draws_what_dr_draws_and_at_rate_one_the_worst_model():
@@ -97,8 +104,15 @@ def test_dr_worst_at_rate_zero_draws_what_dr_draws_and_at_rate_one_the_worst_mod
 
 
 def test_the_nominal_natures_draw_the_nominal_model_and_the_oracle_its_fixed_one():
-    assert (draws("odqn") == 0).all() and (draws("odqn-adversary") == 0).all()
-    assert (draws("oracle", acting_model=3) == 3).all()
+    nominal = CARTPOLE_SET[0].nominal
+    for algo in ("odqn", "odqn-adversary"):  # the per-step adversary resets in it too
+        state = drawn(algo)
+        assert (np.asarray(state.index) == nature.DRAWN).all()  # credited to no held model
+        for name in ("length", "masspole", "masscart"):
+            np.testing.assert_array_equal(getattr(state.params, name), getattr(nominal, name))
+    oracle = drawn("oracle", acting_model=3)
+    assert (np.asarray(oracle.index) == 3).all()
+    np.testing.assert_array_equal(oracle.params.length, np.float32(4.5))
 
 
 def steps_match(trainer, runner, params):
@@ -110,14 +124,14 @@ def steps_match(trainer, runner, params):
 
 
 def test_the_oracle_acts_in_its_model_in_every_episode():
-    # 150 does not divide max_steps: two chunks of 100 steps run instead.
+    # 150 does not divide max_steps: a chunk of 150 steps, then the last 50.
     config = small_deep(algo="oracle", acting_model=2, max_steps=200, chunk_steps=150)
     trainer = qlearning.make_dqn(config, CARTPOLE_SET)
-    assert config.num_chunks == 2 and chunk_notes(config)
+    assert config.num_chunks == 2 and config.notes()
     run_chunk = jax.jit(trainer.run_chunk)
     first, halfway = run_chunk(trainer.init(jax.random.key(0)))
     runner, metrics = run_chunk(first)
-    assert [int(m["env_steps"][0]) for m in (halfway, metrics)] == [100, config.max_steps]
+    assert [int(m["env_steps"][0]) for m in (halfway, metrics)] == [150, config.max_steps]
     # episodes counts since the start (trainer.METRICS): the second chunk's are added.
     assert int(metrics["episodes"][0]) == int(runner.episodes[0]) > 3
     assert int(metrics["episodes"][0]) > int(halfway["episodes"][0]) > 0
@@ -133,9 +147,9 @@ def test_dr_worst_acts_most_in_the_model_where_it_does_worst():
     config = small_deep(algo="dr-worst", worst_model_rate=0.9, max_steps=2000, chunk_steps=2000)
     trainer = qlearning.make_dqn(config, sets)
     runner, _ = jax.jit(trainer.run_chunk)(trainer.init(jax.random.key(0)))
-    episodes = np.asarray(runner.model_episodes[0])
+    episodes = np.asarray(runner.nature[0].model_episodes)
     assert episodes.argmax() == 1 and episodes[1] > 0.6 * episodes.sum()
-    returns = np.asarray(runner.model_return[0])
+    returns = np.asarray(runner.nature[0].model_return)
     assert returns.argmin() == 1
 
 

@@ -121,6 +121,10 @@ def test_td_error_bootstraps_through_truncation_never_through_termination():
         ({"critic_lr": 0.0}, "critic_lr"),
         ({"num_hyperplanes": -1}, "num_hyperplanes"),
         ({"chunk_steps": 0}, "chunk_steps"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"num_envs": 2, "chunk_steps": 301, "max_steps": 1200}, "chunk_steps"),
+        ({"num_envs": 2, "chunk_steps": 600, "max_steps": 1201}, "max_steps"),
+        ({"num_envs": 4, "chunk_steps": 4, "max_steps": 2}, "max_steps"),
         ({"robust": 1}, "robust"),
         ({"bins": (1, 1, 8)}, "bin_lows"),
         ({"partition_scale": (1.0, 1.0, 0.0, 1.0)}, "partition_scale"),
@@ -152,7 +156,7 @@ def test_the_family_builds_each_agent_from_its_name_and_validates():
         algorithms.make_train("asap", {"gamma": 1.0})
 
 
-SMALL = {"chunk_steps": 300, "num_chunks": 2, "num_envs": 2}
+SMALL = {"max_steps": 1200, "chunk_steps": 600, "num_envs": 2}
 
 
 def checkpoint(state):
@@ -189,8 +193,40 @@ def test_seeds_are_distinct_reproducible_and_chunks_resume_exactly():
     np.testing.assert_array_equal(critic[0], critic[2])
     assert not np.allclose(critic[0], critic[1])
     assert not np.allclose(final.policy.chi[0], final.policy.chi[1])
-    assert int(second["env_steps"][0]) == 2 * 300 * 2
+    assert int(second["env_steps"][0]) == 1200
     assert np.isfinite(second["td_error_abs"]).all() and (second["chunk_episodes"] > 0).all()
+
+
+def test_a_run_is_chunks_of_chunk_steps_env_steps_the_last_maybe_shorter():
+    config = ac.agent_config("asap", max_steps=1000, chunk_steps=400, num_envs=4)
+    assert (config.num_updates, config.chunk_updates, config.num_chunks) == (250, 100, 3)
+    assert config.notes() == (
+        "3 chunks of 400 env steps, the last of 200 (max_steps 1000 is not a multiple of "
+        "chunk_steps)",
+    )
+    default = ac.agent_config("asap")  # 10 chunks of 20k updates of one environment
+    assert (default.num_chunks, default.chunk_updates, default.notes()) == (10, 20_000, ())
+    longer = ac.agent_config("asap", max_steps=100, chunk_steps=1000)  # a chunk is at most the run
+    assert (longer.num_chunks, longer.chunk_updates, longer.notes()) == (1, 100, ())
+
+
+def test_the_steps_past_max_steps_change_nothing():
+    """max_steps 500 in chunks of 200 (2 environments): the last chunk's 50 updates past the
+    run are masked, so the run ends as one in chunks of 100 does, after exactly 500 steps."""
+    shape = {"max_steps": 500, "num_envs": 2}
+    short, whole = (
+        ac.make_actor_critic(ac.agent_config("robust-asap", **shape, chunk_steps=n), PAPER_SET)
+        for n in (200, 100)
+    )
+    assert (short.num_chunks, whole.num_chunks) == (3, 5) and short.notes and not whole.notes
+    (a, m), (b, n) = (jax.jit(t.train)(jax.random.key(0)) for t in (short, whole))
+    assert m["env_steps"].tolist() == [200, 400, 500] and n["env_steps"].tolist()[-1] == 500
+    for x, y in zip(jax.tree.leaves(checkpoint(a)), jax.tree.leaves(checkpoint(b)), strict=True):
+        np.testing.assert_array_equal(x, y)
+    # the last chunk reports its 50 updates within the run: whole's last chunk
+    np.testing.assert_array_equal(m["chunk_episodes"][-1], n["chunk_episodes"][-1])
+    for name in ("chunk_return", "td_error_abs", "value", "entropy"):
+        np.testing.assert_allclose(m[name][-1], n[name][-1], rtol=1e-6, err_msg=name)
 
 
 def test_greedy_policy_drives_evaluate_grid():
@@ -248,7 +284,7 @@ LONG_POLES = sets.from_values(ENV.default_params, length=[4.0, 5.0])
 @pytest.mark.parametrize("source", ["make_train", "family"])
 def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
     """One step's critic update equals the one brute-forced over the trainer's own set."""
-    one_step = {"chunk_steps": 1, "num_chunks": 1, "gamma": GAMMA}
+    one_step = {"max_steps": 1, "chunk_steps": 1, "gamma": GAMMA}
     if source == "make_train":
         trainer = ac.make_actor_critic(ac.agent_config("robust-asap", **one_step), LONG_POLES)
         assert trainer.sets["CartPole"] is LONG_POLES
@@ -269,7 +305,7 @@ def test_the_trainer_carries_the_set_its_robust_td_error_used(source):
 
 
 def test_a_non_robust_agent_carries_the_set_but_its_td_error_ignores_it():
-    config = ac.agent_config("asap", chunk_steps=50, num_chunks=1)
+    config = ac.agent_config("asap", max_steps=50, chunk_steps=50)
     other = sets.from_values(ENV.default_params, length=[0.5, 5.0])
     runs = [ac.make_actor_critic(config, model_set) for model_set in (PAPER_SET, other)]
     assert runs[1].sets["CartPole"] is other

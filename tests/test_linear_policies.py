@@ -13,6 +13,11 @@ from robust_options.linear.features import CoarseFeatures, partition_features
 THETA = 12 * 2 * math.pi / 360
 
 
+def option_probs(params, psi):
+    """``p_beta(. | x)``, the probability of executing each option."""
+    return jnp.exp(policies.log_partition_probs(params.beta, psi))
+
+
 def test_coarse_features_are_one_hot_over_the_product_of_bins():
     features = CoarseFeatures()
     assert features.size == 40
@@ -59,9 +64,9 @@ def test_partition_and_action_probabilities_sum_to_one(k):
     keys = jax.random.split(jax.random.key(k), 20)
     psi = jax.random.normal(jax.random.key(99), (20, 5))
     params = jax.vmap(random_policy, in_axes=(0, None))(keys, k)
-    p, pi = jax.jit(
-        jax.vmap(lambda q, x: (policies.option_probs(q, x), policies.action_probs(q, x)))
-    )(params, psi)
+    p, pi = jax.jit(jax.vmap(lambda q, x: (option_probs(q, x), policies.action_probs(q, x))))(
+        params, psi
+    )
     assert p.shape == (20, 2**k) and pi.shape == (20, 3)
     np.testing.assert_allclose(p.sum(-1), 1.0, rtol=1e-5)
     np.testing.assert_allclose(pi.sum(-1), 1.0, rtol=1e-5)
@@ -72,9 +77,7 @@ def test_partition_is_the_product_of_hyperplane_sigmoids():
     params = random_policy(jax.random.key(0), 2)
     psi = jnp.array([0.3, -1.0, 0.5, 2.0, 1.0])
     s = np.asarray(jax.nn.sigmoid(params.beta @ psi))
-    p, pi = jax.jit(lambda q, x: (policies.option_probs(q, x), policies.action_probs(q, x)))(
-        params, psi
-    )
+    p, pi = jax.jit(lambda q, x: (option_probs(q, x), policies.action_probs(q, x)))(params, psi)
     # option i has bits (b_0, b_1) = (i & 1, i >> 1)
     expected = [(1 - s[0]) * (1 - s[1]), s[0] * (1 - s[1]), (1 - s[0]) * s[1], s[0] * s[1]]
     np.testing.assert_allclose(p, expected, rtol=1e-5)

@@ -7,6 +7,7 @@ is its expectation, so the backup is ``min_p r(s, a) + gamma P_p[s, a] @ V``, th
 (s, a)-rectangular robust operator ``sigma`` of the paper's Background.
 """
 
+import warnings
 from functools import partial
 
 import chex
@@ -271,7 +272,7 @@ def test_compatible_critic_gives_the_same_gradient(k):
         assert np.abs(f - (q - v[:, None])).max() > 0.1
 
 
-SMALL = {"num_envs": 4, "rollout_steps": 50, "chunk_iterations": 2, "num_chunks": 2}
+SMALL = {"num_envs": 4, "rollout_steps": 50, "max_steps": 800, "chunk_steps": 400}
 
 
 def test_ropi_on_cartpole_converges_each_rpvi_and_seeds_differ():
@@ -303,7 +304,7 @@ def test_ropi_backs_up_over_the_set_it_carries():
             "nominal": sets.from_values(nominal, length=[0.5]),
             "long": sets.from_values(nominal, length=[4.0, 5.0]),
         }
-        one = {"num_envs": 2, "rollout_steps": 20, "chunk_iterations": 1, "num_chunks": 1}
+        one = {"num_envs": 2, "rollout_steps": 20, "max_steps": 40, "chunk_steps": 40}
         runs = {name: ropi.make_ropi(ropi.RopiConfig(**one), s) for name, s in model_sets.items()}
         runs["non-robust"] = ropi.make_ropi(
             ropi.RopiConfig(robust=False, **one), model_sets["long"]
@@ -322,8 +323,61 @@ def test_ropi_backs_up_over_the_set_it_carries():
         ({"rollout_steps": 0}, "rollout_steps"),
         ({"ridge": -1.0}, "ridge"),
         ({"gamma": -0.1}, "gamma"),
+        ({"chunk_steps": 0}, "chunk_steps"),
+        ({"max_steps": 3199}, "max_steps"),  # less than one iteration, 16 x 200 env steps
     ],
 )
 def test_bad_config_names_the_field_and_value(kwargs, field):
     with pytest.raises(ValueError, match=f"{field} must be .* got"):
         ropi.RopiConfig(**kwargs)
+
+
+def test_a_run_is_whole_iterations_in_chunks_of_chunk_steps_the_last_maybe_shorter():
+    config = ropi.RopiConfig(num_envs=2, rollout_steps=20, max_steps=130, chunk_steps=100)
+    assert config.steps_per_iteration == 40 and config.num_iterations == 3
+    assert config.chunk_iterations == 2 and config.num_chunks == 2
+    (note,) = config.notes()
+    assert (
+        note
+        == "3 iterations of 40 env steps (120 of max_steps 130), in 2 chunks of 2, the last of 1"
+    )
+    assert ropi.RopiConfig().num_chunks == 10 and ropi.RopiConfig().chunk_iterations == 10
+    assert ropi.RopiConfig().notes() == ()
+    # a chunk is at least one iteration, at most the run
+    assert (
+        ropi.RopiConfig(num_envs=2, rollout_steps=20, max_steps=80, chunk_steps=1).chunk_iterations
+        == 1
+    )
+    assert (
+        ropi.RopiConfig(num_envs=2, rollout_steps=20, max_steps=80, chunk_steps=10**6).num_chunks
+        == 1
+    )
+
+
+def plain(state):
+    """``state`` as plain arrays: keys as their data."""
+    is_key = lambda x: jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+    return jax.tree.map(lambda x: jax.random.key_data(x) if is_key(x) else x, state)
+
+
+def test_the_iterations_past_max_steps_change_nothing():
+    """max_steps of 3 iterations in chunks of 2: the last chunk's second iteration is
+    masked, so the run ends as one in chunks of 1 does, after exactly 3 iterations."""
+    with jax.enable_x64(False):
+        shape = {"num_envs": 2, "rollout_steps": 20, "max_steps": 120}
+        short = algorithms.make_train("ropi", {**shape, "chunk_steps": 80})
+        whole = algorithms.make_train("ropi", {**shape, "chunk_steps": 40})
+        assert (short.num_chunks, whole.num_chunks) == (2, 3)
+        assert short.notes == ("3 iterations of 40 env steps, in 2 chunks of 2, the last of 1",)
+        key = jax.random.key(3)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ropi.RpviWarning)
+            (a, m), (b, n) = (jax.jit(t.train)(key) for t in (short, whole))
+        assert m["env_steps"].tolist() == [80, 120] and n["env_steps"].tolist() == [40, 80, 120]
+        for x, y in zip(jax.tree.leaves(plain(a)), jax.tree.leaves(plain(b)), strict=True):
+            np.testing.assert_array_equal(x, y)
+        # the last chunk reports its one iteration within the run: whole's last chunk
+        for name in ("chunk_episodes", "rpvi_failures", "rpvi_residual", "rpvi_contraction"):
+            np.testing.assert_array_equal(m[name][-1], n[name][-1], err_msg=name)
+        for name in ("chunk_return", "td_error_abs", "value", "rpvi_iterations", "grad_norm"):
+            np.testing.assert_allclose(m[name][-1], n[name][-1], rtol=1e-6, err_msg=name)

@@ -14,10 +14,10 @@ from robust_options.linear import actor_critic, ropi
 from robust_options.linear.family import LINEAR, ROPI
 
 TINY = {
-    "robust-asap": ["--algo", "robust-asap", "--chunk-steps", "50", "--num-chunks", "1"],
+    "robust-asap": ["--algo", "robust-asap", "--max-steps", "50", "--chunk-steps", "50"],
     "ropi": [
         *["--algo", "ropi", "--num-envs", "2", "--rollout-steps", "10"],
-        *["--chunk-iterations", "1", "--num-chunks", "1"],
+        *["--max-steps", "20", "--chunk-steps", "20"],
     ],
 }
 RUN = ["--seeds", "1", "--eval-episodes", "0"]

@@ -183,7 +183,7 @@ def test_an_audit_by_regret_refuses_halving_and_a_reference_without_the_task():
 def one_seed_run(tmp_path_factory):
     """A tiny ASAP run of one seed: as its own reference, its regret is 0 everywhere."""
     out = tmp_path_factory.mktemp("runs") / "asap"
-    flags = "--algo asap --seeds 1 --chunk-steps 2000 --num-chunks 1 --eval-episodes 0"
+    flags = "--algo asap --seeds 1 --max-steps 2000 --chunk-steps 2000 --eval-episodes 0"
     assert train.main([*flags.split(), "--out", str(out)]) == 0
     return out
 

@@ -26,9 +26,9 @@ FLAGS = {
     "rodqn": "--algo rodqn --tasks CartPole --max-steps 200 --chunk-steps 100 --num-models 2 "
     "--buffer-size 128 --batch-size 8 --learning-starts 50 --exploration-steps 100 "
     "--hidden-size 16",
-    "asap": "--algo asap --chunk-steps 200 --num-chunks 2",
-    "robust-asap": "--algo robust-asap --chunk-steps 200 --num-chunks 2",
-    "ropi": "--algo ropi --num-envs 2 --rollout-steps 20 --chunk-iterations 1 --num-chunks 2",
+    "asap": "--algo asap --max-steps 400 --chunk-steps 200",
+    "robust-asap": "--algo robust-asap --max-steps 400 --chunk-steps 200",
+    "ropi": "--algo ropi --num-envs 2 --rollout-steps 20 --max-steps 80 --chunk-steps 40",
 }
 
 

@@ -133,7 +133,7 @@ def test_solved_fraction_uses_each_tasks_threshold():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "asap"
-    flags = "--algo asap --seeds 2 --chunk-steps 2000 --num-chunks 1 --eval-episodes 0"
+    flags = "--algo asap --seeds 2 --max-steps 2000 --chunk-steps 2000 --eval-episodes 0"
     code = train.main([*flags.split(), "--out", str(out)])
     assert code == 0
     return out

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import agent_of, random_batch, scaled_params, small_deep
 
-from robust_options import envs
+from robust_options import envs, nature
 from robust_options.algorithm import told
 from robust_options.envs import sets as model_sets
 from robust_options.evaluate import evaluate_grid
@@ -82,11 +82,11 @@ def test_the_universal_agent_acts_greedily_at_its_own_environments_omega():
     after = jax.jit(lambda r, k: acting.collect(agent, r, k, jnp.ones((1,), bool)))(
         runner, jax.random.key(1)
     )
-    # By hand: every environment acts at its uniform draw from the box (model -1), whose
+    # By hand: every environment acts at its uniform draw from the box (index DRAWN), whose
     # unit coordinates are its omega, the box's fields scaled to [0, 1]; CartPole observes
     # its state; the network's only head is task 0's.
-    assert (np.asarray(runner.model) == -1).all()
-    s, omega = runner.env_state.physics, runner.model_unit
+    assert (np.asarray(runner.nature[0].index) == nature.DRAWN).all()
+    s, omega = runner.env_state.physics, runner.nature[0].unit
     lengths, masspoles = 0.5 + 4.5 * omega[:, 0], 0.05 + 0.45 * omega[:, 1]
     q_told = agent.network.apply(runner.params, jnp.concatenate([s, omega], -1), 0)
     actions = after.buffer.data.action[0, :10]

@@ -160,8 +160,10 @@ def import_run_plugins(
         path, saved = entry["plugin"], entry["sha256"]
         imported = cfg.code_sha256(cfg.import_plugin_file(path, plugin_source(entry, run_dir, log)))
         if imported != saved:
-            log(f"warning: {run_dir} trained with {path} at sha256 {saved}; the code "
-                f"imported has sha256 {imported}")  # fmt: skip
+            log(
+                f"warning: {run_dir} trained with {path} at sha256 {saved}; the code "
+                f"imported has sha256 {imported}"
+            )
 
 
 def plugin_source(

@@ -18,9 +18,13 @@ from robust_options.envs.specs import attack_box
 from robust_options.saved_runs import Restored, restore_reference_run, restore_runs
 
 # The audit's counted settings (audit_run's keywords) and their defaults.
-COUNTS = {"budget": audit.DEFAULT_BUDGET, "search_episodes": audit.SEARCH_EPISODES,
-          "validation_episodes": audit.VALIDATION_EPISODES,
-          "final_episodes": audit.FINAL_EPISODES, "lanes": audit.LANES}  # fmt: skip
+COUNTS = {
+    "budget": audit.DEFAULT_BUDGET,
+    "search_episodes": audit.SEARCH_EPISODES,
+    "validation_episodes": audit.VALIDATION_EPISODES,
+    "final_episodes": audit.FINAL_EPISODES,
+    "lanes": audit.LANES,
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,10 +102,18 @@ def audit_runs(
         algorithm, state, _ = plan.restored[agent]
         at = f"{agent} on {task}"
         results.setdefault(task, {})[agent] = audit.audit_run(
-            algorithm, state, task, b, fresh_episodes=episodes, devices=devices,
-            tie_mass=audit.TIE_MASS if halve else None, seed=seed, reference=plan.reference,
-            log=None if log is None else lambda line, at=at: log(f"{at}: {line}"), **counts,
-        )  # fmt: skip
+            algorithm,
+            state,
+            task,
+            b,
+            fresh_episodes=episodes,
+            devices=devices,
+            tie_mass=audit.TIE_MASS if halve else None,
+            seed=seed,
+            reference=plan.reference,
+            log=None if log is None else lambda line, at=at: log(f"{at}: {line}"),
+            **counts,
+        )
     return results
 
 

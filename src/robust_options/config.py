@@ -69,6 +69,13 @@ def field(default: Any, help: str, *, traced: bool = False) -> Any:
     return dataclasses.field(default=default, metadata={"help": help, "traced": traced})
 
 
+def override(cls: type, name: str, default: Any) -> Any:
+    """Field ``name`` of config dataclass ``cls`` with another default, for a subclass: its
+    meaning and its traced mark kept, so a field is still declared once."""
+    base = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return dataclasses.field(default=default, metadata=base.metadata)
+
+
 def traced_fields(cls: type) -> tuple[str, ...]:
     """The fields of config dataclass ``cls`` declared with ``field(..., traced=True)``."""
     return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("traced", False))

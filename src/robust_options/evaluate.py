@@ -162,9 +162,12 @@ def _sharded(
     # step, which the check would refuse; each device's output is its own by design.
     whole = PartitionSpec()  # every device gets all the params and keys
     parts = jax.shard_map(
-        one_device, mesh=_mesh(devices), in_specs=(whole, whole),
-        out_specs=PartitionSpec("queue"), check_vma=False,
-    )(params_grid, episode_keys)  # fmt: skip
+        one_device,
+        mesh=_mesh(devices),
+        in_specs=(whole, whole),
+        out_specs=PartitionSpec("queue"),
+        check_vma=False,
+    )(params_grid, episode_keys)
     settings = jax.tree.leaves(params_grid)[0].shape[0]
     total = settings * episode_keys.shape[0]
     # Row d holds episodes d, d + devices, ...: column-major order is episode order.

@@ -230,8 +230,16 @@ def sweep_curves_figure(
     if reference is not None:
         x, y, ref_label = reference
         order = np.argsort(x)
-        ax.plot(np.asarray(x)[order], np.asarray(y)[order], color="0.4", ls="--", marker="x",
-                ms=4, lw=1, label=ref_label)  # fmt: skip
+        ax.plot(
+            np.asarray(x)[order],
+            np.asarray(y)[order],
+            color="0.4",
+            ls="--",
+            marker="x",
+            ms=4,
+            lw=1,
+            label=ref_label,
+        )
         data.append(np.asarray(y, float).ravel())
     if solved is not None:
         ax.axhline(solved, color="k", lw=0.8, ls=":", label=f"solved ({solved:g})")

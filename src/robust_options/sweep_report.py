@@ -174,9 +174,12 @@ def regrets_against_run(
         )
         regrets[task] = sweep.regret(agents, reference)
         worst = max(agents, key=lambda a: regrets[task].per_agent[a].mean(axis=0).max())
-        _log(log, f"reference run on {task}: {reference.returns.mean():.1f} mean over the grid; "
-                  f"largest regret {regrets[task].per_agent[worst].mean(axis=0).max():.1f} "
-                  f"({worst})")  # fmt: skip
+        _log(
+            log,
+            f"reference run on {task}: {reference.returns.mean():.1f} mean over the grid; "
+            f"largest regret {regrets[task].per_agent[worst].mean(axis=0).max():.1f} "
+            f"({worst})",
+        )
     return regrets
 
 
@@ -221,18 +224,34 @@ def markdown_table(rows: list[dict]) -> str:
     """The summary ``rows`` (:attr:`Swept.table`) as a markdown table: floats to 3
     significant figures, the IQM's interval as ``[lo, hi]``, the regret columns where any
     row has them."""
-    columns = ["agent", "task", "nominal_return", "grid_mean", "worst_case", "cvar_10",
-               "solved_fraction", "iqm", "iqm_95_ci", "seeds"]  # fmt: skip
+    columns = [
+        "agent",
+        "task",
+        "nominal_return",
+        "grid_mean",
+        "worst_case",
+        "cvar_10",
+        "solved_fraction",
+        "iqm",
+        "iqm_95_ci",
+        "seeds",
+    ]
     columns += [c for c in ("max_regret", "worst_seed_regret") if any(c in r for r in rows)]
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        cells = {"max_regret": "", "worst_seed_regret": "", **r,
-                 "iqm_95_ci": f"[{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}]"}  # fmt: skip
+        cells = {
+            "max_regret": "",
+            "worst_seed_regret": "",
+            **r,
+            "iqm_95_ci": f"[{r['iqm_ci_low']:.1f}, {r['iqm_ci_high']:.1f}]",
+        }
         lines.append(
-            "| " + " | ".join(
+            "| "
+            + " | ".join(
                 f"{cells[c]:.3g}" if isinstance(cells[c], float) else str(cells[c]) for c in columns
-            ) + " |"
-        )  # fmt: skip
+            )
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -269,8 +288,10 @@ def figures(
     for (task, fields), agents in by_task.items():
         spec = envs.TASKS[task]
         default = int(envs.make(task).default_params.max_steps_in_episode)
-        ranges = {a: return_range(s, (steps or {}).get(a, {}).get(task, default))
-                  for a, s in agents.items()}  # fmt: skip
+        ranges = {
+            a: return_range(s, (steps or {}).get(a, {}).get(task, default))
+            for a, s in agents.items()
+        }
         episodes = {s.returns.shape[2] for s in agents.values()}
         per = f" over {episodes.pop()} episodes" if len(episodes) == 1 else ""
         if len(fields) == 1:
@@ -282,9 +303,15 @@ def figures(
                 line = (np.array(list(table)), np.array(list(table.values())), "oracle")
             span = (min(r[0] for r in ranges.values()), max(r[1] for r in ranges.values()))
             plots.sweep_curves(
-                curves, plots.axis_label(spec, fields[0]), task, path, span,
-                ylabel=f"mean return{per}", solved=spec.solved, reference=line,
-            )  # fmt: skip
+                curves,
+                plots.axis_label(spec, fields[0]),
+                task,
+                path,
+                span,
+                ylabel=f"mean return{per}",
+                solved=spec.solved,
+                reference=line,
+            )
         elif len(fields) == 2:
             labels = (plots.axis_label(spec, fields[0]), plots.axis_label(spec, fields[1]))
             for agent, s in agents.items():
@@ -293,10 +320,16 @@ def figures(
                 path = os.path.join(out, f"{task}_{fields[0]}_x_{fields[1]}_{agent}.png")
                 seeds = s.returns.shape[0]
                 plots.sweep_heatmap(
-                    s.axes[fields[0]], s.axes[fields[1]], values, labels,
-                    f"{task}: {agent}", path, ranges[agent], solved=spec.solved,
+                    s.axes[fields[0]],
+                    s.axes[fields[1]],
+                    values,
+                    labels,
+                    f"{task}: {agent}",
+                    path,
+                    ranges[agent],
+                    solved=spec.solved,
                     colorbar_label=f"mean return{per}, {seeds} seeds",
-                )  # fmt: skip
+                )
 
 
 def write(out: str, plan: Plan, swept: Swept) -> None:

@@ -26,6 +26,7 @@ from robust_options.actor_critic.acting import Normalizer, TaskState
 from robust_options.actor_critic.config import ACConfig, Hyperparams
 from robust_options.algorithm import Policy, memoryless
 from robust_options.envs.sets import UncertaintySet
+from robust_options.nature import Nature, recent_mean
 from robust_options.qlearning.network import pad_observation
 
 
@@ -69,6 +70,12 @@ class PPO:
         return tuple(envs.make(t) for t in self.config.tasks)
 
     @property
+    def natures(self) -> tuple[Nature, ...]:
+        """Each task's nature: the models its environments act in."""
+        kind = self.config.switches.nature
+        return tuple(Nature.of(kind, u, self.config.num_envs) for u in self.sets)
+
+    @property
     def specs(self) -> tuple[nets.ActionSpec, ...]:
         return tuple(nets.action_spec(e) for e in self.envs)
 
@@ -99,9 +106,9 @@ class PPO:
         )
         tasks = tuple(
             acting.init_task(
-                self.config, env, model_set, self.input_size, jax.random.fold_in(task_key, k), hp
+                self.config, env, task_nature, self.input_size, jax.random.fold_in(task_key, k), hp
             )
-            for k, (env, model_set) in enumerate(zip(self.envs, self.sets, strict=True))
+            for k, (env, task_nature) in enumerate(zip(self.envs, self.natures, strict=True))
         )
         return ACState(
             params=params,
@@ -117,82 +124,6 @@ class PPO:
         """Network inputs of padded raw observations: normalised if the config says so."""
         return norm.apply(obs) if self.config.normalize_observations else obs
 
-    def rollout(
-        self, params: Any, task: int, ts: TaskState, key: jax.Array, hp: Hyperparams
-    ) -> tuple[TaskState, Rollout]:
-        """``num_steps`` steps of task ``task``'s environments."""
-        env, spec, model_set = self.envs[task], self.specs[task], self.sets[task]
-        log_std = params["params"][f"log_std_{task}"]
-        norm = ts.normalizer
-
-        def step(ts: TaskState, key: jax.Array) -> tuple[TaskState, Rollout]:
-            act_key, env_key = jax.random.split(key)
-            obs = pad_observation(ts.obs, self.input_size)
-            out, value = self.network.apply(params, self.inputs(obs, norm), task)
-            keys = jax.random.split(act_key, self.config.num_envs)
-            action = jax.vmap(lambda k, o: nets.sample(k, o, log_std, spec))(keys, out)
-            env_a = nets.env_action(action, spec)
-            s = ts.env_state.physics
-            ts, (next_obs, reward, terminated, done) = acting.step(
-                self.config, env, model_set, ts, env_a, env_key, hp
-            )
-            row = Rollout(
-                obs=obs,
-                state=s,
-                action=action,
-                env_action=env_a,
-                logp=nets.log_prob(out, log_std, action, spec),
-                value=value,
-                reward=reward,
-                terminated=terminated,
-                done=done,
-                next_obs=pad_observation(next_obs, self.input_size),
-            )
-            return ts, row
-
-        return jax.lax.scan(step, ts, jax.random.split(key, self.config.num_steps))
-
-    # ---- update ---------------------------------------------------------------------------
-    def loss(self, params: Any, batches: tuple, norms: tuple, hp) -> tuple[jax.Array, dict]:
-        """The sum over tasks of each task's PPO loss on its minibatch."""
-        total, stats = 0.0, []
-        for task, ((data, adv, target, mask), norm) in enumerate(zip(batches, norms, strict=True)):
-            spec, log_std = self.specs[task], params["params"][f"log_std_{task}"]
-            out, value = self.network.apply(params, self.inputs(data.obs, norm), task)
-            loss, info = losses.ppo_loss(
-                nets.log_prob(out, log_std, data.action, spec), data.logp, adv,
-                value, data.value, target, nets.entropy(out, log_std, spec), mask,
-                hp.clip_eps, hp.vf_coef, hp.ent_coef,
-            )  # fmt: skip
-            total, stats = total + loss, [*stats, info]
-        return total, jax.tree.map(lambda *x: jnp.stack(x), *stats)
-
-    def update(self, state: ACState, batches: tuple, norms: tuple, key: jax.Array):
-        """``num_epochs`` epochs over every task's iteration, in minibatches."""
-        c, hp = self.config, state.hyperparams
-        tx = self.optimizer(hp)
-        flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), batches)
-
-        def epoch(carry, key):
-            shuffled = tuple(
-                shuffled_minibatches(b, jax.random.fold_in(key, k), c.num_minibatches)
-                for k, b in enumerate(flat)
-            )
-
-            def minibatch(carry, mb):
-                params, opt_state = carry
-                grad_fn = jax.value_and_grad(self.loss, has_aux=True)
-                (loss, info), grads = grad_fn(params, mb, norms, hp)
-                updates, opt_state = tx.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state), (loss, info)
-
-            return jax.lax.scan(minibatch, carry, shuffled)
-
-        (params, opt_state), (loss, info) = jax.lax.scan(
-            epoch, (state.params, state.opt_state), jax.random.split(key, c.num_epochs)
-        )
-        return state.replace(params=params, opt_state=opt_state), loss, info
-
     def iteration(self, state: ACState, _: Any = None) -> tuple[ACState, dict[str, jax.Array]]:
         """One PPO iteration: rollouts, targets, the update, the normalisers."""
         hp = state.hyperparams
@@ -201,12 +132,12 @@ class PPO:
         )
         before, batches, tasks = state.tasks, [], []
         for k, ts in enumerate(before):
-            new, data = self.rollout(state.params, k, ts, task_keys[k], hp)
+            new, data = rollout(self, state.params, k, ts, task_keys[k], hp)
             adv, target, mask = targets(self, state.params, k, data, ts, new, hp)
             batches.append((data, adv, target, mask))
             tasks.append(new)
         norms = tuple(ts.normalizer for ts in before)
-        state, loss, info = self.update(state, tuple(batches), norms, update_key)
+        state, loss, info = update(self, state, tuple(batches), norms, update_key)
         if self.config.normalize_observations:
             tasks = [
                 ts.replace(normalizer=ts.normalizer.update(batch[0].obs))
@@ -222,8 +153,16 @@ class PPO:
         }
 
     def run_chunk(self, state: ACState) -> tuple[ACState, dict[str, jax.Array]]:
-        """``chunk_iterations`` iterations; the chunk's metrics (:func:`chunk_metrics`)."""
-        state, per = jax.lax.scan(self.iteration, state, None, self.config.chunk_iterations)
+        """``chunk_iterations`` iterations, those past the run's masked (a shorter last
+        chunk); the chunk's metrics (:func:`chunk_metrics`)."""
+
+        def one(state: ACState, _: Any) -> tuple[ACState, dict[str, jax.Array]]:
+            valid = state.iteration < self.config.num_iterations
+            new, per = self.iteration(state)
+            kept = jax.tree.map(lambda n, o: jnp.where(valid, n, o), new, state)
+            return kept, {**per, "valid": valid}
+
+        state, per = jax.lax.scan(one, state, None, self.config.chunk_iterations)
         return state, chunk_metrics(self.config, state, per)
 
     # ---- the learned policy ------------------------------------------------------------------
@@ -234,12 +173,104 @@ class PPO:
         def policy(key: jax.Array, obs: jax.Array) -> jax.Array:
             del key
             out = self.network.apply(
-                state.params, self.inputs(pad_observation(obs, self.input_size), norm), task,
+                state.params,
+                self.inputs(pad_observation(obs, self.input_size), norm),
+                task,
                 method="policy",
-            )  # fmt: skip
+            )
             return nets.mode(out, spec)
 
         return memoryless(policy)
+
+
+def rollout(
+    ppo: PPO, params: Any, task: int, ts: TaskState, key: jax.Array, hp: Hyperparams
+) -> tuple[TaskState, Rollout]:
+    """``num_steps`` steps of task ``task``'s environments."""
+    env, spec, task_nature = ppo.envs[task], ppo.specs[task], ppo.natures[task]
+    log_std = params["params"][f"log_std_{task}"]
+    norm = ts.normalizer
+
+    def step(ts: TaskState, key: jax.Array) -> tuple[TaskState, Rollout]:
+        act_key, env_key = jax.random.split(key)
+        obs = pad_observation(ts.obs, ppo.input_size)
+        out, value = ppo.network.apply(params, ppo.inputs(obs, norm), task)
+        keys = jax.random.split(act_key, ppo.config.num_envs)
+        action = jax.vmap(lambda k, o: nets.sample(k, o, log_std, spec))(keys, out)
+        env_a = nets.env_action(action, spec)
+        s = ts.env_state.physics
+        ts, (next_obs, reward, terminated, done) = acting.step(
+            ppo.config, env, task_nature, ts, env_a, env_key, hp
+        )
+        row = Rollout(
+            obs=obs,
+            state=s,
+            action=action,
+            env_action=env_a,
+            logp=nets.log_prob(out, log_std, action, spec),
+            value=value,
+            reward=reward,
+            terminated=terminated,
+            done=done,
+            next_obs=pad_observation(next_obs, ppo.input_size),
+        )
+        return ts, row
+
+    return jax.lax.scan(step, ts, jax.random.split(key, ppo.config.num_steps))
+
+
+def ppo_losses(
+    ppo: PPO, params: Any, batches: tuple, norms: tuple, hp: Hyperparams
+) -> tuple[jax.Array, dict]:
+    """The sum over tasks of each task's PPO loss on its minibatch."""
+    total, stats = 0.0, []
+    for task, ((data, adv, target, mask), norm) in enumerate(zip(batches, norms, strict=True)):
+        spec, log_std = ppo.specs[task], params["params"][f"log_std_{task}"]
+        out, value = ppo.network.apply(params, ppo.inputs(data.obs, norm), task)
+        loss, info = losses.ppo_loss(
+            nets.log_prob(out, log_std, data.action, spec),
+            data.logp,
+            adv,
+            value,
+            data.value,
+            target,
+            nets.entropy(out, log_std, spec),
+            mask,
+            hp.clip_eps,
+            hp.vf_coef,
+            hp.ent_coef,
+        )
+        total, stats = total + loss, [*stats, info]
+    return total, jax.tree.map(lambda *x: jnp.stack(x), *stats)
+
+
+def update(
+    ppo: PPO, state: ACState, batches: tuple, norms: tuple, key: jax.Array
+) -> tuple[ACState, jax.Array, dict]:
+    """``num_epochs`` epochs over every task's iteration, in minibatches."""
+    c, hp = ppo.config, state.hyperparams
+    tx = ppo.optimizer(hp)
+    flat = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), batches)
+
+    def epoch(carry, key):
+        shuffled = tuple(
+            shuffled_minibatches(b, jax.random.fold_in(key, k), c.num_minibatches)
+            for k, b in enumerate(flat)
+        )
+
+        def minibatch(carry, mb):
+            params, opt_state = carry
+            grad_fn = jax.value_and_grad(ppo_losses, argnums=1, has_aux=True)
+            (loss, info), grads = grad_fn(ppo, params, mb, norms, hp)
+            updates, opt_state = tx.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), (loss, info)
+
+        return jax.lax.scan(minibatch, carry, shuffled)
+
+    (params, opt_state), (loss, info) = jax.lax.scan(
+        epoch, (state.params, state.opt_state), jax.random.split(key, c.num_epochs)
+    )
+    return state.replace(params=params, opt_state=opt_state), loss, info
 
 
 def targets(
@@ -263,9 +294,17 @@ def targets(
 
         strength = {"cvar": hp.cvar_alpha, "contamination": hp.contamination}.get(critic)
         backups = losses.robust_backups(
-            env, data.state, data.env_action, ppo.sets[task].params, value_of, gamma,
-            critic, strength, nominal, scale,
-        )  # fmt: skip
+            env,
+            data.state,
+            data.env_action,
+            ppo.sets[task].params,
+            value_of,
+            gamma,
+            critic,
+            strength,
+            nominal,
+            scale,
+        )
     adv, target = losses.gae(backups, data.value, data.done, gamma, hp.gae_lambda)
     if not c.switches.epopt:
         return adv, target, jnp.ones_like(adv, bool)
@@ -276,19 +315,25 @@ def targets(
 
 def chunk_metrics(c: ACConfig, state: ACState, per: dict[str, jax.Array]) -> dict[str, jax.Array]:
     """A chunk's metrics (:data:`~robust_options.algorithm.METRICS`; per-task ones have a task
-    axis) from its iterations' ``per`` (a leading iteration axis)."""
-    bad = ~jnp.isfinite(per["loss"])
-    first = state.iteration - c.chunk_iterations + 1
+    axis) from its iterations' ``per`` (a leading iteration axis; ``valid`` marks those
+    within the run)."""
+    valid = per["valid"]
+    count = jnp.maximum(jnp.sum(valid), 1)
+    mean = lambda x: jnp.sum(jnp.where(valid.reshape(-1, *(1,) * (x.ndim - 1)), x, 0), 0) / count
+    bad = valid & ~jnp.isfinite(per["loss"])
+    first = state.iteration - jnp.sum(valid) + 1
     steps = (first + jnp.arange(c.chunk_iterations)) * c.steps_per_iteration
     first_bad = jnp.min(jnp.where(bad, steps, jnp.iinfo(jnp.int32).max))
     return {
         "env_steps": jnp.full((len(state.tasks),), state.iteration * c.steps_per_iteration),
         "episodes": jnp.stack([ts.episodes for ts in state.tasks]),
-        "episode_return": jnp.stack([acting.recent_mean(ts) for ts in state.tasks]),
-        "loss": jnp.mean(per["loss"]),
+        "episode_return": jnp.stack(
+            [recent_mean(t.recent_returns, t.episodes) for t in state.tasks]
+        ),
+        "loss": mean(per["loss"]),
         "updates": state.iteration * c.num_epochs * c.num_minibatches,
-        "entropy": per["entropy"][-1],
-        "value": jnp.mean(per["value"], axis=0),
+        "entropy": mean(per["entropy"]),
+        "value": mean(per["value"]),
         "nonfinite_loss": jnp.any(bad),
         "first_nonfinite_step": jnp.where(jnp.any(bad), first_bad, -1),
         "done": state.iteration >= c.num_iterations,

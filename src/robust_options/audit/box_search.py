@@ -144,8 +144,10 @@ class _Scored:
             best = np.minimum(best, self.progress[-1][:, 1])
         self.progress.append(np.stack([np.full(len(best), self.used), best], axis=1))
         if self.log:
-            self.log(f"{label}: {self.used}/{self.budget} evaluations, worst so far per seed "
-                     f"{np.round(best, 2).tolist()}")  # fmt: skip
+            self.log(
+                f"{label}: {self.used}/{self.budget} evaluations, worst so far per seed "
+                f"{np.round(best, 2).tolist()}"
+            )
         return scores
 
     def history(self) -> tuple[np.ndarray, np.ndarray]:

@@ -273,15 +273,21 @@ def _seed_regrets(fresh: np.ndarray, reference_fresh: np.ndarray, seed: int) -> 
     ``(seeds, 2, episodes)``, the seed's and the reference's returns (the chosen model's,
     then the grid's worst's), paired by episode; ``seed`` is the bootstrap's."""
     out = []
-    for mine, theirs in zip(fresh.astype(np.float64), reference_fresh.astype(np.float64),
-                            strict=True):  # fmt: skip
+    for mine, theirs in zip(
+        fresh.astype(np.float64), reference_fresh.astype(np.float64), strict=True
+    ):
         regret, ci = _mean_and_ci(theirs[0] - mine[0], seed)
         grid_regret, grid_ci = _mean_and_ci(theirs[1] - mine[1], seed)
-        out.append(SeedRegret(
-            reference_fresh_return=float(theirs[0].mean()), fresh_regret=regret,
-            fresh_regret_ci=ci, grid_reference_fresh_return=float(theirs[1].mean()),
-            grid_fresh_regret=grid_regret, grid_fresh_regret_ci=grid_ci,
-        ))  # fmt: skip
+        out.append(
+            SeedRegret(
+                reference_fresh_return=float(theirs[0].mean()),
+                fresh_regret=regret,
+                fresh_regret_ci=ci,
+                grid_reference_fresh_return=float(theirs[1].mean()),
+                grid_fresh_regret=grid_regret,
+                grid_fresh_regret_ci=grid_ci,
+            )
+        )
     return out
 
 
@@ -297,12 +303,16 @@ def _log_race(
     """The race's line: each seed's worst pooled mean over the validation and final
     ``episodes``; with halving, the share of each stage's models scored on every episode."""
     shown = np.round(validation_return.astype(np.float64), 2).tolist()
-    log(f"shortlist of {shortlist} and the grid's worst on {episodes[0]} validation "
+    log(
+        f"shortlist of {shortlist} and the grid's worst on {episodes[0]} validation "
         f"episodes, their worst {raced} on {episodes[1]} more: worst per seed "
-        f"{shown}")  # fmt: skip
+        f"{shown}"
+    )
     if halved:
-        log("scored on every episode of their stage (tied), of all scored: " + ", ".join(
-            f"{stage} {c.whole}/{c.models}" for stage, c in stages.items()))  # fmt: skip
+        log(
+            "scored on every episode of their stage (tied), of all scored: "
+            + ", ".join(f"{stage} {c.whole}/{c.models}" for stage, c in stages.items())
+        )
 
 
 def audit_run(
@@ -342,9 +352,14 @@ def audit_run(
     regret (the module doc). ``log`` gets a line per step, and last the answer as a table
     (:func:`~robust_options.audit.table.found_table`).
     """
-    sizes = {"search_episodes": search_episodes, "fresh_episodes": fresh_episodes,
-             "shortlist": shortlist, "validation_episodes": validation_episodes,
-             "finalists": finalists, "final_episodes": final_episodes}  # fmt: skip
+    sizes = {
+        "search_episodes": search_episodes,
+        "fresh_episodes": fresh_episodes,
+        "shortlist": shortlist,
+        "validation_episodes": validation_episodes,
+        "finalists": finalists,
+        "final_episodes": final_episodes,
+    }
     devices = _checked_devices(algorithm, task, budget, lanes, devices, tie_mass, sizes)
     _check_reference(reference, task, tie_mass)
     tic = time.perf_counter()
@@ -354,16 +369,22 @@ def audit_run(
         theirs = reference_returns_fn(reference.algorithm, task, box, lanes, devices)
         scores = regret_scores(returns, theirs, reference.state)
         if log:
-            log(f"by regret against {reference.run}: each score is the seed's return minus "
-                "the reference's, the lowest the largest regret")  # fmt: skip
+            log(
+                f"by regret against {reference.run}: each score is the seed's return minus "
+                "the reference's, the lowest the largest regret"
+            )
     stages: dict[str, StageCount] = {}
     score = stage_scorer(scores, state, return_floor(task, box), tie_mass, stages)
     n = grid_points(box, budget)
     found, grid_worst = _search_from_grid(
-        lambda values: score("search", values, keys.search, search_episodes)[0], box,
-        num_seeds, budget, keys.search_noise, n,
+        lambda values: score("search", values, keys.search, search_episodes)[0],
+        box,
+        num_seeds,
+        budget,
+        keys.search_noise,
+        n,
         {"population": population, "starts": starts, "log": log},
-    )  # fmt: skip
+    )
     listed = _shortlist(found, shortlist, grid_worst)
     # As scored (float32), like every model: the values reported are the models evaluated.
     candidates = box.values_at_unit(np.take_along_axis(found.unit, listed[..., None], axis=1))
@@ -371,27 +392,49 @@ def audit_run(
         score, candidates, keys, finalists, validation_episodes, final_episodes
     )
     if log:
-        _log_race(log, validation_return, stages, tie_mass is not None, shortlist,
-                  (validation_episodes, final_episodes), raced)  # fmt: skip
+        _log_race(
+            log,
+            validation_return,
+            stages,
+            tie_mass is not None,
+            shortlist,
+            (validation_episodes, final_episodes),
+            raced,
+        )
     fresh = _fresh_returns(returns, state, candidates, chosen, keys.fresh, fresh_episodes)
     seeds = _seed_audits(box, found, listed, candidates, chosen, validation_return, fresh, seed)
     described = None
     if reference is not None:
-        theirs_fresh = _fresh_returns(theirs, reference.state, candidates, chosen, keys.fresh,
-                                      fresh_episodes)  # fmt: skip
+        theirs_fresh = _fresh_returns(
+            theirs, reference.state, candidates, chosen, keys.fresh, fresh_episodes
+        )
         seeds = [
             dataclasses.replace(a, regret=r)
             for a, r in zip(seeds, _seed_regrets(fresh, theirs_fresh, seed), strict=True)
         ]
-        described = ReferenceRun(reference.run, reference.algo,
-                                 jax.tree.leaves(reference.state)[0].shape[0])  # fmt: skip
+        described = ReferenceRun(
+            reference.run, reference.algo, jax.tree.leaves(reference.state)[0].shape[0]
+        )
     result = TaskAudit(
-        task=task, box=box, grid_points=n, seeds=seeds,
-        budget=budget, search_episodes=search_episodes, fresh_episodes=fresh_episodes,
-        shortlist=shortlist, validation_episodes=validation_episodes, finalists=raced,
-        final_episodes=final_episodes, tie_mass=tie_mass, stages=stages, lanes=lanes,
-        devices=devices, key_seed=seed, wall_s=time.perf_counter() - tic, reference=described,
-    )  # fmt: skip
+        task=task,
+        box=box,
+        grid_points=n,
+        seeds=seeds,
+        budget=budget,
+        search_episodes=search_episodes,
+        fresh_episodes=fresh_episodes,
+        shortlist=shortlist,
+        validation_episodes=validation_episodes,
+        finalists=raced,
+        final_episodes=final_episodes,
+        tie_mass=tie_mass,
+        stages=stages,
+        lanes=lanes,
+        devices=devices,
+        key_seed=seed,
+        wall_s=time.perf_counter() - tic,
+        reference=described,
+    )
     if log:
         log(f"the model found per seed ({caption(result)}):\n" + markdown(found_table(result)))
     return result

@@ -54,8 +54,12 @@ def _regrets(s: SeedAudit, grid: bool) -> dict[str, float]:
         else (r.reference_fresh_return, r.fresh_regret, r.fresh_regret_ci)
     )
     at = "grid_" if grid else ""
-    return {f"{at}reference_fresh_return": reference, f"{at}fresh_regret": regret,
-            f"{at}fresh_regret_ci_low": ci[0], f"{at}fresh_regret_ci_high": ci[1]}  # fmt: skip
+    return {
+        f"{at}reference_fresh_return": reference,
+        f"{at}fresh_regret": regret,
+        f"{at}fresh_regret_ci_low": ci[0],
+        f"{at}fresh_regret_ci_high": ci[1],
+    }
 
 
 def _reference(audit: TaskAudit) -> dict[str, Any]:
@@ -185,14 +189,20 @@ def progress_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, 
             colour = colours[line % len(colours)]
             line += 1
             progress = _progress(a, s)
-            ax.step(progress[:, 0], progress[:, 1], where="post", color=colour,
-                    label=f"{agent} seed {s.seed}")  # fmt: skip
+            ax.step(
+                progress[:, 0],
+                progress[:, 1],
+                where="post",
+                color=colour,
+                label=f"{agent} seed {s.seed}",
+            )
             ax.axhline(shown(a, s.grid_search_return), color=colour, linestyle=":", linewidth=1)
     data = np.concatenate([_progress(a, s)[:, 1] for a in audits.values() for s in a.seeds])
     ax.set_ylim(*_span(audit, return_range, data))
     if audit.reference is None:
-        ax.axhline(envs.TASKS[task].solved, color="grey", linestyle="--", linewidth=1,
-                   label="solved")  # fmt: skip
+        ax.axhline(
+            envs.TASKS[task].solved, color="grey", linestyle="--", linewidth=1, label="solved"
+        )
     ax.set_xlabel("models evaluated (per seed)")
     scored = f"{audit.search_episodes}"
     if audit.tie_mass is not None and audit.search_episodes > 1:
@@ -243,8 +253,13 @@ def models_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, fl
     )
     low, high = _span(first, return_range, scored)
     width = max(6.0, 3.3 * len(pairs) + 1.4)
-    fig, axes = plt.subplots(len(audits), len(pairs), squeeze=False, layout="constrained",
-                             figsize=(width, 3.0 * len(audits) + 1.0))  # fmt: skip
+    fig, axes = plt.subplots(
+        len(audits),
+        len(pairs),
+        squeeze=False,
+        layout="constrained",
+        figsize=(width, 3.0 * len(audits) + 1.0),
+    )
     for row, (agent, audit) in zip(axes, audits.items(), strict=True):
         points = np.concatenate([s.searched for s in audit.seeds])
         scores = np.concatenate([s.searched_returns for s in audit.seeds])
@@ -252,15 +267,25 @@ def models_figure(audits: Mapping[str, TaskAudit], return_range: tuple[float, fl
         values = shown(audit, scores)[order]
         for ax, (i, j) in zip(row, pairs, strict=True):
             y = values if j is None else points[order, j]
-            dots = ax.scatter(points[order, i], y, c=values, s=9, cmap="viridis",
-                              vmin=low, vmax=high)  # fmt: skip
+            dots = ax.scatter(
+                points[order, i], y, c=values, s=9, cmap="viridis", vmin=low, vmax=high
+            )
             for s in audit.seeds:
                 y = shown(audit, s.search_return) if j is None else s.worst[fields[j]]
                 at = (s.worst[fields[i]], y)
-                ax.scatter(*at, marker="*", s=170, color="red", edgecolor="black",
-                           linewidth=0.6, zorder=3, clip_on=False)  # fmt: skip
-                ax.annotate(f"seed {s.seed}", at, fontsize=7, xytext=(4, 4),
-                            textcoords="offset points")  # fmt: skip
+                ax.scatter(
+                    *at,
+                    marker="*",
+                    s=170,
+                    color="red",
+                    edgecolor="black",
+                    linewidth=0.6,
+                    zorder=3,
+                    clip_on=False,
+                )
+                ax.annotate(
+                    f"seed {s.seed}", at, fontsize=7, xytext=(4, 4), textcoords="offset points"
+                )
             ax.set_xlim(*_padded(audit.box.bounds[fields[i]]))
             ax.set_xlabel(field_label(spec, fields[i]), fontsize=8)
             if j is None:
@@ -306,9 +331,14 @@ def summary(audits: Mapping[str, Mapping[str, TaskAudit]]) -> str:
         "these and every setting, audit.json each search's progress too.",
     ]
     for task, by_agent in audits.items():
-        lines += ["", f"## {task}", "",
-                  f"![where the searched models lie](audit_{task}_models.png)", "",
-                  f"![the search's progress](audit_{task}.png)"]  # fmt: skip
+        lines += [
+            "",
+            f"## {task}",
+            "",
+            f"![where the searched models lie](audit_{task}_models.png)",
+            "",
+            f"![the search's progress](audit_{task}.png)",
+        ]
         for agent, a in by_agent.items():
             protocol = (
                 f"Box: {_ranges(a)}.{_searched_by(a)} Searched: {a.budget} models per seed on "
@@ -350,9 +380,11 @@ def write(
       algos: agent -> the run's algorithm.
     """
     table = [
-        row for task in audits.values() for agent, a in task.items()
+        row
+        for task in audits.values()
+        for agent, a in task.items()
         for row in rows(agent, algos[agent], a)
-    ]  # fmt: skip
+    ]
     fields = list(dict.fromkeys(k for row in table for k in row))
     with open(os.path.join(out, "audit.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)

@@ -204,8 +204,9 @@ def _padded_indices(chosen: np.ndarray) -> np.ndarray:
     ``m``), so that a stage compiles for a few shapes only."""
     most = int(chosen.sum(axis=1).max())
     k = min(1 << (most - 1).bit_length(), chosen.shape[1])
-    return np.stack([np.resize(np.flatnonzero(row), k) if row.any() else np.zeros(k, int)
-                     for row in chosen])  # fmt: skip
+    return np.stack(
+        [np.resize(np.flatnonzero(row), k) if row.any() else np.zeros(k, int) for row in chosen]
+    )
 
 
 def stage_scorer(
@@ -243,8 +244,11 @@ def stage_scorer(
                 both = np.concatenate([first[s, models], rest[s, : len(models)]], axis=1)
                 means[s, models], scored[s, models] = both.mean(axis=1), episodes
         before = counts.get(stage, StageCount(0, 0, 0))
-        counts[stage] = StageCount(before.models + means.size, before.whole + int(whole.sum()),
-                                   before.episodes + int(scored.sum()))  # fmt: skip
+        counts[stage] = StageCount(
+            before.models + means.size,
+            before.whole + int(whole.sum()),
+            before.episodes + int(scored.sum()),
+        )
         return means, scored
 
     return score

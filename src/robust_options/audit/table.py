@@ -42,14 +42,25 @@ def found_table(audit: TaskAudit) -> list[list[str]]:
     if audit.reference is not None:
         return regret_table(audit)
     spec = envs.TASKS[audit.task]
-    header = ["seed", *(field_label(spec, f) for f in audit.box.fields), "fresh return",
-              "95% interval", "grid's worst", "its interval"]  # fmt: skip
+    header = [
+        "seed",
+        *(field_label(spec, f) for f in audit.box.fields),
+        "fresh return",
+        "95% interval",
+        "grid's worst",
+        "its interval",
+    ]
     rows = [
-        [str(s.seed), *(coordinate(s.worst[f]) for f in audit.box.fields),
-         mean_return(s.fresh_return), interval(s.fresh_ci),
-         mean_return(s.grid_fresh_return), interval(s.grid_fresh_ci)]
+        [
+            str(s.seed),
+            *(coordinate(s.worst[f]) for f in audit.box.fields),
+            mean_return(s.fresh_return),
+            interval(s.fresh_ci),
+            mean_return(s.grid_fresh_return),
+            interval(s.grid_fresh_ci),
+        ]
         for s in audit.seeds
-    ]  # fmt: skip
+    ]
     return [header, *rows]
 
 
@@ -61,15 +72,29 @@ def regret_table(audit: TaskAudit) -> list[list[str]]:
     from robust_options.plots import field_label  # matplotlib, only when a table is made
 
     spec = envs.TASKS[audit.task]
-    header = ["seed", *(field_label(spec, f) for f in audit.box.fields), "fresh return",
-              "reference's", "regret", "95% interval", "grid's regret", "its interval"]  # fmt: skip
+    header = [
+        "seed",
+        *(field_label(spec, f) for f in audit.box.fields),
+        "fresh return",
+        "reference's",
+        "regret",
+        "95% interval",
+        "grid's regret",
+        "its interval",
+    ]
     rows = [
-        [str(s.seed), *(coordinate(s.worst[f]) for f in audit.box.fields),
-         mean_return(s.fresh_return), mean_return(s.regret.reference_fresh_return),
-         mean_return(s.regret.fresh_regret), interval(s.regret.fresh_regret_ci),
-         mean_return(s.regret.grid_fresh_regret), interval(s.regret.grid_fresh_regret_ci)]
+        [
+            str(s.seed),
+            *(coordinate(s.worst[f]) for f in audit.box.fields),
+            mean_return(s.fresh_return),
+            mean_return(s.regret.reference_fresh_return),
+            mean_return(s.regret.fresh_regret),
+            interval(s.regret.fresh_regret_ci),
+            mean_return(s.regret.grid_fresh_regret),
+            interval(s.regret.grid_fresh_regret_ci),
+        ]
         for s in audit.seeds
-    ]  # fmt: skip
+    ]
     return [header, *rows]
 
 

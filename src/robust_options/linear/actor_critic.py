@@ -50,17 +50,25 @@ from robust_options.linear.rollout import (
     check_set,
     chunk_flags,
     episode_metrics,
+    keep_valid,
     linear_algorithm,
     reset_actor,
+    valid_mean,
 )
-from robust_options.linear.validation import validate_common
+from robust_options.linear.validation import check_run_length, validate_common
 from robust_options.robust import robust_target
 
 
 @dataclasses.dataclass(frozen=True)
 class ActorCriticConfig(SetFields):
     """Online (robust) actor-critic; validated on construction (the set's fields:
-    :class:`~robust_options.linear.model_set.SetFields`)."""
+    :class:`~robust_options.linear.model_set.SetFields`).
+
+    Step counts are env steps summed over the ``num_envs`` environments, as in every
+    family: an update steps each environment once (``num_envs`` env steps), a run is
+    ``max_steps // num_envs`` updates, a chunk ``chunk_steps // num_envs`` of them (both
+    multiples of ``num_envs``; the last chunk may be shorter).
+    """
 
     num_hyperplanes: int = field(
         1, help="ASAP option hyperplanes K (2^K options); 0: the limited policy (misspecified)"
@@ -72,8 +80,16 @@ class ActorCriticConfig(SetFields):
     num_envs: int = field(
         1, help="environments stepped in parallel, their updates averaged (1: one online stream)"
     )
-    chunk_steps: int = field(20_000, help="environment steps (of each environment) per chunk")
-    num_chunks: int = field(10, help="chunks per run")
+    max_steps: int = field(
+        200_000,
+        help="env steps: the length of a run, summed over the num_envs environments (an "
+        "update steps each once)",
+    )
+    chunk_steps: int = field(
+        20_000,
+        help="env steps between checkpoints, summed over the environments (the last chunk "
+        "may be shorter)",
+    )
     init_scale: float = field(0.1, help="standard deviation of the initial policy parameters")
     bins: tuple[int, ...] = field(
         (1, 1, 8, 5), help="bins per state dimension of the critic's coarse features phi"
@@ -88,9 +104,48 @@ class ActorCriticConfig(SetFields):
         validate_common(self)
         check_set_fields(self, self.robust)
         require(is_real(self.critic_lr) and self.critic_lr > 0, "critic_lr", self.critic_lr, "> 0")
-        for name in ("num_envs", "chunk_steps"):
+        n = self.num_envs
+        require(is_int(n) and n >= 1, "num_envs", n, "an integer >= 1")
+        check_run_length(self, n, "update")
+        for name in ("chunk_steps", "max_steps"):
             value = getattr(self, name)
-            require(is_int(value) and value >= 1, name, value, "an integer >= 1")
+            require(
+                value % n == 0,
+                name,
+                value,
+                f"a multiple of num_envs ({n}): an update steps every environment once",
+            )
+
+    @property
+    def num_updates(self) -> int:
+        """Updates in a run: ``max_steps`` env steps, ``num_envs`` per update."""
+        return self.max_steps // self.num_envs
+
+    @property
+    def chunk_updates(self) -> int:
+        """Updates per chunk but maybe the last: ``chunk_steps``' worth, at most the run."""
+        return min(self.chunk_steps, self.max_steps) // self.num_envs
+
+    @property
+    def chunk_length(self) -> int:
+        """Env steps per chunk but maybe the last: ``chunk_steps``, at most the run."""
+        return self.chunk_updates * self.num_envs
+
+    @property
+    def num_chunks(self) -> int:
+        """Chunks in a run, a checkpoint after each; the last may be shorter (its updates
+        past the run are masked)."""
+        return -(-self.num_updates // self.chunk_updates)
+
+    def notes(self) -> tuple[str, ...]:
+        """What the driver prints before training: a shorter last chunk."""
+        last = self.max_steps - (self.num_chunks - 1) * self.chunk_length
+        if last == self.chunk_length:
+            return ()
+        return (
+            f"{self.num_chunks} chunks of {self.chunk_length} env steps, the last of {last} "
+            f"(max_steps {self.max_steps} is not a multiple of chunk_steps)",
+        )
 
     @property
     def features(self) -> CoarseFeatures:
@@ -169,11 +224,15 @@ def make_actor_critic(
         one it is evaluated and saved with) without using it.
       env: the environment (default CartPole).
 
-    Metrics per chunk (:data:`~robust_options.algorithm.METRICS`): ``chunk_return`` (mean
-    over the episodes that ended in the chunk, NaN if none), ``chunk_episodes``,
-    ``td_error_abs`` (mean ``|delta|``), ``value`` (mean ``V(s)``), ``entropy`` (mean
-    policy entropy over visited states), ``env_steps`` and the flags ``nonfinite_loss``
-    and ``done``.
+    A chunk scans ``config.chunk_updates`` updates, each stepping every environment
+    once; in a shorter last chunk the updates past ``max_steps`` are masked (they leave
+    the state unchanged and count in no metric).
+
+    Metrics per chunk (:data:`~robust_options.algorithm.METRICS`), over its updates within
+    the run: ``chunk_return`` (mean over the episodes that ended in the chunk, NaN if
+    none), ``chunk_episodes``, ``td_error_abs`` (mean ``|delta|``), ``value`` (mean
+    ``V(s)``), ``entropy`` (mean policy entropy over visited states), ``env_steps`` and
+    the flags ``nonfinite_loss`` and ``done``.
     """
     env = envs.make("CartPole") if env is None else env
     check_set(env, uncertainty_set)
@@ -197,6 +256,7 @@ def make_actor_critic(
         )
 
     def update(state: ActorCriticState, _: Any) -> tuple[ActorCriticState, tuple]:
+        valid = state.env_steps < config.max_steps
         key, step_key = jax.random.split(state.key)
         actor, transition = act(env, nominal, state.policy, scale, state.actor, step_key)
         delta = jax.vmap(td_error, in_axes=(None, None, None, 0, None, None))(
@@ -225,19 +285,21 @@ def make_actor_critic(
             env_steps=state.env_steps + delta.shape[0],
         )
         value = phi @ state.critic
-        return new_state, (transition, jnp.abs(delta), value, entropy)
+        kept = keep_valid(valid, new_state, state)
+        return kept, (valid, transition, jnp.abs(delta), value, entropy)
 
     def run_chunk(state: ActorCriticState) -> tuple[ActorCriticState, dict[str, jax.Array]]:
-        state, (transitions, td_abs, value, entropy) = jax.lax.scan(
-            update, state, length=config.chunk_steps
+        state, (valid, transitions, td_abs, value, entropy) = jax.lax.scan(
+            update, state, length=config.chunk_updates
         )
+        td_error_abs = valid_mean(td_abs, valid)
         metrics = {
-            **episode_metrics(transitions),
-            "td_error_abs": td_abs.mean(),
-            "value": value.mean(),
-            "entropy": entropy.mean(),
+            **episode_metrics(transitions.replace(done=transitions.done & valid[:, None])),
+            "td_error_abs": td_error_abs,
+            "value": valid_mean(value, valid),
+            "entropy": valid_mean(entropy, valid),
             "env_steps": state.env_steps,
-            **chunk_flags(td_abs.mean()),
+            **chunk_flags(td_error_abs),
         }
         return state, metrics
 

@@ -104,8 +104,3 @@ def sample_action(key: jax.Array, params: AsapParams, psi: jax.Array) -> jax.Arr
 def greedy_action(params: AsapParams, psi: jax.Array) -> jax.Array:
     """``argmax_a pi(a | x)``."""
     return jnp.argmax(log_action_probs(params, psi))
-
-
-def option_probs(params: AsapParams, psi: jax.Array) -> jax.Array:
-    """``p_beta(. | x)``, the probability of executing each option."""
-    return jnp.exp(log_partition_probs(params.beta, psi))

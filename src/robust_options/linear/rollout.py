@@ -120,6 +120,23 @@ def check_set(env: Any, uncertainty_set: UncertaintySet) -> None:
     require(ok, "uncertainty_set", uncertainty_set, f"a set of {kind.__name__} models")
 
 
+def keep_valid(valid: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``valid`` (a step within the run), else ``old``: a step past
+    ``max_steps`` (in a shorter last chunk) leaves the state unchanged."""
+    return jax.tree.map(lambda n, o: jnp.where(valid, n, o), new, old)
+
+
+def valid_mean(x: jax.Array, valid: jax.Array) -> jax.Array:
+    """The mean of ``x`` over the steps ``valid`` marks (its leading axis, a chunk's steps).
+
+    A whole chunk takes the plain mean: a masked sum reduces in another order, and a run
+    whose chunks divide it keeps its numbers bit for bit.
+    """
+    mask = jnp.broadcast_to(valid.reshape(-1, *(1,) * (x.ndim - 1)), x.shape)
+    masked = jnp.sum(x, where=mask, dtype=jnp.float32) / jnp.maximum(jnp.sum(mask), 1)
+    return jnp.where(jnp.all(valid), jnp.mean(x), masked)
+
+
 def chunk_flags(td_error_abs: jax.Array) -> dict[str, jax.Array]:
     """The flags of ``algorithm.REQUIRED_METRICS``: a non-finite TD error; never a spent budget."""
     return {"nonfinite_loss": ~jnp.isfinite(td_error_abs), "done": jnp.zeros((), bool)}
@@ -134,7 +151,7 @@ def linear_algorithm(
     uncertainty_set: UncertaintySet,
 ) -> Algorithm:
     """A linear agent as an :class:`~robust_options.algorithm.Algorithm`: one task,
-    ``env.name``, ``config.num_chunks`` chunks.
+    ``env.name``, ``config.num_chunks`` chunks (``config.notes()``: what the driver prints).
 
     Its policy is the ASAP policy's own draw (as trained) in the state's ``policy``.
     """
@@ -150,4 +167,5 @@ def linear_algorithm(
         run_chunk=run_chunk,
         num_chunks=config.num_chunks,
         policy=policy,
+        notes=config.notes(),
     )

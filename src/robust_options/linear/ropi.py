@@ -65,10 +65,12 @@ from robust_options.linear.rollout import (
     check_set,
     chunk_flags,
     episode_metrics,
+    keep_valid,
     linear_algorithm,
     reset_actor,
+    valid_mean,
 )
-from robust_options.linear.validation import validate_common
+from robust_options.linear.validation import check_run_length, validate_common
 from robust_options.robust import robust_target
 
 
@@ -126,6 +128,7 @@ def rpvi(
     w0: jax.Array,
     max_iters: int,
     tol: float,
+    report: jax.Array | bool = True,
 ) -> tuple[jax.Array, RpviDiagnostics]:
     """Robust projected value iteration ``w <- project @ backup(w)`` to its fixed point.
 
@@ -135,6 +138,8 @@ def rpvi(
       w0: starting point (warm-start with the previous policy's critic).
       max_iters: give up after this many iterations.
       tol: stop when ``||w_k - w_{k-1}||_inf <= tol * max(1, ||w_k||_inf)``.
+      report: warn if it does not converge (false: a solve whose result is discarded,
+        an iteration past the run).
 
     Returns:
       The fixed point, or NaNs if it was not reached (a :class:`RpviWarning` is
@@ -163,7 +168,8 @@ def rpvi(
         contraction=jnp.where(jnp.isfinite(previous), residual / previous, 0.0),
         converged=converged,
     )
-    jax.debug.callback(_warn_unless_converged, diagnostics)
+    quiet = converged | jnp.logical_not(report)
+    jax.debug.callback(_warn_unless_converged, diagnostics.replace(converged=quiet))
     return jnp.where(converged, w, jnp.nan), diagnostics
 
 
@@ -218,7 +224,14 @@ def robust_policy_gradient(
 @dataclasses.dataclass(frozen=True)
 class RopiConfig(SetFields):
     """Batch ROPI (Algorithm 1); validated on construction (the set's fields:
-    :class:`~robust_options.linear.model_set.SetFields`)."""
+    :class:`~robust_options.linear.model_set.SetFields`).
+
+    Step counts are env steps summed over the ``num_envs`` environments, as in every
+    family: an iteration samples ``num_envs * rollout_steps`` of them
+    (:attr:`steps_per_iteration`), a run is ``max_steps // steps_per_iteration``
+    iterations (at least one), a chunk ``chunk_steps // steps_per_iteration`` of them (at
+    least one, at most the run; the last chunk may be shorter).
+    """
 
     num_hyperplanes: int = field(1, help="ASAP option hyperplanes K (0: the limited policy)")
     robust: bool = field(
@@ -230,8 +243,16 @@ class RopiConfig(SetFields):
     actor_lr: float = field(3.0, help="constant policy step size alpha", traced=True)
     num_envs: int = field(16, help="environments sampled in parallel each iteration")
     rollout_steps: int = field(200, help="steps of each environment sampled each iteration")
-    chunk_iterations: int = field(10, help="ROPI iterations per chunk")
-    num_chunks: int = field(10, help="chunks per run")
+    max_steps: int = field(
+        320_000,
+        help="env steps: the length of a run, summed over the num_envs environments (the "
+        "whole iterations of num_envs * rollout_steps within it)",
+    )
+    chunk_steps: int = field(
+        32_000,
+        help="env steps between checkpoints, summed over the environments: the whole "
+        "iterations within it, at least one (the last chunk may be shorter)",
+    )
     rpvi_max_iters: int = field(5000, help="RPVI gives up (fails) after this many iterations")
     rpvi_tol: float = field(
         1e-5, help="RPVI stops at ||w_k - w_{k-1}||_inf <= tol * max(1, ||w_k||_inf)"
@@ -254,11 +275,54 @@ class RopiConfig(SetFields):
     def __post_init__(self) -> None:
         validate_common(self)
         check_set_fields(self, self.robust)
-        for name in ("num_envs", "rollout_steps", "chunk_iterations", "rpvi_max_iters"):
+        for name in ("num_envs", "rollout_steps", "rpvi_max_iters"):
             value = getattr(self, name)
             require(is_int(value) and value >= 1, name, value, "an integer >= 1")
+        check_run_length(self, self.steps_per_iteration, "iteration (num_envs * rollout_steps)")
         require(is_real(self.rpvi_tol) and self.rpvi_tol > 0, "rpvi_tol", self.rpvi_tol, "> 0")
         require(is_real(self.ridge) and self.ridge > 0, "ridge", self.ridge, "> 0")
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Env steps sampled in one iteration: ``num_envs * rollout_steps``."""
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_iterations(self) -> int:
+        """Iterations in a run: the whole ones within ``max_steps``."""
+        return self.max_steps // self.steps_per_iteration
+
+    @property
+    def chunk_iterations(self) -> int:
+        """Iterations per chunk but maybe the last: ``chunk_steps``' worth, at least one,
+        at most the run."""
+        return min(max(1, self.chunk_steps // self.steps_per_iteration), self.num_iterations)
+
+    @property
+    def chunk_length(self) -> int:
+        """Env steps per chunk but maybe the last."""
+        return self.chunk_iterations * self.steps_per_iteration
+
+    @property
+    def num_chunks(self) -> int:
+        """Chunks in a run, a checkpoint after each; the last may hold fewer iterations
+        (the others are masked)."""
+        return -(-self.num_iterations // self.chunk_iterations)
+
+    def notes(self) -> tuple[str, ...]:
+        """What the driver prints before training: the steps actually run, and the chunks,
+        where they differ from ``max_steps`` and ``chunk_steps``."""
+        steps = self.num_iterations * self.steps_per_iteration
+        last = self.num_iterations - (self.num_chunks - 1) * self.chunk_iterations
+        whole = self.chunk_length == min(self.chunk_steps, self.max_steps)
+        if steps == self.max_steps and last == self.chunk_iterations and whole:
+            return ()
+        run = f" ({steps} of max_steps {self.max_steps})" if steps != self.max_steps else ""
+        shorter = f", the last of {last}" if last != self.chunk_iterations else ""
+        return (
+            f"{self.num_iterations} iterations of {self.steps_per_iteration} env steps{run}, "
+            f"in {self.num_chunks} chunks of {self.chunk_iterations}{shorter}",
+        )
 
     @property
     def features(self) -> CoarseFeatures:
@@ -295,7 +359,9 @@ def make_ropi(
     ``V(s)``), ``rpvi_iterations`` (mean), ``rpvi_residual`` and ``rpvi_contraction``
     (max), ``rpvi_failures`` (iterations whose RPVI did not converge), ``grad_norm``
     (mean norm of the robust policy gradient), ``env_steps`` and the flags
-    ``nonfinite_loss`` and ``done``.
+    ``nonfinite_loss`` and ``done``. They are over the chunk's iterations within the run:
+    in a shorter last chunk, the iterations past ``max_steps`` are masked (they leave the
+    state unchanged, count in no metric, and warn of no RPVI failure).
     """
     env = envs.make("CartPole") if env is None else env
     check_set(env, uncertainty_set)
@@ -306,7 +372,8 @@ def make_ropi(
         models = jax.tree.map(lambda x: jnp.asarray(x)[None], nominal)
     features, scale = config.features, config.partition_scale
     num_actions = env.num_actions(nominal)
-    batch = config.num_envs * config.rollout_steps
+    batch = config.steps_per_iteration
+    run_steps = config.num_iterations * batch
 
     def init(key: jax.Array, hp: Any) -> RopiState:
         policy_key, env_key, run_key = jax.random.split(key, 3)
@@ -337,6 +404,7 @@ def make_ropi(
         return jax.vmap(target)(t.state, t.action)
 
     def iteration(state: RopiState, _: Any) -> tuple[RopiState, dict[str, jax.Array]]:
+        valid = state.env_steps < run_steps
         key, rollout_key = jax.random.split(state.key)
         actor, t = collect(state, rollout_key)
         phi = jax.vmap(features)(t.obs)
@@ -347,6 +415,7 @@ def make_ropi(
             state.critic,
             config.rpvi_max_iters,
             config.rpvi_tol,
+            report=valid,
         )
         ok = diagnostics.converged
         critic = jnp.where(ok, critic, state.critic)
@@ -376,25 +445,30 @@ def make_ropi(
             "rpvi_contraction": diagnostics.contraction,
             "rpvi_failed": ~ok,
             "grad_norm": jnp.linalg.norm(ravel_pytree(gradient)[0]),
+            "valid": valid,
         }
-        return new_state, metrics
+        return keep_valid(valid, new_state, state), metrics
 
     def run_chunk(state: RopiState) -> tuple[RopiState, dict[str, jax.Array]]:
         state, m = jax.lax.scan(iteration, state, length=config.chunk_iterations)
-        returns, episodes = m["chunk_return"], m["chunk_episodes"]
+        valid = m["valid"]
+        returns = jnp.where(valid, m["chunk_return"], jnp.nan)
+        episodes = jnp.where(valid, m["chunk_episodes"], 0.0)
         total = episodes.sum()
+        highest = lambda x: jnp.where(valid, x, -jnp.inf).max()
+        td_error_abs = valid_mean(m["td_error_abs"], valid)
         metrics = {
             "chunk_return": jnp.nansum(returns * episodes) / jnp.where(total > 0, total, jnp.nan),
             "chunk_episodes": total,
-            "td_error_abs": m["td_error_abs"].mean(),
-            "value": m["value"].mean(),
-            "rpvi_iterations": m["rpvi_iterations"].mean(),
-            "rpvi_residual": m["rpvi_residual"].max(),
-            "rpvi_contraction": m["rpvi_contraction"].max(),
-            "rpvi_failures": m["rpvi_failed"].sum(),
-            "grad_norm": m["grad_norm"].mean(),
+            "td_error_abs": td_error_abs,
+            "value": valid_mean(m["value"], valid),
+            "rpvi_iterations": valid_mean(m["rpvi_iterations"], valid),
+            "rpvi_residual": highest(m["rpvi_residual"]),
+            "rpvi_contraction": highest(m["rpvi_contraction"]),
+            "rpvi_failures": (m["rpvi_failed"] & valid).sum(),
+            "grad_norm": valid_mean(m["grad_norm"], valid),
             "env_steps": state.env_steps,
-            **chunk_flags(m["td_error_abs"].mean()),
+            **chunk_flags(td_error_abs),
         }
         return state, metrics
 

@@ -23,7 +23,6 @@ import jax.numpy as jnp
 
 from robust_options.envs.boxes import Box, face_biased_units
 from robust_options.evaluate import evaluate_episodes
-from robust_options.qlearning.acting import draw_width, drawn_box
 from robust_options.qlearning.agent import Agent
 from robust_options.qlearning.layout import split_keys
 from robust_options.qlearning.state import RunnerState
@@ -32,12 +31,6 @@ from robust_options.qlearning.state import RunnerState
 def enabled(agent: Agent) -> bool:
     """Whether the run keeps an adversary's found set (``adversary_found > 0``)."""
     return agent.config.adversary_found > 0
-
-
-def capacity(agent: Agent) -> int:
-    """Rows of each task's found set: every search's finds (one before each chunk but
-    the first), so the set never overwrites a model."""
-    return max(agent.config.num_chunks - 1, 1) * agent.config.adversary_found
 
 
 def worst_candidates(
@@ -56,32 +49,24 @@ def worst_candidates(
     return unit[worst], means[worst]
 
 
-def empty_set(agent: Agent) -> tuple[jax.Array | None, jax.Array | None]:
-    """A fresh run's ``RunnerState.found_unit`` and ``found_count``: room for
-    :func:`capacity` models per task, none found; ``None`` without an adversary."""
-    if not enabled(agent):
-        return None, None
-    shape = (agent.num_tasks, capacity(agent), draw_width(agent))
-    return jnp.zeros(shape, jnp.float32), jnp.zeros((agent.num_tasks,), jnp.int32)
-
-
 def extend(agent: Agent, runner: RunnerState) -> RunnerState:
     """``runner`` with each boxed task's worst candidates against its current greedy
     policy appended to its found set (:func:`worst_candidates`), once past the first
     chunk and while the set has room."""
     c = agent.config
     key = jax.random.fold_in(jax.random.wrap_key_data(runner.key), 7)
-    found_unit, found_count = runner.found_unit, runner.found_count
-    boxes = [drawn_box(agent, k) for k in range(agent.num_tasks)]
-    boxed = jnp.array([made is not None for made in boxes])
-    room = boxed & (runner.step > 0) & (found_count + c.adversary_found <= found_unit.shape[1])
-    for k, made in enumerate(boxes):
-        if made is None:
+    natures = list(runner.nature)
+    for k, task_nature in enumerate(agent.natures):
+        if not task_nature.found:
             continue
+        state = natures[k]
+        room = (runner.step > 0) & (state.found_count + c.adversary_found <= task_nature.found)
+        made = task_nature.box
         unit, _ = worst_candidates(agent, runner.params, k, made, jax.random.fold_in(key, k))
-        unit = jnp.pad(unit, ((0, 0), (0, found_unit.shape[2] - made.dims)))
-        start = jnp.where(room[k], found_count[k], found_unit.shape[1])  # else dropped
+        start = jnp.where(room, state.found_count, task_nature.found)  # else dropped
         rows = start + jnp.arange(c.adversary_found)
-        found_unit = found_unit.at[k, rows].set(unit, mode="drop")
-    found_count = jnp.where(room, found_count + c.adversary_found, found_count)
-    return runner.replace(found_unit=found_unit, found_count=found_count)
+        natures[k] = state.replace(
+            found_unit=state.found_unit.at[rows].set(unit, mode="drop"),
+            found_count=jnp.where(room, state.found_count + c.adversary_found, state.found_count),
+        )
+    return runner.replace(nature=tuple(natures))

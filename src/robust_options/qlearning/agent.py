@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from robust_options import envs
 from robust_options.algorithm import Policy, memoryless, told
 from robust_options.envs.sets import UncertaintySet
+from robust_options.nature import Nature
 from robust_options.qlearning.config import DQNConfig, Hyperparams
 from robust_options.qlearning.network import QNetwork, pad_observation
 
@@ -49,6 +50,15 @@ class Agent:
     def input_size(self) -> int:
         """Width of the shared input layout (the longest observation)."""
         return max(env.observation_size for env in self.envs)
+
+    @property
+    def natures(self) -> tuple[Nature, ...]:
+        """Each task's nature: the models its environments act in (the per-step adversary
+        resets in the nominal one and swaps models inside the step)."""
+        c = self.config
+        kind = "nominal" if c.switches.nature == "per-step" else c.switches.nature
+        found = max(c.num_chunks - 1, 1) * c.adversary_found
+        return tuple(Nature.of(kind, u, c.num_envs, found) for u in self.uncertainty)
 
     def head(self, task: int) -> int:
         """The head that acts and learns for ``task``: its own option, or the single head."""

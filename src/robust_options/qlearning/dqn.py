@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from robust_options.nature import recent_mean
 from robust_options.qlearning import acting, adversary, replay, schedule
 from robust_options.qlearning.agent import Agent
 from robust_options.qlearning.config import DQNConfig, Hyperparams
@@ -170,15 +171,10 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
     ``hp`` is stored in the state, which every later step reads it from.
     """
     c = agent.config
-    net_key, reset_key, model_key, run_key = jax.random.split(key, 4)
+    net_key, nature_key, run_key = jax.random.split(key, 3)
     dummy = jnp.zeros((agent.input_size + agent.omega_size,), jnp.float32)
     params = agent.network.init(net_key, dummy, method=QNetwork.all_heads)
-    num_models = max(len(u) for u in agent.uncertainty)
-    model_return = jnp.zeros((agent.num_tasks, num_models), jnp.float32)
-    model_episodes = jnp.zeros((agent.num_tasks, num_models), jnp.int32)
-    model = acting.draw_models(agent, model_key, model_return, model_episodes, hp)
-    model_unit = acting.draw_units(agent, model_key)
-    env_state = acting.reset(agent, reset_key, model, model_unit)
+    natures, env_state = acting.start(agent, nature_key, hp)
     s = env_state.physics[0]
     example = Transition(
         state=s, action=jnp.int32(0), reward=jnp.float32(0), terminated=False, next_state=s
@@ -186,19 +182,13 @@ def init_state(agent: Agent, key: jax.Array, hp: Hyperparams) -> RunnerState:
     if c.switches.privileged:
         example = ToldTransition(**vars(example), omega=jnp.zeros((agent.omega_size,)))
     zeros = jnp.zeros((agent.num_tasks,), jnp.int32)
-    found_unit, found_count = adversary.empty_set(agent)
     return RunnerState(
         params=params,
         target_params=params,
         opt_state=make_optimizer(c, hp).init(params),
         buffer=replay.init(example, agent.num_tasks, c.buffer_size),
         env_state=env_state,
-        model=model,
-        model_unit=model_unit,
-        found_unit=found_unit,
-        found_count=found_count,
-        model_return=model_return,
-        model_episodes=model_episodes,
+        nature=natures,
         acting_task=jnp.int32(0),
         running_return=jnp.zeros((agent.num_tasks * c.num_envs,), jnp.float32),
         recent_returns=jnp.zeros((agent.num_tasks, c.return_window), jnp.float32),
@@ -226,15 +216,12 @@ def chunk_metrics(
     c, agent = dqn.config, dqn.agent
     bad = updated & ~jnp.isfinite(losses)
     steps = (start + 1 + jnp.arange(c.scan_steps)) * c.num_envs
-    filled = jnp.minimum(runner.episodes, c.return_window)
-    window = jnp.arange(c.return_window)[None, :] < filled[:, None]
-    recent = jnp.sum(jnp.where(window, runner.recent_returns, 0.0), axis=1) / filled
     num_updates = jnp.sum(updated)
     t_max = jnp.iinfo(jnp.int32).max
     return {
         "env_steps": runner.env_steps,
         "episodes": runner.episodes,
-        "episode_return": jnp.where(filled > 0, recent, jnp.nan),
+        "episode_return": jax.vmap(recent_mean)(runner.recent_returns, runner.episodes),
         "loss": jnp.where(
             num_updates > 0, jnp.sum(jnp.where(updated, losses, 0.0)) / num_updates, jnp.nan
         ),

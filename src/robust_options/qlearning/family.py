@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from robust_options.algorithm import Algorithm, Family, default_configure
 from robust_options.qlearning import ALGORITHMS, DQNConfig, make_dqn
-from robust_options.qlearning.config import chunk_notes
 
 PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "epsilon")
 
@@ -27,7 +26,7 @@ def make_train(config: DQNConfig, axis_name: str | None = None) -> Algorithm:
         num_chunks=config.num_chunks,
         policy=lambda state, task: agent.greedy_policy(state.params, task),
         progress=PROGRESS,
-        notes=chunk_notes(config),
+        notes=config.notes(),
     )
 
 

@@ -151,11 +151,6 @@ class QNetwork(nn.Module):
         return self.heads(jnp.broadcast_to(x, (self.num_heads, *x.shape)))
 
 
-def head_params(params: dict, head: int) -> dict:
-    """Head ``head``'s slice of a :class:`QNetwork`'s ``params``: its layers' weights."""
-    return jax.tree.map(lambda x: x[head], params["heads"])
-
-
 def keep_heads(new: Any, old: Any, kept: jax.Array) -> Any:
     """``new`` with the option heads where ``kept`` (one bool per head) taken from ``old``.
 

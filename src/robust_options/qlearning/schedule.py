@@ -7,7 +7,7 @@ masked, so a step costs as much as in lockstep) and only the head whose turn it 
 learns. A step collects before it updates, so at the step where the acting task's
 episode ends the turn has already passed: that step's update trains the next task's
 head. The episode budget ``total_episodes`` is split equally between the tasks: a task
-stops acting after its share, and training stops when every task has.
+stops acting after its share, and training stops when every task has, or at ``max_steps``.
 """
 
 from __future__ import annotations
@@ -26,9 +26,11 @@ def episodes_per_task(config: DQNConfig) -> int | None:
 
 
 def active(config: DQNConfig, runner: RunnerState) -> jax.Array:
-    """Per task: still within its episode budget."""
+    """Per task: still within the run's steps (a longer last chunk's steps past them are
+    masked) and its episode budget."""
+    within = jnp.broadcast_to(runner.step < config.total_scan_steps, runner.episodes.shape)
     quota = episodes_per_task(config)
-    return jnp.ones_like(runner.episodes, bool) if quota is None else runner.episodes < quota
+    return within if quota is None else within & (runner.episodes < quota)
 
 
 def acting(config: DQNConfig, runner: RunnerState) -> jax.Array:

@@ -13,6 +13,7 @@ import jax
 from flax import struct
 
 from robust_options import envs
+from robust_options.nature import NatureState
 from robust_options.qlearning import replay
 from robust_options.qlearning.config import Hyperparams
 
@@ -31,16 +32,7 @@ class RunnerState:
     opt_state: Any
     buffer: replay.ReplayBuffer
     env_state: envs.EnvState  # leaves (num_tasks * num_envs, ...)
-    model: jax.Array  # (num_tasks * num_envs,) index of the set's model acted in
-    # (num_tasks * num_envs, widest drawn box) unit coordinates of the box draw acted in
-    # where model is acting.AT_DRAW; None where no task draws from a box
-    model_unit: jax.Array | None
-    # (num_tasks, capacity, widest drawn box) the in-training adversary's found models, in
-    # unit coordinates, and (num_tasks,) how many each task holds; None without one
-    found_unit: jax.Array | None
-    found_count: jax.Array | None
-    model_return: jax.Array  # (num_tasks, max set size) recent mean return per model
-    model_episodes: jax.Array  # (num_tasks, max set size) finished episodes per model
+    nature: tuple[NatureState, ...]  # per task: the model each environment acts in
     acting_task: jax.Array  # () the task whose turn it is (``schedule="alternate"``)
     running_return: jax.Array  # (num_tasks * num_envs,) return of the episode in progress
     recent_returns: jax.Array  # (num_tasks, return_window) returns of the last episodes

@@ -80,14 +80,6 @@ def loss(
     return sum(jnp.where(training[k], loss, 0.0) for k, loss in enumerate(losses))
 
 
-def task_loss(
-    agent: Agent, params: Any, task: int, batch: Transition, target: jax.Array, hp: Hyperparams
-) -> jax.Array:
-    """Mean Huber TD loss of ``task``'s head alone on a batch of that task's transitions."""
-    q = agent.q_values(params, task, agent.observe(task, batch.state, agent.nominal(task)))
-    return targets.huber_td_loss(q, batch.action, target, hp.huber_delta)
-
-
 def update(
     agent: Agent,
     params: Any,

@@ -158,8 +158,10 @@ def run_search(
         if writer:
             save_chunk(out, ids, result)
         done.update({i: {k: v[j] for k, v in result.items()} for j, i in enumerate(ids)})
-        log(f"[call {call}/{num_calls}] configs {ids[0]}-{ids[-1]} done; {len(done)}/"
-            f"{len(configs)} configs, {time.perf_counter() - tic:.0f} s")  # fmt: skip
+        log(
+            f"[call {call}/{num_calls}] configs {ids[0]}-{ids[-1]} done; {len(done)}/"
+            f"{len(configs)} configs, {time.perf_counter() - tic:.0f} s"
+        )
     results = {k: np.stack([done[i][k] for i in range(len(configs))]) for k in done[0]}
     spans = {
         t: return_range(t, int(agent.sets[t].nominal.max_steps_in_episode)) for t in agent.tasks
