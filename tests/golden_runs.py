@@ -60,6 +60,12 @@ RUNS: dict[str, dict] = {
     ),
 }
 AUDIT = "audit"  # not an algorithm: :func:`audit_fingerprint`
+# The runs the default suite checks, one per code path: the robust min, the worst nature
+# with bounded targets (and the audit of its run), the per-step adversary, the model input
+# and per-model target over a box, the linear robust critic and ROPI, the actor-critic's
+# worst nature over a box and its robust critic. ``ROBUST_OPTIONS_GOLDEN=all`` checks all.
+DEFAULT = ("rodqn", "dr-worst", "odqn-adversary", "static-robust-box", "robust-asap", "ropi")
+DEFAULT += ("ppo-dr-box", "deep-ropi", AUDIT)
 PATH = os.path.join(os.path.dirname(__file__), "data", "golden_runs.json")
 MACHINE_KEY = "_machine"
 

@@ -4,11 +4,21 @@ bit on a machine like a recorded one, and to float32 rounding on another CPU, wh
 sum in another order (a refactor that changes behaviour moves these numbers by far more)."""
 
 import functools
+import os
 
 import jax
 import numpy as np
 import pytest
-from golden_runs import AUDIT, MACHINE_KEY, RUNS, fingerprint, load_records, machine, records_like
+from golden_runs import (
+    AUDIT,
+    DEFAULT,
+    MACHINE_KEY,
+    RUNS,
+    fingerprint,
+    load_records,
+    machine,
+    records_like,
+)
 
 RECORDS = load_records()
 # Two CPUs alike in every field of machine() have still summed differently (ROPI's
@@ -38,7 +48,13 @@ def optimised():
     jax.config.update("jax_disable_most_optimizations", before)
 
 
-@pytest.mark.parametrize("algo", [*RUNS, AUDIT])
+EVERY = os.environ.get("ROBUST_OPTIONS_GOLDEN") == "all"
+OTHERS = pytest.mark.skipif(not EVERY, reason="set ROBUST_OPTIONS_GOLDEN=all to check every run")
+
+
+@pytest.mark.parametrize(
+    "algo", [a if a in DEFAULT else pytest.param(a, marks=OTHERS) for a in [*RUNS, AUDIT]]
+)
 def test_short_run_matches_the_recorded_one(algo):
     exact = [r for r in ALIKE if algo in r]
     recorded = exact or [r for r in RECORDS if algo in r]

@@ -77,6 +77,17 @@ SLOW_SCRIPTS = {
     "benchmarks/sweep_eval.py",  # eval_sweep.py --smoke sweeps the same way
     "benchmarks/update_interval.py",  # seed_split.py --smoke trains the same split chunks
     "experiments/reference_check.py",  # tests/test_reference_check.py runs its command line
+    # The benchmarks time code the suite tests; each compiles its own runs (10-25 s).
+    "benchmarks/env_throughput.py",
+    "benchmarks/training_throughput.py",
+    "benchmarks/seed_split.py",
+    "benchmarks/evaluate_queue.py",
+    "benchmarks/rejax_dqn.py",
+    "benchmarks/rejax_ppo.py",
+    "benchmarks/replay_buffer.py",
+    "experiments/adversary_rollouts.py",  # tests/test_deep_adversary.py runs the adversary
+    "experiments/q_diagnostics.py",
+    "experiments/rodqn_sets.py",
 }
 HELPERS = {"experiments/deep_runs.py"}  # imported by the experiments, no command line
 # What a script prints when it leaves out rejax or flashbax (reported as a skip; gymnax's
