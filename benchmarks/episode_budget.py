@@ -26,7 +26,7 @@ from robust_options import qlearning
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", default="odqn", choices=sorted(qlearning.ALGORITHMS))
+    parser.add_argument("--algo", default="odqn", choices=sorted(qlearning.Q_ALGORITHMS))
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per chunk")
     parser.add_argument("--repeats", type=int, default=3, help="timed chunks per config")

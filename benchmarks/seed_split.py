@@ -85,7 +85,7 @@ def chunk_args(description: str, algos: tuple[str, ...]) -> tuple[argparse.Names
     agent (``--smoke``: a small one, odqn, 4 seeds, tiny chunks); prints what it runs."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument(
-        "--algos", nargs="+", default=list(algos), choices=list(qlearning.ALGORITHMS)
+        "--algos", nargs="+", default=list(algos), choices=list(qlearning.Q_ALGORITHMS)
     )
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--chunk-steps", type=int, default=2000, help="env steps per task")

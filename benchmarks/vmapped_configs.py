@@ -113,7 +113,7 @@ def timed(fn: Callable, *args: Any) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--algo", default="rodqn", choices=sorted(qlearning.ALGORITHMS))
+    parser.add_argument("--algo", default="rodqn", choices=sorted(qlearning.Q_ALGORITHMS))
     parser.add_argument("--configs", type=int, default=8)
     parser.add_argument("--max-steps", type=int, default=2000, help="env steps per task")
     parser.add_argument("--hidden-size", type=int, default=128)

@@ -168,3 +168,20 @@ def random_batch(trainer: qlearning.DQN, key: jax.Array, n: int) -> qlearning.Tr
 def head_params(params: dict, head: int) -> dict:
     """Head ``head``'s slice of a :class:`~robust_options.qlearning.QNetwork`'s ``params``."""
     return jax.tree.map(lambda x: x[head], params["heads"])
+
+
+class KillAfter:
+    """A log stream (or stdout) that raises after ``n`` progress lines, like a kill mid-run."""
+
+    def __init__(self, n):
+        self.lines, self.n = 0, n
+
+    def write(self, text):
+        if text.startswith("[chunk"):
+            self.lines += 1
+            if self.lines > self.n:
+                raise KeyboardInterrupt
+        return len(text)
+
+    def flush(self):
+        pass

@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import KillAfter
 from flax import struct
 
 import eval_sweep
@@ -138,23 +139,6 @@ def coin_family(monkeypatch):
     """The coin-flip family, registered for one test only."""
     monkeypatch.setitem(algorithms.FAMILIES, COIN.name, COIN)
     return COIN
-
-
-class KillAfter:
-    """A stdout that raises after ``n`` progress lines, like a kill mid-run."""
-
-    def __init__(self, n):
-        self.lines, self.n = 0, n
-
-    def write(self, text):
-        if text.startswith("[chunk"):
-            self.lines += 1
-            if self.lines > self.n:
-                raise KeyboardInterrupt
-        return len(text)
-
-    def flush(self):
-        pass
 
 
 def read_csv(path):

@@ -124,10 +124,10 @@ def test_make_train_rejects_a_set_of_the_wrong_environment():
 def test_algorithms_are_switches_of_one_code_path():
     heads = {
         a: agent_of(qlearning.DQNConfig(algo=a)).agent.network.num_heads
-        for a in qlearning.ALGORITHMS
+        for a in qlearning.Q_ALGORITHMS
     }
-    assert heads == {a: 1 if a == "dqn" else 2 for a in qlearning.ALGORITHMS}
-    assert {a: s.target for a, s in qlearning.ALGORITHMS.items()} == {
+    assert heads == {a: 1 if a == "dqn" else 2 for a in qlearning.Q_ALGORITHMS}
+    assert {a: s.target for a, s in qlearning.Q_ALGORITHMS.items()} == {
         "dqn": "nominal",
         "odqn": "nominal",
         "rodqn": "min",
@@ -144,7 +144,7 @@ def test_algorithms_are_switches_of_one_code_path():
         "static-robust-worst": "per-model",
         "universal": "nominal",
     }
-    natures = {a: s.nature for a, s in qlearning.ALGORITHMS.items() if s.nature != "nominal"}
+    natures = {a: s.nature for a, s in qlearning.Q_ALGORITHMS.items() if s.nature != "nominal"}
     assert natures == {
         "dr": "uniform",
         "static-robust-dr": "uniform",
@@ -220,9 +220,9 @@ def test_the_cli_has_the_feature_flags():
 
 def test_switches_name_a_known_target_and_nature():
     with pytest.raises(ValueError, match="target must be one of"):
-        qlearning.Switches(option_heads=True, target="mni")
+        qlearning.QSwitches(option_heads=True, target="mni")
     with pytest.raises(ValueError, match="nature must be one of"):
-        qlearning.Switches(option_heads=True, target="min", nature="random")
+        qlearning.QSwitches(option_heads=True, target="min", nature="random")
 
 
 def test_constructing_a_config_imports_no_plugin_and_reads_no_file(tmp_path):

@@ -15,7 +15,7 @@ from robust_options.linear import actor_critic as ac
 from robust_options.linear import policies
 from robust_options.linear.family import LINEAR
 from robust_options.linear.features import CoarseFeatures
-from robust_options.linear.rollout import Transition, act, asap_policy, reset_actor
+from robust_options.linear.rollout import NominalStep, act, asap_policy, reset_actor
 
 GAMMA = 0.9
 ENV = envs.make("CartPole")
@@ -48,7 +48,7 @@ def brute_force_robust_td(s, a, w, model_set):
 def transitions_from(states, actions):
     n = len(states)
     zeros = jnp.zeros(n)
-    return Transition(
+    return NominalStep(
         state=jnp.asarray(states),
         obs=jnp.asarray(states),
         action=jnp.asarray(actions, jnp.int32),

@@ -40,7 +40,7 @@ class FiniteModels:
 
 
 def finite_mdp(seed):
-    """Transition tensors of ``M`` models that disagree strongly, rewards, start distribution."""
+    """NominalStep tensors of ``M`` models that disagree strongly, rewards, start distribution."""
     rng = np.random.default_rng(seed)
     P = rng.dirichlet(np.full(S, 0.3), size=(M, S, A))
     R = rng.uniform(-1.0, 1.0, size=(S, A))

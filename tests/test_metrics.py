@@ -15,7 +15,7 @@ from conftest import SMALL_DEEP
 
 from robust_options import algorithms
 from robust_options.algorithm import METRICS, REQUIRED_METRICS
-from robust_options.linear.rollout import Transition, episode_metrics
+from robust_options.linear.rollout import NominalStep, episode_metrics
 
 # Per family: an algorithm, its tiny config, and the overrides of one chunk of two halves
 # and of two chunks of one half (the same run).
@@ -113,7 +113,7 @@ def test_the_linear_chunk_metrics_count_the_chunks_episodes_only():
     done = jnp.array([True, False, True, False, False])
     returns = jnp.array([5.0, 99.0, 7.0, 99.0, 99.0])  # 99: an episode still running
     zeros = jnp.zeros(5)
-    batch = Transition(zeros, zeros, zeros, zeros, zeros, zeros, done, returns)
+    batch = NominalStep(zeros, zeros, zeros, zeros, zeros, zeros, done, returns)
     got = episode_metrics(batch)
     assert float(got["chunk_episodes"]) == 2 and float(got["chunk_return"]) == 6.0
     none = episode_metrics(batch.replace(done=jnp.zeros(5, bool)))

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import KillAfter
 
 from robust_options import algorithms, runner
 from robust_options.algorithm import Algorithm
@@ -46,23 +47,6 @@ def toy(init, run_chunk, num_chunks, tasks=()):
 
 def odd_key(key):
     return jax.random.key_data(key)[0] % 2 == 1
-
-
-class KillAfter:
-    """A log stream that raises after ``n`` progress lines, like a kill mid-run."""
-
-    def __init__(self, n):
-        self.lines, self.n = 0, n
-
-    def write(self, text):
-        if text.startswith("[chunk"):
-            self.lines += 1
-            if self.lines > self.n:
-                raise KeyboardInterrupt
-        return len(text)
-
-    def flush(self):
-        pass
 
 
 RECORD = {"algo": "toy", "config": {"lr": 0.1}}

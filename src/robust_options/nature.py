@@ -8,7 +8,7 @@ and the in-training adversary's found set. Every family ends an episode the same
 (:func:`end_episodes`): its return is recorded, a model is drawn, and the environment
 resets in that model.
 
-Kinds (an algorithm's ``Switches.nature``):
+Kinds (an algorithm's switches' ``nature``):
 
 - ``"nominal"``: the set's nominal model (the Q-learners' per-step adversary too, which
   swaps models inside a step);

@@ -5,7 +5,7 @@ step; the linear family has it with RPVI and compatible features, the deep famil
 branch. This family is its deep actor-critic form: PPO (Schulman et al. 2017) whose
 critic's one-step backup may be the robust one over the uncertainty set, beside the
 robust baselines users compare against (domain randomisation, EPOpt, the episode-static
-adversary). ``algo`` picks the switches (:data:`~.config.ALGORITHMS`):
+adversary). ``algo`` picks the switches (:data:`~.config.AC_ALGORITHMS`):
 
 ==============  ===========================================  ==============================
 algo            acting models                                critic's backup
@@ -25,7 +25,7 @@ Modules in reading order: :mod:`.config`, :mod:`.network` (option heads, distrib
 :mod:`.ppo` (the run), :mod:`.family` (what ``train.py`` drives).
 """
 
-from robust_options.actor_critic.config import ALGORITHMS, ACConfig
+from robust_options.actor_critic.config import AC_ALGORITHMS, ACConfig
 from robust_options.actor_critic.ppo import PPO, make_ppo
 
-__all__ = ["ALGORITHMS", "PPO", "ACConfig", "make_ppo"]
+__all__ = ["AC_ALGORITHMS", "PPO", "ACConfig", "make_ppo"]

@@ -1,6 +1,6 @@
 """The actor-critic family's config: algorithms by name and every hyperparameter of a run.
 
-One code path, switches (as the deep family): an algorithm is a :class:`Switches`, the
+One code path, switches (as the deep family): an algorithm is a :class:`ACSwitches`, the
 models its environments act in (``nature``), the critic's backup (``critic``) and whether
 the policy learns from the worst episodes only (EPOpt). Fields declared ``traced=True``
 reach the compiled run as float32 arrays (a sweep over them is one ``vmap``).
@@ -27,7 +27,7 @@ from robust_options.config import (
 
 
 @dataclasses.dataclass(frozen=True)
-class Switches:
+class ACSwitches:
     """What distinguishes the actor-critic algorithms.
 
     Attributes:
@@ -49,14 +49,14 @@ class Switches:
     epopt: bool = False
 
 
-ALGORITHMS: dict[str, Switches] = {
-    "ppo": Switches(),
-    "ppo-dr": Switches(nature="uniform"),
-    "ppo-dr-worst": Switches(nature="worst"),
-    "epopt": Switches(nature="uniform", epopt=True),
-    "deep-ropi": Switches(critic="min"),
-    "deep-ropi-cvar": Switches(critic="cvar"),
-    "deep-ropi-eps": Switches(critic="contamination"),
+AC_ALGORITHMS: dict[str, ACSwitches] = {
+    "ppo": ACSwitches(),
+    "ppo-dr": ACSwitches(nature="uniform"),
+    "ppo-dr-worst": ACSwitches(nature="worst"),
+    "epopt": ACSwitches(nature="uniform", epopt=True),
+    "deep-ropi": ACSwitches(critic="min"),
+    "deep-ropi-cvar": ACSwitches(critic="cvar"),
+    "deep-ropi-eps": ACSwitches(critic="contamination"),
 }
 
 
@@ -71,9 +71,9 @@ class ACConfig(AgentConfig):
     iterations, a chunk ``chunk_steps // (num_envs * num_steps)`` of them (at least one).
     """
 
-    ALGORITHMS: ClassVar[Mapping[str, Switches]] = ALGORITHMS
+    ALGORITHMS: ClassVar[Mapping[str, ACSwitches]] = AC_ALGORITHMS
 
-    algo: str = field("ppo", "the agent: " + ", ".join(ALGORITHMS))
+    algo: str = field("ppo", "the agent: " + ", ".join(AC_ALGORITHMS))
     num_envs: int = override(AgentConfig, "num_envs", 8)
     hidden_size: int = override(AgentConfig, "hidden_size", 64)
     adam_eps: float = override(AgentConfig, "adam_eps", 1e-5)

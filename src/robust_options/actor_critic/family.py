@@ -3,7 +3,7 @@ uncertainty sets (once) -> the chunked run."""
 
 from __future__ import annotations
 
-from robust_options.actor_critic import ALGORITHMS, ACConfig, make_ppo
+from robust_options.actor_critic import AC_ALGORITHMS, ACConfig, make_ppo
 from robust_options.algorithm import Algorithm, Family, default_configure
 
 PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "entropy")
@@ -27,5 +27,10 @@ def make_train(config: ACConfig, axis_name: str | None = None) -> Algorithm:
 
 
 FAMILY = Family(
-    "actor-critic", ACConfig, tuple(ALGORITHMS), default_configure(ACConfig), make_train, ("algo",)
+    "actor-critic",
+    ACConfig,
+    tuple(AC_ALGORITHMS),
+    default_configure(ACConfig),
+    make_train,
+    ("algo",),
 )

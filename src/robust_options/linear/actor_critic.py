@@ -45,7 +45,7 @@ from robust_options.linear.features import (
 from robust_options.linear.model_set import SetFields, check_set_fields
 from robust_options.linear.rollout import (
     Actor,
-    Transition,
+    NominalStep,
     act,
     check_set,
     chunk_flags,
@@ -187,7 +187,7 @@ def td_error(
     env: Any,
     features: CoarseFeatures,
     critic: jax.Array,
-    transition: Transition,
+    transition: NominalStep,
     gamma: float,
     models: Any | None,
 ) -> jax.Array:

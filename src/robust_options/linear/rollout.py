@@ -3,7 +3,7 @@
 Both the online actor-critic and batch ROPI act with the ASAP policy in the *nominal*
 model (the paper's section "Nominal Model": CartPole with pole half-length 0.5 m) and
 learn from the resulting transitions; only how they learn differs. A
-:class:`Transition` keeps the physical state ``s`` (so a robust backup can step every
+:class:`NominalStep` keeps the physical state ``s`` (so a robust backup can step every
 model of the uncertainty set from it) and the step's real outcome (``next_obs`` is the
 observation before auto-reset, so a truncated step is bootstrapped from the state it
 reached, and ``terminated`` alone stops the bootstrap).
@@ -27,7 +27,7 @@ from robust_options.linear.features import partition_features
 
 
 @struct.dataclass
-class Transition:
+class NominalStep:
     """One step in the nominal model (a batch of them under ``vmap`` / ``scan``)."""
 
     state: jax.Array  # s, the physical state the step started from
@@ -62,7 +62,7 @@ def act(
     scale: tuple[float, ...],
     actor: Actor,
     key: jax.Array,
-) -> tuple[Actor, Transition]:
+) -> tuple[Actor, NominalStep]:
     """One step of every environment with actions drawn from the ASAP policy."""
     num_envs = actor.obs.shape[0]
     action_keys, step_keys = jnp.split(jax.random.split(key, 2 * num_envs), 2)
@@ -71,7 +71,7 @@ def act(
     step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     obs, env_state, reward, done, info = step(step_keys, actor.env_state, action, params)
     episode_return = actor.running_return + reward
-    transition = Transition(
+    transition = NominalStep(
         state=actor.env_state.physics,
         obs=actor.obs,
         action=action,
@@ -85,7 +85,7 @@ def act(
     return Actor(env_state=env_state, obs=obs, running_return=running_return), transition
 
 
-def episode_metrics(transitions: Transition) -> dict[str, jax.Array]:
+def episode_metrics(transitions: NominalStep) -> dict[str, jax.Array]:
     """Mean return (NaN if none) and number of the episodes that ended within a batch of
     transitions: ``chunk_return`` and ``chunk_episodes`` for a chunk's
     (:data:`~robust_options.algorithm.METRICS`)."""

@@ -60,7 +60,7 @@ from robust_options.linear.features import (
 from robust_options.linear.model_set import SetFields, check_set_fields
 from robust_options.linear.rollout import (
     Actor,
-    Transition,
+    NominalStep,
     act,
     check_set,
     chunk_flags,
@@ -389,8 +389,8 @@ def make_ropi(
             env_steps=jnp.zeros((), jnp.int32),
         )
 
-    def collect(state: RopiState, key: jax.Array) -> tuple[Actor, Transition]:
-        def step(actor: Actor, step_key: jax.Array) -> tuple[Actor, Transition]:
+    def collect(state: RopiState, key: jax.Array) -> tuple[Actor, NominalStep]:
+        def step(actor: Actor, step_key: jax.Array) -> tuple[Actor, NominalStep]:
             return act(env, nominal, state.policy, scale, actor, step_key)
 
         actor, transitions = jax.lax.scan(
@@ -398,7 +398,7 @@ def make_ropi(
         )
         return actor, jax.tree.map(lambda x: x.reshape(batch, *x.shape[2:]), transitions)
 
-    def robust_backups(critic: jax.Array, t: Transition) -> jax.Array:
+    def robust_backups(critic: jax.Array, t: NominalStep) -> jax.Array:
         value = lambda s_next, params: features(env.observation(s_next, params)) @ critic
         target = lambda s, a: robust_target(env, s, a, models, value, config.gamma)
         return jax.vmap(target)(t.state, t.action)

@@ -2,7 +2,7 @@
 
 The paper's deep experiment (section "Non-linear ROPI: RO-DQN") trains one network on two
 tasks, CartPole and Acrobot, acting in each task's nominal model. ``algo`` picks the
-switches (:data:`~robust_options.qlearning.switches.ALGORITHMS`):
+switches (:data:`~robust_options.qlearning.switches.Q_ALGORITHMS`):
 
 ============  ============  ================  ===========================
 algo          option heads  target            acting models
@@ -20,11 +20,11 @@ and the further robust variants (CVaR, contamination and double-estimator target
 episode-static ``static-robust``, ``static-robust-dr`` and ``static-robust-worst``,
 ``odqn-adversary``, and ``universal``, the privileged reference of regret, told the model
 it acts in) listed in
-:data:`~robust_options.qlearning.switches.ALGORITHMS`.
+:data:`~robust_options.qlearning.switches.Q_ALGORITHMS`.
 
 The modules, in reading order:
 
-* :mod:`~robust_options.qlearning.switches`: the algorithms by name, each a :class:`Switches`;
+* :mod:`~robust_options.qlearning.switches`: the algorithms by name, each a :class:`QSwitches`;
 * :mod:`~robust_options.qlearning.config`: :class:`DQNConfig` (traced fields marked once) and
   :mod:`~robust_options.qlearning.hyperparams`: the traced ones as arrays;
 * :mod:`~robust_options.qlearning.network`: the Q-network, a shared trunk and option heads;
@@ -55,18 +55,18 @@ from robust_options.qlearning.dqn import DQN
 from robust_options.qlearning.network import QNetwork
 from robust_options.qlearning.replay import Transition
 from robust_options.qlearning.state import RunnerState
-from robust_options.qlearning.switches import ALGORITHMS, Switches
+from robust_options.qlearning.switches import Q_ALGORITHMS, QSwitches
 from robust_options.qlearning.update import learning_rate
 
 __all__ = [
-    "ALGORITHMS",
     "DQN",
+    "Q_ALGORITHMS",
     "TRACED",
     "Agent",
     "DQNConfig",
     "Hyperparams",
+    "QSwitches",
     "RunnerState",
-    "Switches",
     "Transition",
     "learning_rate",
     "make_dqn",

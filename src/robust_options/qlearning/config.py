@@ -28,7 +28,7 @@ from robust_options.config import (
     traced_fields,
 )
 from robust_options.envs import specs
-from robust_options.qlearning.switches import ALGORITHMS, BOX_TARGETS, GENERAL_DEFAULTS, Switches
+from robust_options.qlearning.switches import BOX_TARGETS, GENERAL_DEFAULTS, Q_ALGORITHMS, QSwitches
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,9 +41,9 @@ class DQNConfig(AgentConfig):
     ``batch_size`` is the total over tasks per update.
     """
 
-    ALGORITHMS: ClassVar[Mapping[str, Switches]] = ALGORITHMS
+    ALGORITHMS: ClassVar[Mapping[str, QSwitches]] = Q_ALGORITHMS
 
-    algo: str = field("rodqn", "the agent: " + ", ".join(ALGORITHMS))
+    algo: str = field("rodqn", "the agent: " + ", ".join(Q_ALGORITHMS))
     total_episodes: int | None = field(
         None, "episodes over all tasks, split equally (the paper: 3000); none: no cap"
     )
@@ -101,7 +101,7 @@ class DQNConfig(AgentConfig):
 
     def algorithm_defaults(self) -> dict[str, object]:
         """``uncertainty_kind`` and ``bounded_targets``: the algorithm's, else the general ones."""
-        return dict(GENERAL_DEFAULTS) | dict(ALGORITHMS[self.algo].defaults)
+        return dict(GENERAL_DEFAULTS) | dict(Q_ALGORITHMS[self.algo].defaults)
 
     @property
     def scan_steps(self) -> int:

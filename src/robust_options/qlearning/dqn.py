@@ -25,7 +25,7 @@ from robust_options.nature import recent_mean
 from robust_options.qlearning import acting, adversary, replay, schedule
 from robust_options.qlearning.agent import Agent
 from robust_options.qlearning.config import DQNConfig, Hyperparams
-from robust_options.qlearning.layout import crossed, split_keys
+from robust_options.qlearning.layout import is_due, split_keys
 from robust_options.qlearning.network import QNetwork
 from robust_options.qlearning.replay import ToldTransition, Transition
 from robust_options.qlearning.state import RunnerState
@@ -130,9 +130,9 @@ class DQN:
         if c.schedule == "alternate":
             runner = runner.replace(acting_task=schedule.next_turn(c, runner, episodes_before))
         learning = alive & (steps >= c.learning_starts)
-        updated = learning & crossed(steps, before, c.train_every)
+        updated = learning & is_due(steps, before, c.train_every)
         runner, loss = self.learn_if(runner, sample_key, updated)
-        refresh = learning & crossed(steps, before, c.target_update_every)
+        refresh = learning & is_due(steps, before, c.target_update_every)
         tau = runner.hyperparams.target_tau
         target = optax.incremental_update(runner.params, runner.target_params, tau)
         target = jax.tree.map(lambda n, o: jnp.where(refresh, n, o), target, runner.target_params)

@@ -4,13 +4,13 @@ uncertainty sets (once) -> the chunked run."""
 from __future__ import annotations
 
 from robust_options.algorithm import Algorithm, Family, default_configure
-from robust_options.qlearning import ALGORITHMS, DQNConfig, make_dqn
+from robust_options.qlearning import Q_ALGORITHMS, DQNConfig, make_dqn
 
 PROGRESS = ("env_steps", "episodes", "episode_return", "loss", "epsilon")
 
 
 def make_train(config: DQNConfig, axis_name: str | None = None) -> Algorithm:
-    """DQN, Option-DQN, RO-DQN and their robust variants (:data:`ALGORITHMS`).
+    """DQN, Option-DQN, RO-DQN and their robust variants (:data:`Q_ALGORITHMS`).
 
     ``axis_name`` names the ``vmap`` axis over runs, if any: the run's conds then share
     their predicates over it (:meth:`~robust_options.qlearning.dqn.DQN.shared`).
@@ -31,5 +31,5 @@ def make_train(config: DQNConfig, axis_name: str | None = None) -> Algorithm:
 
 
 FAMILY = Family(
-    "qlearning", DQNConfig, tuple(ALGORITHMS), default_configure(DQNConfig), make_train, ("algo",)
+    "qlearning", DQNConfig, tuple(Q_ALGORITHMS), default_configure(DQNConfig), make_train, ("algo",)
 )

@@ -40,7 +40,7 @@ def split_keys(key: jax.Array, n: int) -> jax.Array:
     return key[None] if n == 1 else jax.random.split(key, n)
 
 
-def crossed(steps: jax.Array, before: jax.Array, every: int) -> jax.Array:
+def is_due(steps: jax.Array, before: jax.Array, every: int) -> jax.Array:
     """Whether a multiple of ``every`` lies in ``(before, steps]``: an event is due.
 
     With one env step per scan step it is ``steps % every == 0``.

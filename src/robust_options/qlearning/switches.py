@@ -1,7 +1,7 @@
 """The deep algorithms by name: which switches each turns on (one code path, switches).
 
 DQN, Option-DQN, RO-DQN and their robust variants differ by option heads, the TD target
-and the models acted in; every ``algo`` of :data:`ALGORITHMS` is a :class:`Switches`.
+and the models acted in; every ``algo`` of :data:`Q_ALGORITHMS` is a :class:`QSwitches`.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ BOX_TARGETS = ("min", "per-model")
 
 
 @dataclasses.dataclass(frozen=True)
-class Switches:
+class QSwitches:
     """What distinguishes the algorithms.
 
     Attributes:
@@ -77,25 +77,25 @@ class Switches:
 # The episode-static adversary's defaults: evenly spaced sets, targets clipped to returns.
 _WORST_DEFAULTS = (("uncertainty_kind", "even"), ("bounded_targets", True))
 
-ALGORITHMS: dict[str, Switches] = {
-    "dqn": Switches(option_heads=False, target="nominal"),
-    "odqn": Switches(option_heads=True, target="nominal"),
-    "rodqn": Switches(option_heads=True, target="min"),
-    "soft-robust": Switches(option_heads=True, target="mean"),
-    "dr": Switches(option_heads=True, target="nominal", nature="uniform"),
-    "dr-worst": Switches(
+Q_ALGORITHMS: dict[str, QSwitches] = {
+    "dqn": QSwitches(option_heads=False, target="nominal"),
+    "odqn": QSwitches(option_heads=True, target="nominal"),
+    "rodqn": QSwitches(option_heads=True, target="min"),
+    "soft-robust": QSwitches(option_heads=True, target="mean"),
+    "dr": QSwitches(option_heads=True, target="nominal", nature="uniform"),
+    "dr-worst": QSwitches(
         option_heads=True, target="nominal", nature="worst", defaults=_WORST_DEFAULTS
     ),
-    "oracle": Switches(option_heads=True, target="nominal", nature="fixed"),
-    "rodqn-cvar": Switches(option_heads=True, target="cvar"),
-    "rodqn-eps": Switches(option_heads=True, target="contamination"),
-    "rodqn-double": Switches(option_heads=True, target="double"),
-    "static-robust": Switches(option_heads=True, target="per-model", model_input=True),
-    "odqn-adversary": Switches(option_heads=True, target="nominal", nature="per-step"),
-    "static-robust-dr": Switches(
+    "oracle": QSwitches(option_heads=True, target="nominal", nature="fixed"),
+    "rodqn-cvar": QSwitches(option_heads=True, target="cvar"),
+    "rodqn-eps": QSwitches(option_heads=True, target="contamination"),
+    "rodqn-double": QSwitches(option_heads=True, target="double"),
+    "static-robust": QSwitches(option_heads=True, target="per-model", model_input=True),
+    "odqn-adversary": QSwitches(option_heads=True, target="nominal", nature="per-step"),
+    "static-robust-dr": QSwitches(
         option_heads=True, target="per-model", nature="uniform", model_input=True
     ),
-    "static-robust-worst": Switches(
+    "static-robust-worst": QSwitches(
         option_heads=True,
         target="per-model",
         nature="worst",
@@ -104,7 +104,7 @@ ALGORITHMS: dict[str, Switches] = {
     ),
     # The universal reference: Q(s, a, omega) over the set, acting at the true omega and
     # bootstrapping its own transitions at it (DQN on the state and the model's omega).
-    "universal": Switches(
+    "universal": QSwitches(
         option_heads=True,
         target="nominal",
         nature="uniform",
